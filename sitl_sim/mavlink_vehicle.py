@@ -1,0 +1,194 @@
+"""The vehicle side of the MAVLink contract (SPEC §8): messages <-> commander, with frame conversion.
+
+Incoming setpoints are validated (NaN, Inf, out of range -> rejected with a reason, never applied)
+and converted NED/FRD -> ENU/FLU; outgoing telemetry is the truth converted ENU/FLU -> NED/FRD, all
+through :mod:`controller.frames`. No sockets here (see :mod:`sitl_sim.link`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from controller import frames
+from sitl_sim.autopilot import Commander, FlightMode, OffboardSetpoint
+from sitl_sim.plant import VehicleState
+
+# SET_ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK)
+IGNORE_ROLL_RATE = 1
+IGNORE_PITCH_RATE = 2
+IGNORE_YAW_RATE = 4
+IGNORE_THRUST = 64
+IGNORE_ATTITUDE = 128
+
+MAX_BODY_RATE = 20.0  # [rad/s] beyond which a rate setpoint is rejected as nonsense
+
+_SENSORS = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+)
+
+CAPABILITIES = (
+    mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+)
+
+STREAMED = {
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+}
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def decode_attitude_target(msg: mavlink2.MAVLink_set_attitude_target_message) -> OffboardSetpoint | str:
+    """SET_ATTITUDE_TARGET (PX4 semantics) -> setpoint in ENU/FLU, or the reason it is rejected."""
+    mask = int(msg.type_mask)
+    thrust = None
+    if not mask & IGNORE_THRUST:
+        if not _finite(msg.thrust) or not 0.0 <= msg.thrust <= 1.0:
+            return f"thrust {msg.thrust} outside 0..1"
+        thrust = float(msg.thrust)
+    attitude = None
+    if not mask & IGNORE_ATTITUDE:
+        q = np.asarray(msg.q, dtype=float)
+        if not np.all(np.isfinite(q)):
+            return "quaternion not finite"
+        n = float(np.linalg.norm(q))
+        if not 0.9 <= n <= 1.1:
+            return f"quaternion norm {n:.3g} is not 1"
+        attitude = frames.quat_ned_frd_to_enu_flu(q / n)
+    rates = None
+    if (mask & 7) != 7:
+        frd = np.array(
+            [
+                0.0 if mask & IGNORE_ROLL_RATE else msg.body_roll_rate,
+                0.0 if mask & IGNORE_PITCH_RATE else msg.body_pitch_rate,
+                0.0 if mask & IGNORE_YAW_RATE else msg.body_yaw_rate,
+            ]
+        )
+        if not np.all(np.isfinite(frd)) or np.max(np.abs(frd)) > MAX_BODY_RATE:
+            return f"body rates {frd.tolist()} not finite or above {MAX_BODY_RATE} rad/s"
+        rates = frames.frd_to_flu(frd)
+    return OffboardSetpoint("attitude", int(msg.time_boot_ms), thrust=thrust, attitude=attitude, rates=rates)
+
+
+def decode_actuator_target(msg: mavlink2.MAVLink_set_actuator_control_target_message) -> OffboardSetpoint | str:
+    """SET_ACTUATOR_CONTROL_TARGET group 0 (roll, pitch, yaw torque -1..1 in FRD; thrust 0..1)."""
+    if msg.group_mlx != 0:
+        return f"actuator group {msg.group_mlx} unsupported (only group 0)"
+    c = [float(v) for v in msg.controls[:4]]
+    if not _finite(*c):
+        return "actuator controls not finite"
+    if max(abs(v) for v in c[:3]) > 1.0 or not 0.0 <= c[3] <= 1.0:
+        return f"actuator controls {c} outside -1..1 / thrust 0..1"
+    torque = frames.frd_to_flu(np.array(c[:3]))
+    return OffboardSetpoint("actuator", int(msg.time_usec // 1000), thrust=c[3], torque=torque)
+
+
+def telemetry(state: VehicleState, t_ms: int, gravity: float) -> list[mavlink2.MAVLink_message]:
+    """ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, HIGHRES_IMU for the truth ``state``."""
+    q_ned = frames.quat_enu_flu_to_ned_frd(state.quaternion)
+    eul = frames.quaternion_to_euler(q_ned)
+    w = frames.flu_to_frd(state.body_rates)
+    p = frames.enu_to_ned(state.position)
+    v = frames.enu_to_ned(state.velocity)
+    f = frames.flu_to_frd(state.specific_force(gravity))
+    p_, q_, r_ = float(w[0]), float(w[1]), float(w[2])
+    return [
+        mavlink2.MAVLink_attitude_message(t_ms, float(eul[0]), float(eul[1]), float(eul[2]), p_, q_, r_),
+        mavlink2.MAVLink_attitude_quaternion_message(
+            t_ms, float(q_ned[0]), float(q_ned[1]), float(q_ned[2]), float(q_ned[3]), p_, q_, r_, [0.0] * 4
+        ),
+        mavlink2.MAVLink_local_position_ned_message(
+            t_ms, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2])
+        ),
+        mavlink2.MAVLink_highres_imu_message(
+            t_ms * 1000, float(f[0]), float(f[1]), float(f[2]), p_, q_, r_, 0.0, 0.0, 0.0,
+            0.0, 0.0, float(state.position[2]), 20.0, 0b111111, 0,
+        ),
+    ]
+
+
+def heartbeat(cmd: Commander) -> mavlink2.MAVLink_heartbeat_message:
+    """HEARTBEAT as PX4 sends it: quadrotor, PX4 autopilot, custom mode, armed flag, state."""
+    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if cmd.armed:
+        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    if cmd.mode is FlightMode.OFFBOARD:
+        base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    elif cmd.mode.value[0] == 4:
+        base |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    if cmd.failsafe is not None:
+        status = mavlink2.MAV_STATE_CRITICAL
+    elif cmd.armed:
+        status = mavlink2.MAV_STATE_ACTIVE
+    else:
+        status = mavlink2.MAV_STATE_STANDBY
+    return mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base, cmd.mode.custom_mode, status, 3
+    )
+
+
+def extended_sys_state(cmd: Commander, on_ground: bool) -> mavlink2.MAVLink_extended_sys_state_message:
+    if on_ground:
+        landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
+    elif cmd.armed and cmd.mode is FlightMode.AUTO_LAND:
+        landed = mavlink2.MAV_LANDED_STATE_LANDING
+    else:
+        landed = mavlink2.MAV_LANDED_STATE_IN_AIR
+    return mavlink2.MAVLink_extended_sys_state_message(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
+def sys_status(errors_comm: int, load_permille: int) -> mavlink2.MAVLink_sys_status_message:
+    return mavlink2.MAVLink_sys_status_message(
+        _SENSORS, _SENSORS, _SENSORS, min(load_permille, 1000), 0xFFFF, -1, -1, 0, min(errors_comm, 0xFFFF), 0, 0, 0, 0
+    )
+
+
+def statustext(text: str, severity: int) -> mavlink2.MAVLink_statustext_message:
+    return mavlink2.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50])
+
+
+def autopilot_version(sysid: int) -> mavlink2.MAVLink_autopilot_version_message:
+    # flight_sw_version 1.15.0 release (PX4 packs major.minor.patch.type in bytes)
+    return mavlink2.MAVLink_autopilot_version_message(
+        CAPABILITIES, (1 << 24) | (15 << 16) | (0 << 8) | 255, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, sysid
+    )
+
+
+def param_value(name: str, value: float, count: int, index: int) -> mavlink2.MAVLink_param_value_message:
+    return mavlink2.MAVLink_param_value_message(
+        name.encode("ascii"), float(value), mavlink2.MAV_PARAM_TYPE_REAL32, count, index
+    )
+
+
+def param_id(raw: bytes | str) -> str:
+    """A PARAM_* param_id field as text (NUL padding removed)."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\x00", 1)[0].strip()
+
+
+def mode_from_px4(base_mode: float, main: float, sub: float) -> FlightMode | None:
+    """DO_SET_MODE params -> FlightMode (None if not a PX4 custom mode we know)."""
+    if not _finite(base_mode, main) or not int(base_mode) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return None
+    sub_i = int(sub) if _finite(sub) else 0
+    return FlightMode.from_px4(int(main), sub_i)

@@ -1,0 +1,426 @@
+"""The SITL vehicle process: plant + commander + MAVLink links, in lockstep or real time.
+
+One control period (default 10 ms) per step: commander -> command held by the plant (RK4 at 1 kHz
+with the vehicle's rate loop) -> telemetry of the new state, stamped with simulated time.
+
+Lockstep: the step runs when the setpoint stamped for it (time_boot_ms >= the last telemetry stamp)
+has arrived. If none arrives within ``lockstep_timeout`` of wall time, the vehicle free-runs, paced
+by the clock, until a stamped setpoint catches up again; so a dead controller still meets the
+offboard-loss failsafe on simulated time. Real time: paced by the clock, ``speed`` times faster.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import select
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from sitl_sim import mavlink_vehicle as mv
+from sitl_sim.autopilot import (
+    FORCE_MAGIC,
+    RESULT_ACCEPTED,
+    RESULT_DENIED,
+    RESULT_UNSUPPORTED,
+    SEV_WARNING,
+    Commander,
+    FlightMode,
+)
+from sitl_sim.link import UdpEndpoint
+from sitl_sim.params import ParamTable
+from sitl_sim.plant import make_plant
+from sitl_sim.scenario import make_scenario
+from sitl_sim.vehicle import VehicleParams, load_vehicle
+
+
+@dataclass
+class SitlConfig:
+    """How to run the vehicle. Addresses are (host, port); port 0 picks a free one."""
+
+    local: tuple[str, int] = ("0.0.0.0", 14580)
+    remote: tuple[str, int] = ("127.0.0.1", 14540)
+    model: str = "paper"
+    scenario: str = "paper"
+    lockstep: bool = False
+    speed: float = 1.0
+    sysid: int = 1
+    compid: int = 1
+    signing_key: bytes | None = field(default=None, repr=False)
+    gcs: tuple[str, int] | None = None
+    gcs_local: tuple[str, int] = ("0.0.0.0", 0)
+    vehicle_file: str | None = None
+    disturbance_file: str | None = None
+    duration: float | None = None
+    control_period: float = 0.01
+    physics_rate: float = 1000.0
+    lockstep_timeout: float = 0.5
+    allow_sysids: tuple[int, ...] | None = None
+    summary_json: str | None = None
+    gcs_decimation: int = 10  # telemetry to the GCS link every n-th step
+
+    def validate(self) -> None:
+        if not 1 <= self.sysid <= 255:
+            raise ValueError(f"--sysid must be 1..255, got {self.sysid}")
+        if not self.speed > 0 or not math.isfinite(self.speed):
+            raise ValueError(f"--speed must be > 0, got {self.speed}")
+        if self.duration is not None and not self.duration > 0:
+            raise ValueError(f"--duration must be > 0 s, got {self.duration}")
+        if not self.lockstep_timeout > 0:
+            raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout}")
+        if self.control_period <= 0:
+            raise ValueError(f"control period must be > 0, got {self.control_period}")
+
+
+@dataclass
+class SitlSummary:
+    """What happened, printed at exit (and written with --summary-json)."""
+
+    steps: int
+    sim_time: float
+    scenario_time: float
+    wall_time: float
+    realtime_factor: float
+    lockstep_timeouts: int
+    free_steps: int
+    failsafes: int
+    touchdown_speed_max: float
+    links: dict[str, dict[str, int]]
+    final_mode: str
+    armed: bool
+    exit_reason: str
+
+
+class SitlServer:
+    """The simulated vehicle. ``run()`` until --duration, a signal, or ``stop()``."""
+
+    def __init__(self, cfg: SitlConfig, vehicle: VehicleParams | None = None) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.vehicle = vehicle or load_vehicle(cfg.vehicle_file)
+        self.scenario = make_scenario(cfg.scenario, self.vehicle, cfg.disturbance_file)
+        self.plant = make_plant(cfg.model, self.vehicle, ground=self.scenario.ground, physics_rate_hz=cfg.physics_rate)
+        self.plant.reset(self.scenario.initial)
+        self.params = ParamTable.for_vehicle(self.vehicle, cfg.control_period)
+        self.commander = Commander(self.vehicle, self.params)
+        self.links: list[UdpEndpoint] = []
+        self.main = UdpEndpoint("offboard", cfg.local, cfg.remote, cfg.sysid, cfg.compid, cfg.signing_key)
+        self.links.append(self.main)
+        if cfg.gcs is not None:
+            try:
+                self.links.append(UdpEndpoint("gcs", cfg.gcs_local, cfg.gcs, cfg.sysid, cfg.compid, cfg.signing_key))
+            except OSError:
+                self.main.close()
+                raise
+        self.t = 0.0  # simulated time since boot [s]
+        self.steps = 0
+        self.lockstep_timeouts = 0
+        self.free_steps = 0
+        self._step_ready = False
+        self._free_running = False
+        self._stop_reason: str | None = None
+        self._last_hb_sim = -math.inf
+        self._last_hb_wall = -math.inf
+        self._state = self.plant.state()
+        self._wall_start = time.monotonic()
+        self._busy = 0.0
+        self._hb_key: tuple | None = None
+
+    # ------------------------------------------------------------------ public
+    @property
+    def t_ms(self) -> int:
+        return int(round(self.t * 1000.0))
+
+    @property
+    def scenario_time(self) -> float:
+        s = self.commander.scenario_started_at
+        return 0.0 if s is None else self.t - s
+
+    @property
+    def state(self):
+        """Truth (ENU/FLU) at the last step, for tests and evaluation; never sent over MAVLink."""
+        return self._state
+
+    def stop(self, reason: str = "stopped") -> None:
+        self._stop_reason = reason
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> SitlSummary:
+        """Serve until --duration after the scenario start, SIGINT/SIGTERM, or stop()."""
+        old = {}
+        try:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old[sig] = signal.signal(sig, lambda s, f: self.stop(f"signal {signal.Signals(s).name}"))
+        except ValueError:  # not in the main thread (tests)
+            old = {}
+        try:
+            self._wall_start = time.monotonic()
+            self._send_heartbeat()
+            self._send_telemetry()
+            if self.cfg.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+        summary = self.summary()
+        if self.cfg.summary_json:
+            Path(self.cfg.summary_json).write_text(json.dumps(summary.__dict__, indent=2))
+        return summary
+
+    def _run_realtime(self) -> None:
+        period = self.cfg.control_period / self.cfg.speed
+        next_tick = time.monotonic() + period
+        while self._stop_reason is None:
+            self._wait_until(next_tick)
+            if self._stop_reason is not None:
+                break
+            self.step()
+            next_tick += period
+            now = time.monotonic()
+            if now - next_tick > 0.5:  # far behind (suspended?): do not try to catch up in a burst
+                next_tick = now + period
+
+    def _run_lockstep(self) -> None:
+        period = self.cfg.control_period
+        while self._stop_reason is None:
+            start = time.monotonic()
+            deadline = start + (period if self._free_running else self.cfg.lockstep_timeout)
+            self._wait_until(deadline, until_setpoint=True)
+            if self._stop_reason is not None:
+                break
+            if self._step_ready:
+                self._free_running = False
+            else:
+                if not self._free_running:
+                    self.lockstep_timeouts += 1
+                    self._free_running = True
+                self.free_steps += 1
+            self.step()
+
+    def _wait_until(self, deadline: float, until_setpoint: bool = False) -> None:
+        socks = [link.sock for link in self.links]
+        while self._stop_reason is None:
+            self._poll()
+            if until_setpoint and self._step_ready:
+                return
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            try:
+                select.select(socks, [], [], remaining)
+            except InterruptedError:
+                pass
+
+    # ------------------------------------------------------------------ one step
+    def step(self) -> None:
+        """Advance one control period and send the telemetry of the new state."""
+        t0 = time.perf_counter()
+        dt = self.cfg.control_period
+        cmd_was_started = self.commander.scenario_started_at is not None
+        command = self.commander.update(self.t, self._state, dt)
+        self._flush_events()
+        started = self.commander.scenario_started_at is not None
+        frozen = self.scenario.frozen_until_start and not started
+        if self.commander.mode is FlightMode.AUTO_LAND and not self.plant.ground and self._state.position[2] > 0:
+            # no ground plane in this scenario: the home altitude (z = 0) is the ground to land on
+            self.plant.ground = True
+            self.plant.prm[30] = 1.0
+        if frozen:
+            self.plant.t += dt
+        else:
+            self.plant.advance(dt, command, self.scenario.disturbance, self.scenario_time if started else -1.0)
+        self.t += dt
+        self.t = round(self.t, 9)
+        self.steps += 1
+        self._step_ready = False
+        self._state = self.plant.state()
+        self._send_telemetry()
+        if self.t - self._last_hb_sim >= 1.0 - 1e-9 or time.monotonic() - self._last_hb_wall >= 1.0:
+            self._send_heartbeat()
+        if cmd_was_started and self.cfg.duration is not None and self.scenario_time >= self.cfg.duration - 1e-9:
+            self.stop("duration reached")
+        self._busy += time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ output
+    def _broadcast(self, msg: mavlink2.MAVLink_message) -> None:
+        for link in self.links:
+            link.send(msg)
+
+    def _send_telemetry(self) -> None:
+        msgs = mv.telemetry(self._state, self.t_ms, self.vehicle.body.gravity)
+        for msg in msgs:
+            self.main.send(msg)
+        if len(self.links) > 1 and self.steps % self.cfg.gcs_decimation == 0:
+            for link in self.links[1:]:
+                for msg in msgs:
+                    link.send(msg)
+
+    def _send_heartbeat(self) -> None:
+        self._last_hb_sim = self.t
+        self._last_hb_wall = time.monotonic()
+        errors = sum(l.stats.bad_crc + l.stats.bad_frames + l.stats.bad_signature for l in self.links)
+        wall = max(time.monotonic() - self._wall_start, 1e-9)
+        self._broadcast(mv.heartbeat(self.commander))
+        self._broadcast(mv.sys_status(errors, int(1000 * self._busy / wall)))
+        self._broadcast(mv.extended_sys_state(self.commander, self._state.on_ground))
+
+    # ------------------------------------------------------------------ input
+    def _poll(self) -> None:
+        for link in self.links:
+            for msg, addr in link.poll():
+                try:
+                    self._handle(link, msg)
+                except Exception as exc:  # noqa: BLE001 - input never crashes the vehicle
+                    link.stats.rejected_fields += 1
+                    self.commander.say(f"Rejected {msg.get_type()}: {type(exc).__name__}", SEV_WARNING)
+
+    def _for_us(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message, target: int) -> bool:
+        if target not in (0, self.cfg.sysid):
+            link.stats.not_for_us += 1
+            return False
+        allow = self.cfg.allow_sysids
+        if allow is not None and msg.get_srcSystem() not in allow:
+            link.stats.disallowed_sender += 1
+            return False
+        return True
+
+    def _handle(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message) -> None:
+        mid = msg.get_msgId()
+        if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            return
+        if mid in (mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET):
+            if not self._for_us(link, msg, msg.target_system):
+                return
+            if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+                sp = mv.decode_attitude_target(msg)
+            else:
+                sp = mv.decode_actuator_target(msg)
+            if isinstance(sp, str):
+                link.stats.rejected_fields += 1
+                return
+            self.commander.on_setpoint(self.t, sp)
+            if sp.stamp_ms >= self.t_ms:
+                self._step_ready = True
+            return
+        if mid in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG, mavlink2.MAVLINK_MSG_ID_COMMAND_INT):
+            if not self._for_us(link, msg, msg.target_system):
+                return
+            if msg.target_component not in (0, self.cfg.compid):
+                link.stats.not_for_us += 1
+                return
+            result = self._command(link, msg)
+            link.send(
+                mavlink2.MAVLink_command_ack_message(
+                    msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
+            self._flush_events()
+            return
+        if mid == mavlink2.MAVLINK_MSG_ID_SET_MODE:
+            if not self._for_us(link, msg, msg.target_system):
+                return
+            mode = mv.mode_from_px4(msg.base_mode, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
+            self.commander.request_mode(self.t, mode, self._state)
+            self._flush_events()
+            return
+        if mid in (
+            mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+            mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+            mavlink2.MAVLINK_MSG_ID_PARAM_SET,
+        ):
+            if self._for_us(link, msg, msg.target_system):
+                self._param(link, msg)
+            return
+        link.stats.unsupported += 1
+
+    def _flush_events(self) -> None:
+        for event in self.commander.events:
+            self._broadcast(mv.statustext(event.text, event.severity))
+        self.commander.events.clear()
+        self._send_heartbeat_now_if_mode_changed()
+
+    def _send_heartbeat_now_if_mode_changed(self) -> None:
+        key = (self.commander.armed, self.commander.mode, self.commander.failsafe)
+        if self._hb_key != key:
+            self._hb_key = key
+            self._send_heartbeat()
+
+    def _command(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message) -> int:
+        c = msg.command
+        if c == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(msg.param1) or msg.param1 not in (0.0, 1.0):
+                link.stats.rejected_fields += 1
+                return RESULT_DENIED
+            force = math.isfinite(msg.param2) and int(msg.param2) == FORCE_MAGIC
+            return self.commander.request_arm(self.t, msg.param1 == 1.0, force, self._state)
+        if c == mavlink2.MAV_CMD_DO_SET_MODE:
+            mode = mv.mode_from_px4(msg.param1, msg.param2, msg.param3)
+            return self.commander.request_mode(self.t, mode, self._state)
+        if c == mavlink2.MAV_CMD_NAV_LAND:
+            return self.commander.request_mode(self.t, FlightMode.AUTO_LAND, self._state)
+        if c in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            wanted = 148 if c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else msg.param1
+            if wanted == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                link.send(mv.autopilot_version(self.cfg.sysid))
+                return RESULT_ACCEPTED
+            if wanted in mv.STREAMED:
+                return RESULT_ACCEPTED  # streamed every step anyway
+            return RESULT_DENIED
+        link.stats.unsupported += 1
+        return RESULT_UNSUPPORTED
+
+    def _param(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message) -> None:
+        table = self.params
+        n = len(table)
+        mid = msg.get_msgId()
+        if mid == mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            for i, name in enumerate(table.names()):
+                link.send(mv.param_value(name, table[name], n, i))
+            return
+        name = mv.param_id(msg.param_id)
+        if mid == mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            p = table.by_index(msg.param_index) if msg.param_index >= 0 else table.get(name)
+            if p is None:
+                link.stats.rejected_fields += 1
+                return
+            link.send(mv.param_value(p.name, p.value, n, table.index(p.name)))
+            return
+        p = table.get(name)
+        if p is None:
+            link.stats.rejected_fields += 1
+            return
+        ok, why = table.set(name, float(msg.param_value))
+        if not ok:
+            link.stats.rejected_fields += 1
+            self.commander.say(f"Param rejected: {why}"[:50], SEV_WARNING)
+            self._flush_events()
+        link.send(mv.param_value(p.name, p.value, n, table.index(p.name)))
+
+    # ------------------------------------------------------------------ summary
+    def summary(self) -> SitlSummary:
+        wall = time.monotonic() - self._wall_start
+        return SitlSummary(
+            steps=self.steps,
+            sim_time=self.t,
+            scenario_time=self.scenario_time,
+            wall_time=wall,
+            realtime_factor=self.t / wall if wall > 0 else 0.0,
+            lockstep_timeouts=self.lockstep_timeouts,
+            free_steps=self.free_steps,
+            failsafes=self.commander.failsafe_count,
+            touchdown_speed_max=self.plant.touchdown_speed_max,
+            links={link.name: link.stats.as_dict() for link in self.links},
+            final_mode=self.commander.mode.label,
+            armed=self.commander.armed,
+            exit_reason=self._stop_reason or "running",
+        )

@@ -1,0 +1,93 @@
+"""``uav-sitl``: the simulated vehicle as its own process (PX4 SITL's offboard link by default)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from sitl_sim.disturbance import DisturbanceFileError
+from sitl_sim.link import SigningKeyError, load_signing_key, parse_hostport
+from sitl_sim.scenario import SCENARIOS
+from sitl_sim.server import SitlConfig, SitlServer
+from sitl_sim.vehicle import VehicleFileError, default_vehicle_text, load_vehicle
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="uav-sitl",
+        description="Simulated PX4-like quadrotor speaking MAVLink 2 over UDP. "
+        "Defaults match PX4 SITL's offboard link: bind 14580, send to 127.0.0.1:14540.",
+    )
+    p.add_argument("--local", default="0.0.0.0:14580", help="UDP address to bind, [HOST:]PORT (default 0.0.0.0:14580)")
+    p.add_argument("--remote", default="127.0.0.1:14540", help="where telemetry goes, HOST:PORT (default 127.0.0.1:14540)")
+    p.add_argument("--model", choices=("paper", "rigid"), default="paper", help="plant model (default paper)")
+    p.add_argument("--scenario", choices=SCENARIOS, default="paper", help="scenario (default paper)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", help="advance one step per setpoint stamped for it")
+    mode.add_argument("--speed", type=float, default=1.0, help="real-time factor when not in lockstep (default 1)")
+    p.add_argument("--lockstep-timeout", type=float, default=0.5, help="wall seconds to wait for a setpoint (default 0.5)")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--allow-sysid", type=int, action="append", metavar="N", help="accept commands only from these system ids")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
+    p.add_argument("--gcs", metavar="HOST:PORT", help="also talk to a ground station there (e.g. 127.0.0.1:14550)")
+    p.add_argument("--vehicle", metavar="FILE", help="vehicle TOML file (default: the paper's quadrotor)")
+    p.add_argument("--disturbance", metavar="FILE", help="disturbance/wind profile CSV replacing the scenario's")
+    p.add_argument("--duration", type=float, metavar="S", help="stop S simulated seconds after the scenario starts")
+    p.add_argument("--control-period", type=float, default=0.01, help="control period [s] (default 0.01)")
+    p.add_argument("--physics-rate", type=float, default=1000.0, help="RK4 rate [Hz] (default 1000, minimum 1000)")
+    p.add_argument("--summary-json", metavar="FILE", help="write the exit summary as JSON")
+    p.add_argument("--print-vehicle", action="store_true", help="print the default vehicle file and exit")
+    p.add_argument("--quiet", action="store_true", help="no start-up line")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.print_vehicle:
+        sys.stdout.write(default_vehicle_text())
+        return 0
+    try:
+        cfg = SitlConfig(
+            local=parse_hostport(args.local, "--local") if ":" in args.local else ("0.0.0.0", int(args.local)),
+            remote=parse_hostport(args.remote, "--remote"),
+            model=args.model,
+            scenario=args.scenario,
+            lockstep=args.lockstep,
+            speed=args.speed,
+            sysid=args.sysid,
+            signing_key=load_signing_key(args.signing_key) if args.signing_key else None,
+            gcs=parse_hostport(args.gcs, "--gcs") if args.gcs else None,
+            vehicle_file=args.vehicle,
+            disturbance_file=args.disturbance,
+            duration=args.duration,
+            control_period=args.control_period,
+            physics_rate=args.physics_rate,
+            lockstep_timeout=args.lockstep_timeout,
+            allow_sysids=tuple(args.allow_sysid) if args.allow_sysid else None,
+            summary_json=args.summary_json,
+        )
+        vehicle = load_vehicle(cfg.vehicle_file)
+        server = SitlServer(cfg, vehicle)
+    except (ValueError, OSError, VehicleFileError, DisturbanceFileError, SigningKeyError) as exc:
+        print(f"uav-sitl: error: {exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        local = server.main.local
+        print(
+            f"uav-sitl: {cfg.model} model, {cfg.scenario} scenario, {'lockstep' if cfg.lockstep else f'real time x{cfg.speed:g}'}, "
+            f"sysid {cfg.sysid}, listening on {local[0]}:{local[1]}, sending to {cfg.remote[0]}:{cfg.remote[1]}"
+            + (", signed" if cfg.signing_key else ""),
+            file=sys.stderr,
+            flush=True,
+        )
+    try:
+        summary = server.run()
+    finally:
+        server.close()
+    print("uav-sitl: " + json.dumps(summary.__dict__), file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
