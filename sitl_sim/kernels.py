@@ -109,7 +109,8 @@ def _rate_loop(q, omega, cmd, integ, prm, h, alpha):
     for k in range(3):
         r = min(max(rsp[k], -prm[27 + k]), prm[27 + k])
         err = r - omega[k]
-        integ[k] = min(max(integ[k] + prm[24 + k] * err * h, -lim), lim)
+        if abs(err) < 0.3:  # anti-windup: integrate only near the setpoint, not through transients
+            integ[k] = min(max(integ[k] + prm[24 + k] * err * h, -lim), lim)
         alpha[k] = prm[21 + k] * err + integ[k]
 
 
@@ -245,24 +246,27 @@ def rigid_deriv(x, wcmd, d, prm, out):
 
 @njit(cache=True)
 def mix(F, tx, ty, tz, prm, f):
-    """Rotor thrusts [N] for collective F and body torques; yaw is given up first when saturated."""
+    """Rotor thrusts [N] for collective F and body torques; when saturated, yaw is reduced first
+    (to the largest feasible part), then every rotor is clipped to [f_min, f_max]."""
     l, c = prm[11], prm[12]
     fmax = prm[17] / 4.0
     fmin = prm[13] * prm[15] * prm[15]
-    for attempt in range(2):
-        yaw = tz if attempt == 0 else 0.0
-        A = 0.5 * (F + yaw / c)
-        B = 0.5 * (F - yaw / c)
-        f[0] = 0.5 * (A - ty / l)
-        f[1] = 0.5 * (B + tx / l)
-        f[2] = 0.5 * (A + ty / l)
-        f[3] = 0.5 * (B - tx / l)
-        ok = True
-        for k in range(4):
-            if f[k] < fmin or f[k] > fmax:
-                ok = False
-        if ok:
-            break
+    f[0] = 0.25 * F - 0.5 * ty / l
+    f[2] = 0.25 * F + 0.5 * ty / l
+    f[1] = 0.25 * F + 0.5 * tx / l
+    f[3] = 0.25 * F - 0.5 * tx / l
+    # yaw adds +d to rotors 1, 3 and -d to rotors 2, 4 (tau_z = 4 c d)
+    d = 0.25 * tz / c
+    hi = min(fmax - max(f[0], f[2]), min(f[1], f[3]) - fmin)
+    lo = max(fmin - min(f[0], f[2]), max(f[1], f[3]) - fmax)
+    if lo <= hi:
+        d = min(max(d, lo), hi)
+    else:
+        d = 0.0
+    f[0] += d
+    f[2] += d
+    f[1] -= d
+    f[3] -= d
     for k in range(4):
         f[k] = min(max(f[k], fmin), fmax)
 

@@ -8,7 +8,9 @@ since clients reply to the source address. This is the only module of ``sitl_sim
 
 from __future__ import annotations
 
+import hashlib
 import socket
+import struct
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -80,6 +82,34 @@ def _signing_timestamp() -> int:
     return int((time.time() - 1420070400) * 100_000)
 
 
+class _VerifiedSigningMAVLink(mavlink2.MAVLink):
+    """pymavlink's MAVLink with the signature verified *before* the stream timestamp is updated.
+
+    pymavlink (2.4.50) records a frame's timestamp before checking its signature, so one forged
+    frame with a large timestamp, spoofing another sender's (link, system, component), makes every
+    later authentic frame of that sender look like a replay. Here only authentic frames move a
+    stream's timestamp (MAVLink 2 message signing: timestamps must increase per stream; a new
+    stream may start at most one minute behind our time).
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        assert key is not None
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = self.signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return False  # replayed or reordered
+        if last is None and timestamp + 6_000_000 < self.signing.timestamp:
+            return False  # a new stream more than a minute old
+        self.signing.stream_timestamps[stream] = timestamp
+        self.signing.timestamp = max(self.signing.timestamp, timestamp)
+        return True
+
+
 class UdpEndpoint:
     """One MAVLink 2 link over a bound UDP socket.
 
@@ -111,7 +141,7 @@ class UdpEndpoint:
         self.local = self.sock.getsockname()
         self.remote = remote
         self.peer: tuple[str, int] | None = None
-        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav = _VerifiedSigningMAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.signed = signing_key is not None
         if signing_key is not None:
             self.mav.signing.secret_key = signing_key

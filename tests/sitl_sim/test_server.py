@@ -1,0 +1,418 @@
+"""The SITL server in process, stepped by the test, with a plain pymavlink client on loopback.
+
+Telemetry is checked against the truth with formulas written here (not the project's frames
+module); input robustness, the offboard rules, lockstep, signing and filtering are checked through
+the real UDP path.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as m2
+
+from sitl_sim.autopilot import FlightMode
+from sitl_sim.plant import ActuatorMode
+from sitl_sim.server import SitlConfig, SitlServer
+from tests.mavclient import Client, free_port
+
+G = 9.8
+
+
+class Rig:
+    """A server bound to a free port and a client; ``tick`` = client's datagrams processed + one step."""
+
+    def __init__(self, **kw):
+        cport = free_port()
+        cfg = SitlConfig(local=("127.0.0.1", 0), remote=("127.0.0.1", cport), **kw)
+        self.server = SitlServer(cfg)
+        self.client = Client(cport, self.server.main.local[1], key=kw.get("signing_key"))
+
+    def process(self):
+        time.sleep(0.002)
+        self.server._poll()
+
+    def tick(self, n: int = 1, thrust: float | None = None, q=(1.0, 0.0, 0.0, 0.0)):
+        """n steps; the client reads after each (a UDP buffer holds only a few hundred datagrams)."""
+        out = []
+        for _ in range(n):
+            if thrust is not None:
+                self.client.attitude(self.server.t_ms, thrust, q)
+            self.process()
+            self.server.step()
+            out.extend(self.client.recv(0.0))
+        return out + self.client.recv(0.01)
+
+    def to_offboard_armed(self, thrust: float = 0.5):
+        self.tick(120, thrust=thrust)
+        self.client.command(m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        self.client.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self.tick(1, thrust=thrust)
+        assert self.server.commander.mode is FlightMode.OFFBOARD and self.server.commander.armed
+
+    def close(self):
+        self.client.close()
+        self.server.close()
+
+
+@pytest.fixture
+def rig_factory():
+    rigs = []
+
+    def make(**kw):
+        rigs.append(Rig(**kw))
+        return rigs[-1]
+
+    yield make
+    for r in rigs:
+        r.close()
+
+
+def _R(phi, th, psi):
+    """ZYX rotation written out here, independently of controller.frames."""
+    cx, sx, cy, sy, cz, sz = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def test_telemetry_matches_truth_in_both_frames(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover")
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        x = np.concatenate(
+            [rng.uniform(-5, 5, 6), rng.uniform(-1.2, 1.2, 2), rng.uniform(-3, 3, 1), rng.uniform(-1, 1, 3)]
+        )
+        x[2] = abs(x[2]) + 1.0
+        rig.server.plant.x[:] = x
+        acc = rng.uniform(-3, 3, 3)
+        rig.server.plant.aux[0:3] = acc
+        rig.server.plant.aux[3] = 0.0
+        rig.server._state = rig.server.plant.state()
+        rig.server._send_telemetry()
+        msgs = {m.get_type(): m for m in rig.client.recv(0.2)}
+        phi, th, psi = x[6:9]
+        # position / velocity: north = y, east = x, down = -z (a climb is negative NED z)
+        lp = msgs["LOCAL_POSITION_NED"]
+        assert [lp.x, lp.y, lp.z] == pytest.approx([x[1], x[0], -x[2]], abs=1e-5)
+        assert [lp.vx, lp.vy, lp.vz] == pytest.approx([x[4], x[3], -x[5]], abs=1e-5)
+        assert lp.time_boot_ms == rig.server.t_ms
+        # attitude: roll = phi, pitch = -theta, yaw_NED = pi/2 - yaw_ENU
+        att = msgs["ATTITUDE"]
+        assert att.roll == pytest.approx(phi, abs=1e-5)
+        assert att.pitch == pytest.approx(-th, abs=1e-5)
+        assert _wrap(att.yaw - (math.pi / 2 - psi)) == pytest.approx(0.0, abs=1e-5)
+        # body rates (FRD) from Euler rates: omega_FLU = W deul, then FRD = (p, -q, -r)
+        dphi, dth, dpsi = x[9:12]
+        p = dphi - math.sin(th) * dpsi
+        q = math.cos(phi) * dth + math.sin(phi) * math.cos(th) * dpsi
+        r = -math.sin(phi) * dth + math.cos(phi) * math.cos(th) * dpsi
+        assert [att.rollspeed, att.pitchspeed, att.yawspeed] == pytest.approx([p, -q, -r], abs=1e-5)
+        # quaternion: the same attitude as ATTITUDE's Euler angles in NED/FRD
+        aq = msgs["ATTITUDE_QUATERNION"]
+        w, qx, qy, qz = aq.q1, aq.q2, aq.q3, aq.q4
+        R_ned = np.array(
+            [
+                [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
+                [2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)],
+                [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)],
+            ]
+        )
+        T = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]])
+        Tb = np.diag([1, -1, -1])
+        assert R_ned == pytest.approx(T @ _R(phi, th, psi) @ Tb, abs=1e-5)
+        assert R_ned == pytest.approx(_R(att.roll, att.pitch, att.yaw), abs=1e-5)
+        # IMU: specific force R^T (a + g e_z) in FRD, gyro = body rates FRD
+        imu = msgs["HIGHRES_IMU"]
+        f_flu = _R(phi, th, psi).T @ (acc + np.array([0, 0, G]))
+        assert [imu.xacc, imu.yacc, imu.zacc] == pytest.approx([f_flu[0], -f_flu[1], -f_flu[2]], abs=1e-4)
+        assert [imu.xgyro, imu.ygyro, imu.zgyro] == pytest.approx([p, -q, -r], abs=1e-5)
+
+
+def test_at_rest_on_the_ground_the_imu_reads_minus_g_down(rig_factory):
+    rig = rig_factory(model="rigid", scenario="hover")
+    msgs = {m.get_type(): m for m in rig.tick(5)}
+    assert msgs["HIGHRES_IMU"].zacc == pytest.approx(-G, abs=1e-6)
+    assert msgs["EXTENDED_SYS_STATE"].landed_state == m2.MAV_LANDED_STATE_ON_GROUND if "EXTENDED_SYS_STATE" in msgs else True
+
+
+def test_attitude_setpoint_is_tracked_by_the_vehicle_loops(rig_factory):
+    """SET_ATTITUDE_TARGET (NED/FRD) -> ENU/FLU -> rate loop -> the same attitude comes back in ATTITUDE."""
+    rig = rig_factory(model="rigid", scenario="hover")
+    hover = rig.server.vehicle.hover_thrust
+    rig.to_offboard_armed(thrust=hover * 1.3)
+    rig.tick(150, thrust=hover * 1.3)  # climb off the ground
+    roll, pitch, yaw = 0.15, -0.1, 0.6  # NED/FRD Euler
+    cr, sr, cp, sp, cy, sy = (math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2),
+                              math.cos(yaw / 2), math.sin(yaw / 2))
+    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    rig.tick(300, thrust=hover / (math.cos(roll) * math.cos(pitch)), q=q)
+    att = rig.client.last["ATTITUDE"]
+    assert (att.roll, att.pitch, att.yaw) == pytest.approx((roll, pitch, yaw), abs=0.01)
+
+
+def test_climb_is_negative_ned_z(rig_factory):
+    rig = rig_factory(model="rigid", scenario="hover")
+    rig.to_offboard_armed(thrust=0.7)
+    rig.tick(100, thrust=0.7)
+    lp = rig.client.last["LOCAL_POSITION_NED"]
+    assert lp.z < -0.5 and lp.vz < 0 and rig.server.state.position[2] > 0.5
+
+
+def test_offboard_needs_a_stream_for_one_second_and_arming_works_both_ways(rig_factory):
+    rig = rig_factory(model="paper", scenario="paper")
+    c = rig.client
+    c.command(m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    rig.process()
+    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_TEMPORARILY_REJECTED
+    rig.tick(60, thrust=0.5)
+    c.command(m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    rig.process()
+    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_TEMPORARILY_REJECTED  # only 0.6 s so far
+    # arm first (in HOLD): the paper scenario stays frozen until armed *and* OFFBOARD
+    c.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    rig.process()
+    assert c.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM) == m2.MAV_RESULT_ACCEPTED
+    rig.tick(50, thrust=0.5)
+    assert rig.server.state.position == pytest.approx([2.5, 2.5, 0.0])
+    assert rig.server.state.euler == pytest.approx([1.0, 1.0, 1.0])
+    assert rig.server.commander.scenario_started_at is None
+    c.command(m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    rig.process()
+    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_ACCEPTED
+    t_start = rig.server.commander.scenario_started_at
+    assert t_start == pytest.approx(rig.server.t)
+    rig.tick(10, thrust=0.5)
+    assert rig.server.scenario_time == pytest.approx(0.1)
+    assert not np.allclose(rig.server.state.euler, [1.0, 1.0, 1.0])
+    assert any("Mode: OFFBOARD" in text for _, text in c.texts)
+
+
+def test_arm_then_offboard_order_also_starts_the_clock_and_gap_resets_the_stream(rig_factory):
+    rig = rig_factory(model="paper", scenario="paper")
+    rig.tick(60, thrust=0.5)
+    rig.tick(60)  # 0.6 s without setpoints: the stream starts over
+    rig.tick(60, thrust=0.5)
+    rig.client.command(m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    rig.process()
+    assert rig.client.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_TEMPORARILY_REJECTED
+    rig.tick(50, thrust=0.5)
+    rig.to_offboard_armed()
+    assert rig.server.commander.scenario_started_at is not None
+
+
+def test_unused_command_params_may_be_nan_but_used_ones_may_not(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover")
+    c = rig.client
+    c.command(m2.MAV_CMD_DO_SET_MODE, 1, 4, 3)  # AUTO.LOITER, params 4-7 NaN
+    rig.process()
+    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_ACCEPTED
+    c.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, math.nan)
+    rig.process()
+    assert c.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM) == m2.MAV_RESULT_DENIED
+    assert not rig.server.commander.armed
+    c.command(m2.MAV_CMD_DO_SET_MODE, 1, 7, 0)  # STABILIZED: needs RC, not here
+    rig.process()
+    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_UNSUPPORTED
+    c.command(m2.MAV_CMD_DO_SET_HOME, 1)
+    rig.process()
+    assert c.ack(m2.MAV_CMD_DO_SET_HOME) == m2.MAV_RESULT_UNSUPPORTED
+
+
+def test_invalid_setpoints_are_rejected_counted_and_never_applied(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover")
+    c = rig.client
+    nan = float("nan")
+    c.attitude(0, nan)
+    c.attitude(0, 1.5)
+    c.attitude(0, 0.5, q=(nan, 0, 0, 0))
+    c.attitude(0, 0.5, q=(0, 0, 0, 0))
+    c.send(m2.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1, 0, 0, 0], float("inf"), 0, 0, 0.5))
+    c.send(m2.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [nan, 0, 0, 0.5, 0, 0, 0, 0]))
+    c.send(m2.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [2.0, 0, 0, 0.5, 0, 0, 0, 0]))
+    rig.process()
+    stats = rig.server.main.stats
+    assert stats.rejected_fields == 7
+    assert rig.server.commander._last_attitude is None and rig.server.commander._last_actuator is None
+    assert not rig.server._step_ready
+
+
+def test_commands_for_other_systems_and_disallowed_senders_are_ignored(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover", allow_sysids=(245,))
+    c = rig.client
+    c.attitude(0, 0.5, target=9)
+    c.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=9)
+    rig.process()
+    assert rig.server.main.stats.not_for_us == 2 and not rig.server.commander.armed
+    c.attitude(0, 0.5, target=0)  # broadcast target: obeyed
+    rig.process()
+    assert rig.server.commander._last_attitude is not None
+    other = Client(free_port(), rig.server.main.local[1], sysid=77)
+    try:
+        other.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        rig.process()
+        assert rig.server.main.stats.disallowed_sender == 1 and not rig.server.commander.armed
+    finally:
+        other.close()
+
+
+def test_each_datagram_is_parsed_on_its_own(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover")
+    link = rig.server.main
+    mav = m2.MAVLink(None, 245, 191)
+    frame = m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0).pack(mav)
+    bad_crc = bytearray(frame)
+    bad_crc[-1] ^= 0xFF
+    truncated = frame[: len(frame) // 2]
+    assert len(link.parse_datagram(b"\xfd\x30" + bytes(20))) == 0  # header that promises more than is there
+    assert len(link.parse_datagram(truncated)) == 0
+    assert len(link.parse_datagram(truncated + frame)) == 1  # a truncated frame does not swallow the next
+    assert len(link.parse_datagram(bytes(bad_crc) + frame)) == 1
+    assert len(link.parse_datagram(b"\x00garbage\xfe\xfd" + frame + frame)) == 2
+    assert link.stats.bad_crc >= 1 and link.stats.garbage_bytes > 0
+    # live: a garbage datagram, then a valid one, is answered
+    rig.client.send_raw(b"\xfd\xff\x00" + bytes(40))
+    rig.client.send_raw(truncated)
+    rig.client.command(m2.MAV_CMD_DO_SET_MODE, 1, 4, 3)
+    rig.process()
+    assert rig.client.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_ACCEPTED
+
+
+@settings(max_examples=300, deadline=None)
+@given(garbage=st.binary(max_size=300))
+def test_random_bytes_never_raise_and_a_trailing_valid_frame_is_found(garbage):
+    server = _shared_server()
+    mav = m2.MAVLink(None, 245, 191)
+    frame = m2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav)
+    server.main.parse_datagram(garbage)
+    msgs = server.main.parse_datagram(garbage + frame)
+    assert any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 245 for m in msgs)
+
+
+_SERVER: list[SitlServer] = []
+
+
+def _shared_server() -> SitlServer:
+    if not _SERVER:
+        _SERVER.append(SitlServer(SitlConfig(local=("127.0.0.1", 0), remote=("127.0.0.1", free_port()))))
+    return _SERVER[0]
+
+
+def teardown_module(module):
+    for s in _SERVER:
+        s.close()
+
+
+def test_signing_rejects_unsigned_and_wrongly_signed(rig_factory):
+    key = bytes(range(32))
+    rig = rig_factory(model="paper", scenario="hover", signing_key=key)
+    signed_client = rig.client
+    unsigned = Client(free_port(), rig.server.main.local[1])
+    wrong = Client(free_port(), rig.server.main.local[1], key=bytes(32))
+    try:
+        for cl in (unsigned, wrong):
+            cl.command(m2.MAV_CMD_DO_SET_MODE, 1, 4, 6)
+        rig.process()
+        assert rig.server.main.stats.bad_signature == 2
+        assert rig.server.commander.mode is FlightMode.AUTO_LOITER
+        signed_client.command(m2.MAV_CMD_DO_SET_MODE, 1, 4, 6)
+        rig.process()
+        assert signed_client.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_ACCEPTED
+        assert rig.server.commander.mode is FlightMode.AUTO_LAND
+    finally:
+        unsigned.close()
+        wrong.close()
+
+
+def test_lockstep_steps_on_the_setpoint_stamped_for_the_current_step(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover", lockstep=True)
+    rig.tick(3)
+    rig.client.attitude(rig.server.t_ms - 10, 0.5)  # stale: for the previous step
+    rig.process()
+    assert not rig.server._step_ready
+    rig.client.attitude(rig.server.t_ms, 0.5)
+    rig.process()
+    assert rig.server._step_ready
+
+
+def test_lockstep_without_a_controller_free_runs_after_the_timeout(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover", lockstep=True, lockstep_timeout=0.1)
+    th = threading.Thread(target=rig.server.run)
+    th.start()
+    time.sleep(0.6)
+    rig.server.stop("test")
+    th.join(5)
+    s = rig.server.summary()
+    assert s.lockstep_timeouts == 1 and s.free_steps >= 20 and s.sim_time >= 0.2
+
+
+def test_duration_ends_the_flight_after_the_scenario_start(rig_factory):
+    rig = rig_factory(model="paper", scenario="paper", duration=0.5)
+    rig.to_offboard_armed()
+    for _ in range(100):
+        rig.tick(1, thrust=0.5)
+        if rig.server._stop_reason:
+            break
+    assert rig.server._stop_reason == "duration reached"
+    assert rig.server.scenario_time == pytest.approx(0.5)
+
+
+def test_torque_path_applies_actuator_controls_directly(rig_factory):
+    rig = rig_factory(model="paper", scenario="paper")
+    rig.to_offboard_armed()
+    ctrl = [0.1, 0.2, -0.3, 0.6, 0, 0, 0, 0]  # roll, pitch, yaw (FRD), thrust
+    rig.client.send(m2.MAVLink_set_actuator_control_target_message(rig.server.t_ms * 1000, 0, 1, 1, ctrl))
+    rig.process()
+    cmd = rig.server.commander.update(rig.server.t, rig.server.state, 0.01)
+    tmax = rig.server.vehicle.torque_max
+    assert cmd.mode is ActuatorMode.DIRECT
+    assert cmd.thrust == pytest.approx(0.6 * rig.server.vehicle.thrust_max)
+    assert cmd.torque == pytest.approx([0.1 * tmax[0], -0.2 * tmax[1], 0.3 * tmax[2]])  # FRD -> FLU
+
+
+def test_hold_as_mavsdk_offboard_stop_asks_and_statustext_on_the_gcs_link(rig_factory):
+    gport = free_port()
+    rig = rig_factory(model="rigid", scenario="hover", gcs=("127.0.0.1", gport))
+    gcs = Client(gport, rig.server.links[1].local[1])
+    try:
+        hover = rig.server.vehicle.hover_thrust
+        rig.to_offboard_armed(thrust=hover * 1.3)
+        rig.tick(120, thrust=hover * 1.3)
+        rig.client.command(m2.MAV_CMD_DO_SET_MODE, 1, 4, 3)  # HOLD
+        rig.process()
+        assert rig.client.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_ACCEPTED
+        z_hold = rig.server.state.position[2]
+        rig.tick(500)  # 5 s without setpoints in HOLD: no failsafe, holds altitude
+        assert rig.server.commander.failsafe is None
+        assert rig.server.state.position[2] == pytest.approx(z_hold, abs=0.3)
+        assert abs(rig.server.state.velocity[2]) < 0.05
+        gcs.recv(0.2)
+        texts = [t for _, t in gcs.texts]
+        assert "Mode: OFFBOARD" in texts and "Mode: HOLD" in texts
+    finally:
+        gcs.close()
+
+
+def test_param_set_refuses_read_only_and_out_of_range(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover")
+    c = rig.client
+    for name, value in (("UAV_MASS", 5.0), ("COM_OF_LOSS_T", -1.0), ("COM_OF_LOSS_T", float("nan"))):
+        c.send(m2.MAVLink_param_set_message(1, 1, name.encode(), value, m2.MAV_PARAM_TYPE_REAL32))
+        rig.process()
+        echo = c.wait_for("PARAM_VALUE", pred=lambda m, n=name: m.param_id == n)
+        assert echo.param_value == pytest.approx(rig.server.params[name]) and echo.param_value != value
+    assert rig.server.params["UAV_MASS"] == pytest.approx(2.33)
+    c.send(m2.MAVLink_param_request_read_message(1, 1, b"", 0))
+    rig.process()
+    assert c.wait_for("PARAM_VALUE").param_id == "MPC_THR_HOVER"
