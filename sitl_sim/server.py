@@ -90,6 +90,7 @@ class SitlSummary:
     failsafes: int
     touchdown_speed_max: float
     links: dict[str, dict[str, int]]
+    profile: dict[str, float]
     final_mode: str
     armed: bool
     exit_reason: str
@@ -128,6 +129,7 @@ class SitlServer:
         self._state = self.plant.state()
         self._wall_start = time.monotonic()
         self._busy = 0.0
+        self.profile = {"physics_s": 0.0, "telemetry_s": 0.0, "input_s": 0.0}
         self._hb_key: tuple | None = None
 
     # ------------------------------------------------------------------ public
@@ -235,16 +237,20 @@ class SitlServer:
             # no ground plane in this scenario: the home altitude (z = 0) is the ground to land on
             self.plant.ground = True
             self.plant.prm[30] = 1.0
+        t1 = time.perf_counter()
         if frozen:
             self.plant.t += dt
         else:
             self.plant.advance(dt, command, self.scenario.disturbance, self.scenario_time if started else -1.0)
+        t2 = time.perf_counter()
+        self.profile["physics_s"] += t2 - t1
         self.t += dt
         self.t = round(self.t, 9)
         self.steps += 1
         self._step_ready = False
         self._state = self.plant.state()
         self._send_telemetry()
+        self.profile["telemetry_s"] += time.perf_counter() - t2
         if self.t - self._last_hb_sim >= 1.0 - 1e-9 or time.monotonic() - self._last_hb_wall >= 1.0:
             self._send_heartbeat()
         if cmd_was_started and self.cfg.duration is not None and self.scenario_time >= self.cfg.duration - 1e-9:
@@ -276,6 +282,11 @@ class SitlServer:
 
     # ------------------------------------------------------------------ input
     def _poll(self) -> None:
+        t0 = time.perf_counter()
+        self._poll_links()
+        self.profile["input_s"] += time.perf_counter() - t0
+
+    def _poll_links(self) -> None:
         for link in self.links:
             for msg, addr in link.poll():
                 try:
@@ -420,6 +431,7 @@ class SitlServer:
             failsafes=self.commander.failsafe_count,
             touchdown_speed_max=self.plant.touchdown_speed_max,
             links={link.name: link.stats.as_dict() for link in self.links},
+            profile={**self.profile, "step_s": self._busy},
             final_mode=self.commander.mode.label,
             armed=self.commander.armed,
             exit_reason=self._stop_reason or "running",

@@ -1,0 +1,187 @@
+"""``uav-bench``: timing, side by side in one run, JSON out. Never part of the pass/fail tests.
+
+``uav-bench sitl``: physics in process for both plants (compiled RK4 at 1 kHz, and a plain numpy
+RK4 of the paper model as the reference), and lockstep control periods per second over UDP between
+a ``uav-sitl`` process and a minimal pymavlink client, with where the time goes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _physics(model: str, seconds: float) -> dict:
+    from sitl_sim.disturbance import PaperDisturbance
+    from sitl_sim.plant import ActuatorCommand, ActuatorMode, InitialState, make_plant
+    from sitl_sim.vehicle import load_vehicle
+
+    v = load_vehicle()
+    plant = make_plant(model, v, ground=False)
+    plant.reset(InitialState(position=(0.0, 0.0, 10.0), euler=(0.1, -0.1, 0.3)))
+    mode = ActuatorMode.DIRECT if model == "paper" else ActuatorMode.ATTITUDE
+    cmd = ActuatorCommand(mode, thrust=v.body.mass * v.body.gravity, torque=np.array([0.01, -0.01, 0.0]))
+    d = PaperDisturbance()
+    plant.advance(0.01, cmd, d, 20.0)  # compile / load the cache outside the timing
+    n = int(round(seconds / 0.01))
+    t0 = time.perf_counter()
+    for k in range(n):
+        plant.advance(0.01, cmd, d, 20.0 + 0.01 * k)
+    wall = time.perf_counter() - t0
+    return {
+        "model": model,
+        "integrator": "RK4, compiled (numba), 1 kHz",
+        "sim_s": n * 0.01,
+        "wall_s": wall,
+        "physics_steps_per_s": n * 10 / wall,
+        "realtime_factor": n * 0.01 / wall,
+    }
+
+
+def _numpy_rk4_paper(seconds: float) -> dict:
+    """A plain numpy RK4 of SPEC §2 eq. (1) at 1 kHz: what the compiled kernel is compared against."""
+    from controller.frames import euler_to_rotation
+    from sitl_sim.vehicle import load_vehicle
+
+    b = load_vehicle().body
+    m, g = b.mass, b.gravity
+    J, Kz, Kt = np.array(b.inertia), np.array(b.drag_translational), np.array(b.drag_rotational)
+    F, u2 = m * g, np.array([0.01, -0.01, 0.0])
+    ez = np.array([0.0, 0.0, 1.0])
+
+    def f(x: np.ndarray) -> np.ndarray:
+        R = euler_to_rotation(x[6:9])
+        acc = (R[:, 2] * F - Kz * x[3:6]) / m - g * ez
+        return np.concatenate([x[3:6], acc, x[9:12], (-Kt * x[9:12] + u2) / J])
+
+    x = np.concatenate([[0, 0, 10, 0, 0, 0], [0.1, -0.1, 0.3], [0, 0, 0]]).astype(float)
+    h, n = 1e-3, int(round(seconds * 1000))
+    t0 = time.perf_counter()
+    for _ in range(n):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    wall = time.perf_counter() - t0
+    return {"model": "paper", "integrator": "RK4, plain numpy, 1 kHz", "sim_s": seconds, "wall_s": wall,
+            "physics_steps_per_s": n / wall, "realtime_factor": seconds / wall}
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _lockstep(model: str, steps: int) -> dict:
+    """uav-sitl --lockstep in its own process vs a minimal pymavlink client answering every step."""
+    from pymavlink.dialects.v20 import common as m2
+
+    vport, cport = _free_port(), _free_port()
+    exe = Path(sys.executable).parent / "uav-sitl"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "tools.sitl_cli"]
+    with tempfile.TemporaryDirectory() as tmp:
+        summary_path = Path(tmp) / "summary.json"
+        proc = subprocess.Popen(
+            cmd + ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}", "--model", model,
+                   "--scenario", "hover", "--lockstep", "--quiet", "--summary-json", str(summary_path)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", cport))
+        sock.settimeout(20.0)
+        mav = m2.MAVLink(None, 245, 191)
+        client_s = 0.0
+        answered = 0
+        t_start = None
+        try:
+            while answered < steps:
+                data, _ = sock.recvfrom(65535)
+                c0 = time.perf_counter()
+                for msg in mav.parse_buffer(data) or []:
+                    if msg.get_msgId() == m2.MAVLINK_MSG_ID_HIGHRES_IMU:  # the last message of a step
+                        t_ms = msg.time_usec // 1000
+                        buf = m2.MAVLink_set_attitude_target_message(t_ms, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.0).pack(mav)
+                        mav.seq = (mav.seq + 1) % 256
+                        sock.sendto(buf, ("127.0.0.1", vport))
+                        answered += 1
+                        if answered == 100:  # warm-up done (imports, caches)
+                            t_start = time.perf_counter()
+                            client_s = 0.0
+                client_s += time.perf_counter() - c0
+            wall = time.perf_counter() - (t_start or time.perf_counter())
+        finally:
+            sock.close()
+            proc.terminate()
+            _, err = proc.communicate(timeout=20)
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    timed = steps - 100
+    prof = summary.get("profile", {})
+    n_total = max(summary.get("steps", steps), 1)
+    per_step = {k: v / n_total * 1e3 for k, v in prof.items()}
+    return {
+        "model": model,
+        "control_periods": timed,
+        "wall_s": wall,
+        "control_periods_per_s": timed / wall,
+        "realtime_factor": timed * 0.01 / wall,
+        "lockstep_timeouts": summary.get("lockstep_timeouts"),
+        "where_the_time_goes_ms_per_period": {
+            "sitl_physics": per_step.get("physics_s"),
+            "sitl_telemetry_encode_send": per_step.get("telemetry_s"),
+            "sitl_input_poll_decode": per_step.get("input_s"),
+            "client_decode_encode_send": client_s / timed * 1e3,
+            "total_wall": wall / timed * 1e3,
+        },
+    }
+
+
+def bench_sitl(seconds: float, steps: int) -> dict:
+    out: dict = {"benchmark": "sitl", "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                                                 "platform": platform.platform()}}
+    print("physics in process ...", file=sys.stderr, flush=True)
+    phys = [_physics("paper", seconds), _physics("rigid", seconds), _numpy_rk4_paper(min(seconds, 5.0))]
+    out["physics"] = phys
+    out["ratio_compiled_vs_numpy_paper"] = phys[0]["realtime_factor"] / phys[2]["realtime_factor"]
+    print("lockstep over UDP ...", file=sys.stderr, flush=True)
+    out["lockstep_udp"] = [_lockstep("paper", steps), _lockstep("rigid", steps)]
+    out["targets"] = {
+        "paper_physics_realtime_factor_min": 100.0,
+        "lockstep_udp_realtime_factor_min": 20.0,
+        "met": phys[0]["realtime_factor"] >= 100.0 and all(r["realtime_factor"] >= 20.0 for r in out["lockstep_udp"]),
+    }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="uav-bench", description="Benchmarks (JSON on stdout or --json FILE).")
+    sub = p.add_subparsers(dest="what", required=True)
+    s = sub.add_parser("sitl", help="physics in process and lockstep over UDP")
+    s.add_argument("--seconds", type=float, default=30.0, help="simulated seconds per in-process run (default 30)")
+    s.add_argument("--steps", type=int, default=3000, help="lockstep control periods over UDP (default 3000)")
+    s.add_argument("--json", metavar="FILE", help="write the result here as well")
+    args = p.parse_args(argv)
+    if not args.seconds > 0 or args.steps <= 100:
+        p.error("--seconds must be > 0 and --steps > 100")
+    result = bench_sitl(args.seconds, args.steps)
+    text = json.dumps(result, indent=2, default=lambda o: None if isinstance(o, float) and math.isnan(o) else o)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
