@@ -106,13 +106,15 @@ class ProfileDisturbance:
             raise DisturbanceFileError(f"{path}: needs at least two rows, got {len(rows)}")
         table = np.zeros((len(rows), 7))
         for i, row in enumerate(rows):
-            row = {k.strip(): v for k, v in row.items() if k is not None}
+            if None in row or None in row.values():
+                raise DisturbanceFileError(f"{path}: row {i + 2} does not have one value per header column")
+            row = {k.strip(): v for k, v in row.items()}
             try:
                 table[i, 0] = float(row["t"])
                 for j, name in enumerate(names):
-                    table[i, 1 + j] = float(row[name]) if row.get(name, "").strip() else 0.0
+                    table[i, 1 + j] = float(row[name]) if (row.get(name) or "").strip() else 0.0
                 for j, name in enumerate(wind):
-                    if row.get(name, "").strip():
+                    if (row.get(name) or "").strip():
                         table[i, 1 + j] += drag[j] * float(row[name])
             except (TypeError, ValueError):
                 raise DisturbanceFileError(f"{path}: row {i + 2} is not numeric: {row}") from None

@@ -176,7 +176,7 @@ def paper_advance(x, cmd, integ, dist, prm, h, n, aux):
     u2 = np.empty(3)
     F = 0.0
     ground = prm[30] > 0.5
-    on_ground = 0.0
+    on_ground = aux[3]
     for i in range(n):
         F = _paper_inputs(x, cmd, integ, prm, h, u2)
         paper_deriv(x, F, u2, dist[2 * i], prm, k1)
@@ -191,9 +191,9 @@ def paper_advance(x, cmd, integ, dist, prm, h, n, aux):
         paper_deriv(xs, F, u2, dist[2 * i + 2], prm, k4)
         for j in range(nx):
             x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        on_ground = 0.0
-        if ground and x[2] <= 0.0:
-            if x[5] < 0.0:
+        touching = ground and x[2] <= 0.0
+        if touching:
+            if x[5] < 0.0 and on_ground < 0.5:  # a touchdown, not resting on the ground
                 aux[4] = max(aux[4], -x[5])
             x[2] = 0.0
             x[3] = x[4] = x[5] = 0.0
@@ -201,6 +201,8 @@ def paper_advance(x, cmd, integ, dist, prm, h, n, aux):
             x[9] = x[10] = x[11] = 0.0
             integ[:] = 0.0
             on_ground = 1.0
+        else:
+            on_ground = 0.0
     paper_deriv(x, F, u2, dist[2 * n], prm, k1)
     for j in range(3):
         aux[j] = 0.0 if on_ground > 0.5 else k1[3 + j]
@@ -310,7 +312,7 @@ def rigid_advance(x, cmd, integ, dist, prm, h, n, aux):
     xs = np.empty(nx)
     wcmd = np.empty(4)
     ground = prm[30] > 0.5
-    on_ground = 0.0
+    on_ground = aux[3]
     for i in range(n):
         _rigid_rotor_command(x, cmd, integ, prm, h, wcmd)
         rigid_deriv(x, wcmd, dist[2 * i], prm, k1)
@@ -328,9 +330,9 @@ def rigid_advance(x, cmd, integ, dist, prm, h, n, aux):
         qn = math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
         for j in range(4):
             x[6 + j] /= qn
-        on_ground = 0.0
-        if ground and x[2] <= 0.0:
-            if x[5] < 0.0:
+        touching = ground and x[2] <= 0.0
+        if touching:
+            if x[5] < 0.0 and on_ground < 0.5:  # a touchdown, not resting on the ground
                 aux[4] = max(aux[4], -x[5])
             x[2] = 0.0
             x[3] = x[4] = x[5] = 0.0
@@ -343,6 +345,8 @@ def rigid_advance(x, cmd, integ, dist, prm, h, n, aux):
             x[10] = x[11] = x[12] = 0.0
             integ[:] = 0.0
             on_ground = 1.0
+        else:
+            on_ground = 0.0
     rigid_deriv(x, wcmd, dist[2 * n], prm, k1)
     kap = prm[13]
     F = 0.0

@@ -6,6 +6,7 @@ ENU world, SI units, radians. Unknown keys are errors, so a typo never silently 
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
@@ -23,6 +24,8 @@ class VehicleFileError(ValueError):
 
 def _vec3(value: object, name: str, positive: bool = False) -> tuple[float, float, float]:
     if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise VehicleFileError(f"{name} must be a list of 3 numbers, got {value!r}")
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
         raise VehicleFileError(f"{name} must be a list of 3 numbers, got {value!r}")
     out = tuple(float(v) for v in value)
     if not all(math.isfinite(v) for v in out) or (positive and min(out) <= 0):
@@ -118,7 +121,7 @@ class VehicleParams:
 
     def to_toml(self) -> str:
         """The vehicle as a TOML document that :func:`load_vehicle` reads back."""
-        lines = [f'name = "{self.name}"']
+        lines = [f"name = {json.dumps(self.name)}"]
         for section in ("body", "rotors", "autopilot"):
             lines.append(f"\n[{section}]")
             for key, value in asdict(getattr(self, section)).items():

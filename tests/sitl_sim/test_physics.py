@@ -533,6 +533,14 @@ def test_hover_scenario_rests_on_ground_when_idle(cls):
 
 
 @pytest.mark.parametrize("cls", PLANTS)
+def test_resting_on_the_ground_is_not_a_touchdown(cls):
+    plant = cls(dragless(), ground=True)
+    plant.reset(InitialState())
+    fly(plant, 1.0, IDLE, dt=0.01)
+    assert plant.state().on_ground and plant.touchdown_speed_max == 0.0
+
+
+@pytest.mark.parametrize("cls", PLANTS)
 def test_drop_from_one_metre_lands_at_free_fall_speed(cls):
     vehicle = dragless()
     g = vehicle.body.gravity
@@ -672,8 +680,6 @@ def test_profile_from_csv_missing_file(tmp_path):
         ProfileDisturbance.from_csv(tmp_path / "nope.csv")
 
 
-@pytest.mark.xfail(strict=True, raises=AttributeError,
-                   reason="BUG: a short CSV row gives AttributeError ('NoneType' has no 'strip'), not DisturbanceFileError")
 def test_profile_from_csv_rejects_short_row(tmp_path):
     p = _write(tmp_path, "t,fx,fy\n0,1,2\n1,3\n2,4,5\n")
     with pytest.raises(DisturbanceFileError):

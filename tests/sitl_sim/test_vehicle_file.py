@@ -155,9 +155,7 @@ def test_vehicle_file_error_is_a_value_error():
         vehicle_from_dict({"name": "x", "bodyy": {}}, source="test")
 
 
-# ----------------------------------------------------------------------------- known bugs
-@pytest.mark.xfail(strict=True, reason="BUG: a non-numeric vector element escapes as plain ValueError/TypeError "
-                   "from float() in _vec3, without the file or key in the message")
+# ----------------------------------------------------------------------------- found bugs, fixed
 @pytest.mark.parametrize("value", ['["a", 0.16, 0.32]', "[[1.0], 0.16, 0.32]"])
 def test_non_numeric_vector_element_names_the_key(tmp_path, value):
     p = tmp_path / "v.toml"
@@ -167,7 +165,6 @@ def test_non_numeric_vector_element_names_the_key(tmp_path, value):
     assert "inertia" in str(exc.value) and str(p) in str(exc.value)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: booleans inside a vector are accepted as 1.0/0.0 (scalars reject them)")
 def test_boolean_vector_element_rejected(tmp_path):
     p = tmp_path / "v.toml"
     p.write_text(_edit(BASE, "inertia = [0.16, 0.16, 0.32]", "inertia = [true, 0.16, 0.32]"))
@@ -175,8 +172,6 @@ def test_boolean_vector_element_rejected(tmp_path):
         load_vehicle(p)
 
 
-@pytest.mark.xfail(strict=True, reason='BUG: to_toml writes name = "{name}" unescaped; a name with a quote or '
-                   "backslash produces invalid TOML")
 @pytest.mark.parametrize("name", ['my "fast" quad', "C:\\drones\\quad"])
 def test_to_toml_escapes_name(tmp_path, name):
     v = dataclasses.replace(load_vehicle(), name=name)
