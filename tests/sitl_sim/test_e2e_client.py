@@ -182,3 +182,15 @@ def test_port_in_use_is_a_clear_error():
         out = subprocess.run([str(UAV_SITL), "--local", f"127.0.0.1:{port}"], capture_output=True, text=True, timeout=30)
     assert out.returncode == 2
     assert "cannot bind" in out.stderr and "--local" in out.stderr
+
+
+def test_print_vehicle_gives_a_file_the_sitl_accepts(tmp_path):
+    out = subprocess.run([str(UAV_SITL), "--print-vehicle"], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0 and "[body]" in out.stdout
+    mine = tmp_path / "mine.toml"
+    mine.write_text(out.stdout.replace("mass = 2.33", "mass = 2.0"))
+    bad_port = subprocess.run(  # the file loads; only the (bad) disturbance file stops it
+        [str(UAV_SITL), "--local", "127.0.0.1:0", "--vehicle", str(mine), "--disturbance", str(tmp_path / "no.csv")],
+        capture_output=True, text=True, timeout=30,
+    )
+    assert bad_port.returncode == 2 and "no.csv" in bad_port.stderr

@@ -416,3 +416,16 @@ def test_param_set_refuses_read_only_and_out_of_range(rig_factory):
     c.send(m2.MAVLink_param_request_read_message(1, 1, b"", 0))
     rig.process()
     assert c.wait_for("PARAM_VALUE").param_id == "MPC_THR_HOVER"
+
+
+def test_real_time_mode_is_paced_by_the_clock(rig_factory):
+    """Never faster than --speed (a lower bound would depend on the machine's load, so none is set)."""
+    rig = rig_factory(model="rigid", scenario="hover", speed=4.0)
+    th = threading.Thread(target=rig.server.run)
+    th.start()
+    time.sleep(0.5)
+    rig.server.stop("test")
+    th.join(5)
+    s = rig.server.summary()
+    assert 0 < s.sim_time <= 4.0 * s.wall_time + 0.02
+    assert s.exit_reason == "test"
