@@ -138,7 +138,7 @@ class Commander:
 
     def on_setpoint(self, t: float, sp: OffboardSetpoint) -> None:
         """Record a valid offboard setpoint received at simulated time t [s]."""
-        if t - self._last_sp_time > 0.5:
+        if t - self._last_sp_time >= 0.5:  # a gap of 0.5 s is not "> 2 Hz": the stream starts over
             self._stream_start = t
         self._last_sp_time = t
         if sp.kind == "actuator":
@@ -150,7 +150,7 @@ class Commander:
 
     def offboard_ready(self, t: float) -> bool:
         """PX4's rule: setpoints streamed at > 2 Hz (no gap over 0.5 s) for at least 1 s."""
-        return t - self._last_sp_time <= 0.5 and t - self._stream_start >= 1.0
+        return t - self._last_sp_time < 0.5 and t - self._stream_start >= 1.0
 
     def request_mode(self, t: float, mode: FlightMode | None, state: VehicleState) -> int:
         """DO_SET_MODE / SET_MODE; returns a MAV_RESULT and says why on refusal."""
@@ -163,6 +163,7 @@ class Commander:
         if mode is FlightMode.OFFBOARD and not self.offboard_ready(t):
             self.say("Offboard denied: stream setpoints >2 Hz for 1 s", SEV_WARNING)
             return RESULT_TEMPORARILY_REJECTED
+        self.failsafe = None  # a mode the user asks for ends any failsafe
         self._enter(t, mode, state)
         return RESULT_ACCEPTED
 
@@ -173,7 +174,7 @@ class Commander:
                 return RESULT_ACCEPTED
             if self.mode is FlightMode.OFFBOARD and not self.offboard_ready(t) and not force:
                 self.say("Arming denied: no offboard setpoints", SEV_WARNING)
-                return RESULT_DENIED
+                return RESULT_TEMPORARILY_REJECTED
             self.armed = True
             self.position_controller.reset()
             self.say("Armed by external command")
@@ -185,13 +186,14 @@ class Commander:
             return RESULT_ACCEPTED
         if not (state.on_ground or self.landed) and not force:
             self.say("Disarming denied: not landed", SEV_WARNING)
-            return RESULT_DENIED
+            return RESULT_TEMPORARILY_REJECTED
         self._disarm("Disarmed by external command")
         return RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ internals
     def _disarm(self, why: str) -> None:
         self.armed = False
+        self.failsafe = None
         self._landed_since = None
         self.say(why)
 
@@ -222,21 +224,20 @@ class Commander:
         self.landed = state.on_ground
         if self.armed and self.mode is FlightMode.OFFBOARD:
             if t - self._last_sp_time > self.params["COM_OF_LOSS_T"]:
-                self.failsafe = Failsafe.OFFBOARD_LOSS
                 self.failsafe_count += 1
                 self._failsafe_t = t
-                self._capture_hold(state)
-                self.mode = FlightMode.AUTO_LOITER
                 self.say(Failsafe.OFFBOARD_LOSS.value, SEV_CRITICAL)
+                self._enter(t, FlightMode.AUTO_LOITER, state)
+                self.failsafe = Failsafe.OFFBOARD_LOSS
         if (
             self.armed
             and self.failsafe is Failsafe.OFFBOARD_LOSS
             and self.mode is FlightMode.AUTO_LOITER
             and t - self._failsafe_t >= self.params["UAV_FS_HOLD_T"]
         ):
-            self.failsafe = Failsafe.LANDING
-            self._enter(t, FlightMode.AUTO_LAND, state)
             self.say(Failsafe.LANDING.value, SEV_CRITICAL)
+            self._enter(t, FlightMode.AUTO_LAND, state)
+            self.failsafe = Failsafe.LANDING
         if self.armed and self.mode is FlightMode.AUTO_LAND and state.on_ground:
             if self._landed_since is None:
                 self._landed_since = t

@@ -9,7 +9,7 @@ Array layouts
 
     0 m, 1 g, 2:5 J, 5:8 K_zeta, 8:11 K_vartheta, 11 l, 12 c, 13 kappa, 14 omega_max, 15 omega_min,
     16 motor tau, 17 thrust_max, 18:21 attitude P, 21:24 rate P, 24:27 rate I, 27:30 rate max,
-    30 ground plane (0/1), 31 rate-integrator limit, 32:35 torque max
+    30 ground plane (0/1), 31 rate-integrator limit, 32:35 torque max, 35 ground height [m]
 
 ``cmd``::
 
@@ -37,7 +37,7 @@ MODE_DIRECT = 1
 MODE_ATTITUDE = 2
 MODE_RATES = 3
 
-N_PRM = 35
+N_PRM = 36
 PAPER_NX = 12
 RIGID_NX = 17
 
@@ -191,11 +191,11 @@ def paper_advance(x, cmd, integ, dist, prm, h, n, aux):
         paper_deriv(xs, F, u2, dist[2 * i + 2], prm, k4)
         for j in range(nx):
             x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        touching = ground and x[2] <= 0.0
+        touching = ground and x[2] <= prm[35]
         if touching:
             if x[5] < 0.0 and on_ground < 0.5:  # a touchdown, not resting on the ground
                 aux[4] = max(aux[4], -x[5])
-            x[2] = 0.0
+            x[2] = prm[35]
             x[3] = x[4] = x[5] = 0.0
             x[6] = x[7] = 0.0
             x[9] = x[10] = x[11] = 0.0
@@ -330,11 +330,11 @@ def rigid_advance(x, cmd, integ, dist, prm, h, n, aux):
         qn = math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
         for j in range(4):
             x[6 + j] /= qn
-        touching = ground and x[2] <= 0.0
+        touching = ground and x[2] <= prm[35]
         if touching:
             if x[5] < 0.0 and on_ground < 0.5:  # a touchdown, not resting on the ground
                 aux[4] = max(aux[4], -x[5])
-            x[2] = 0.0
+            x[2] = prm[35]
             x[3] = x[4] = x[5] = 0.0
             # rest flat on the ground, keeping the heading
             yaw = math.atan2(2 * (x[6] * x[9] + x[7] * x[8]), 1 - 2 * (x[8] ** 2 + x[9] ** 2))

@@ -165,6 +165,8 @@ class UdpEndpoint:
 
     def send(self, msg: mavlink2.MAVLink_message) -> None:
         """Pack (and sign) one message and send it to every destination; a full buffer drops it."""
+        if self.signed:  # pymavlink adds 1 per frame; keep the signing clock at least at wall time
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, _signing_timestamp())
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
         for dest in self.destinations():
@@ -238,11 +240,14 @@ class UdpEndpoint:
                 st.garbage_bytes += 1
                 i += 1
                 continue
+            if isinstance(msg, mavlink2.MAVLink_unknown):
+                # an id we do not know cannot be CRC-checked (no CRC_EXTRA): it may be garbage that
+                # looks like a header, so it must not swallow the bytes after it
+                st.unknown_messages += 1
+                i += 1
+                continue
             i += total
             st.frames += 1
-            if isinstance(msg, mavlink2.MAVLink_unknown):
-                st.unknown_messages += 1
-                continue
             msgs.append(msg)
         return msgs
 

@@ -131,10 +131,10 @@ def heartbeat(cmd: Commander) -> mavlink2.MAVLink_heartbeat_message:
     base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
     if cmd.armed:
         base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-    if cmd.mode is FlightMode.OFFBOARD:
-        base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-    elif cmd.mode.value[0] == 4:
+    if cmd.mode is FlightMode.OFFBOARD or cmd.mode.value[0] == 4:  # PX4's auto_mode_flags
         base |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    elif cmd.mode is FlightMode.POSCTL:
+        base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
     if cmd.failsafe is not None:
         status = mavlink2.MAV_STATE_CRITICAL
     elif cmd.armed:

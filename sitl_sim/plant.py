@@ -140,16 +140,30 @@ class _KernelPlant:
         self.t = 0.0
         self.reset(InitialState())
 
+    @staticmethod
+    def steps_per_period(dt: float, physics_rate_hz: float) -> int:
+        """Physics steps in one control period; raises if dt is not a whole number of them."""
+        n = int(round(dt * physics_rate_hz))
+        if n < 1 or abs(n / physics_rate_hz - dt) > 1e-9:
+            raise ValueError(
+                f"control period {dt} s must be a whole number of physics steps of {1 / physics_rate_hz:g} s; "
+                "change --control-period or --physics-rate"
+            )
+        return n
+
+    def set_ground(self, on: bool, height: float = 0.0) -> None:
+        """Switch the ground plane on (at ``height`` [m], ENU z) or off."""
+        self.ground = on
+        self.prm[30] = 1.0 if on else 0.0
+        self.prm[35] = height
+
     @property
     def touchdown_speed_max(self) -> float:
         """Largest vertical speed [m/s] at which the vehicle met the ground so far."""
         return float(self.aux[4])
 
     def _steps(self, dt: float) -> int:
-        n = int(round(dt / self.h))
-        if n < 1 or abs(n * self.h - dt) > 1e-9:
-            raise ValueError(f"control period {dt} s must be a whole number of physics steps of {self.h} s")
-        return n
+        return self.steps_per_period(dt, 1.0 / self.h)
 
     def advance(self, dt: float, command: ActuatorCommand, disturbance: Disturbance, t_scenario: float) -> None:
         n = self._steps(dt)

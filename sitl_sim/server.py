@@ -73,7 +73,12 @@ class SitlConfig:
         if not self.lockstep_timeout > 0:
             raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout}")
         if self.control_period <= 0:
-            raise ValueError(f"control period must be > 0, got {self.control_period}")
+            raise ValueError(f"--control-period must be > 0, got {self.control_period}")
+        if self.physics_rate < 1000.0:
+            raise ValueError(f"--physics-rate must be >= 1000 Hz (RK4 at >= 1 kHz), got {self.physics_rate}")
+        from sitl_sim.plant import PaperPlant
+
+        PaperPlant.steps_per_period(self.control_period, self.physics_rate)
 
 
 @dataclass
@@ -131,6 +136,7 @@ class SitlServer:
         self._busy = 0.0
         self.profile = {"physics_s": 0.0, "telemetry_s": 0.0, "input_s": 0.0}
         self._hb_key: tuple | None = None
+        self._last_reject_text = -math.inf
 
     # ------------------------------------------------------------------ public
     @property
@@ -233,10 +239,14 @@ class SitlServer:
         self._flush_events()
         started = self.commander.scenario_started_at is not None
         frozen = self.scenario.frozen_until_start and not started
-        if self.commander.mode is FlightMode.AUTO_LAND and not self.plant.ground and self._state.position[2] > 0:
-            # no ground plane in this scenario: the home altitude (z = 0) is the ground to land on
-            self.plant.ground = True
-            self.plant.prm[30] = 1.0
+        if not self.scenario.ground:
+            landing = self.commander.armed and self.commander.mode is FlightMode.AUTO_LAND
+            if landing and not self.plant.ground:
+                # no ground plane in this scenario: land on the home altitude (z = 0), or just below
+                # the vehicle if it is already lower
+                self.plant.set_ground(True, min(0.0, float(self._state.position[2]) - 0.5))
+            elif self.commander.mode is FlightMode.OFFBOARD and self.plant.ground:
+                self.plant.set_ground(False)
         t1 = time.perf_counter()
         if frozen:
             self.plant.t += dt
@@ -293,7 +303,10 @@ class SitlServer:
                     self._handle(link, msg)
                 except Exception as exc:  # noqa: BLE001 - input never crashes the vehicle
                     link.stats.rejected_fields += 1
-                    self.commander.say(f"Rejected {msg.get_type()}: {type(exc).__name__}", SEV_WARNING)
+                    now = time.monotonic()
+                    if now - self._last_reject_text >= 1.0:  # at most one STATUSTEXT a second
+                        self._last_reject_text = now
+                        self.commander.say(f"Rejected {msg.get_type()}: {type(exc).__name__}", SEV_WARNING)
 
     def _for_us(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message, target: int) -> bool:
         if target not in (0, self.cfg.sysid):
@@ -316,12 +329,13 @@ class SitlServer:
                 sp = mv.decode_attitude_target(msg)
             else:
                 sp = mv.decode_actuator_target(msg)
+            stamp = msg.time_boot_ms if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET else msg.time_usec // 1000
+            if stamp >= self.t_ms:
+                self._step_ready = True  # even a rejected setpoint answers the step (lockstep stays deterministic)
             if isinstance(sp, str):
                 link.stats.rejected_fields += 1
                 return
             self.commander.on_setpoint(self.t, sp)
-            if sp.stamp_ms >= self.t_ms:
-                self._step_ready = True
             return
         if mid in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG, mavlink2.MAVLINK_MSG_ID_COMMAND_INT):
             if not self._for_us(link, msg, msg.target_system):
@@ -415,7 +429,9 @@ class SitlServer:
             link.stats.rejected_fields += 1
             self.commander.say(f"Param rejected: {why}"[:50], SEV_WARNING)
             self._flush_events()
-        link.send(mv.param_value(p.name, p.value, n, table.index(p.name)))
+            link.send(mv.param_value(p.name, p.value, n, table.index(p.name)))
+        else:  # like PX4, a change is announced on every link
+            self._broadcast(mv.param_value(p.name, p.value, n, table.index(p.name)))
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> SitlSummary:

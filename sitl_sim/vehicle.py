@@ -182,7 +182,8 @@ def vehicle_from_dict(data: dict, source: str = "<dict>") -> VehicleParams:
 
 
 def load_vehicle(path: str | Path | None = None) -> VehicleParams:
-    """Read a vehicle TOML file (``None``: the packaged paper quadrotor)."""
+    """Read a vehicle file, TOML or (by the ``.json`` suffix) JSON with the same tables (``None``: the
+    packaged paper quadrotor)."""
     if path is None:
         text = resources.files("sitl_sim.vehicles").joinpath(DEFAULT_VEHICLE).read_text()
         source = f"<builtin {DEFAULT_VEHICLE}>"
@@ -192,6 +193,14 @@ def load_vehicle(path: str | Path | None = None) -> VehicleParams:
             text = Path(path).read_text()
         except OSError as exc:
             raise VehicleFileError(f"cannot read vehicle file {source}: {exc.strerror}") from None
+    if source.lower().endswith(".json"):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise VehicleFileError(f"vehicle file {source} is not valid JSON: {exc}") from None
+        if not isinstance(data, dict):
+            raise VehicleFileError(f"vehicle file {source}: the top level must be an object")
+        return vehicle_from_dict(data, source)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -86,7 +86,8 @@ def _free_port() -> int:
 
 
 def _lockstep(model: str, steps: int) -> dict:
-    """uav-sitl --lockstep in its own process vs a minimal pymavlink client answering every step."""
+    """uav-sitl --lockstep (paper scenario, armed in OFFBOARD, attitude setpoints through the vehicle's
+    rate loop, the disturbance on) in its own process vs a minimal pymavlink client answering every step."""
     from pymavlink.dialects.v20 import common as m2
 
     vport, cport = _free_port(), _free_port()
@@ -96,7 +97,7 @@ def _lockstep(model: str, steps: int) -> dict:
         summary_path = Path(tmp) / "summary.json"
         proc = subprocess.Popen(
             cmd + ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}", "--model", model,
-                   "--scenario", "hover", "--lockstep", "--quiet", "--summary-json", str(summary_path)],
+                   "--scenario", "paper", "--lockstep", "--quiet", "--summary-json", str(summary_path)],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -113,11 +114,17 @@ def _lockstep(model: str, steps: int) -> dict:
                 for msg in mav.parse_buffer(data) or []:
                     if msg.get_msgId() == m2.MAVLINK_MSG_ID_HIGHRES_IMU:  # the last message of a step
                         t_ms = msg.time_usec // 1000
-                        buf = m2.MAVLink_set_attitude_target_message(t_ms, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.0).pack(mav)
-                        mav.seq = (mav.seq + 1) % 256
-                        sock.sendto(buf, ("127.0.0.1", vport))
+                        out = [m2.MAVLink_set_attitude_target_message(t_ms, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5)]
+                        if answered == 120:  # streamed 1.2 s: OFFBOARD, then arm (the paper scenario starts)
+                            out.insert(0, m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
+                        if answered == 121:
+                            out.insert(0, m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+                        for o in out:
+                            buf = o.pack(mav)
+                            mav.seq = (mav.seq + 1) % 256
+                            sock.sendto(buf, ("127.0.0.1", vport))
                         answered += 1
-                        if answered == 100:  # warm-up done (imports, caches)
+                        if answered == 200:  # warm-up done (imports, caches, arming)
                             t_start = time.perf_counter()
                             client_s = 0.0
                 client_s += time.perf_counter() - c0
@@ -127,7 +134,7 @@ def _lockstep(model: str, steps: int) -> dict:
             proc.terminate()
             _, err = proc.communicate(timeout=20)
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    timed = steps - 100
+    timed = steps - 200
     prof = summary.get("profile", {})
     n_total = max(summary.get("steps", steps), 1)
     per_step = {k: v / n_total * 1e3 for k, v in prof.items()}
@@ -173,8 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--steps", type=int, default=3000, help="lockstep control periods over UDP (default 3000)")
     s.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
-    if not args.seconds > 0 or args.steps <= 100:
-        p.error("--seconds must be > 0 and --steps > 100")
+    if not args.seconds > 0 or args.steps <= 300:
+        p.error("--seconds must be > 0 and --steps > 300")
     result = bench_sitl(args.seconds, args.steps)
     text = json.dumps(result, indent=2, default=lambda o: None if isinstance(o, float) and math.isnan(o) else o)
     print(text)

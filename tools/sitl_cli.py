@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-sysid", type=int, action="append", metavar="N", help="accept commands only from these system ids")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
     p.add_argument("--gcs", metavar="HOST:PORT", help="also talk to a ground station there (e.g. 127.0.0.1:14550)")
-    p.add_argument("--vehicle", metavar="FILE", help="vehicle TOML file (default: the paper's quadrotor)")
+    p.add_argument("--vehicle", metavar="FILE", help="vehicle file, TOML or .json (default: the paper's quadrotor)")
     p.add_argument("--disturbance", metavar="FILE", help="disturbance/wind profile CSV replacing the scenario's")
     p.add_argument("--duration", type=float, metavar="S", help="stop S simulated seconds after the scenario starts")
     p.add_argument("--control-period", type=float, default=0.01, help="control period [s] (default 0.01)")

@@ -245,7 +245,7 @@ def test_invalid_setpoints_are_rejected_counted_and_never_applied(rig_factory):
     stats = rig.server.main.stats
     assert stats.rejected_fields == 7
     assert rig.server.commander._last_attitude is None and rig.server.commander._last_actuator is None
-    assert not rig.server._step_ready
+    assert rig.server._step_ready  # stamped for this step: it answers the lockstep step, but is not applied
 
 
 def test_commands_for_other_systems_and_disallowed_senders_are_ignored(rig_factory):
@@ -429,3 +429,31 @@ def test_real_time_mode_is_paced_by_the_clock(rig_factory):
     s = rig.server.summary()
     assert 0 < s.sim_time <= 4.0 * s.wall_time + 0.02
     assert s.exit_reason == "test"
+
+
+def test_paper_scenario_failsafe_lands_even_below_home_and_clears_on_disarm(rig_factory):
+    """The paper scenario has no ground plane and starts falling below z = 0: the failsafe must still end."""
+    rig = rig_factory(model="paper", scenario="paper")
+    c = rig.client
+    for name, value in (("UAV_FS_HOLD_T", 0.5), ("COM_DISARM_LAND", 0.5)):
+        c.send(m2.MAVLink_param_set_message(1, 1, name.encode(), value, m2.MAV_PARAM_TYPE_REAL32))
+    rig.to_offboard_armed(thrust=0.3)
+    rig.tick(30, thrust=0.3)  # falling
+    assert rig.server.state.position[2] < 0
+    rig.tick(1500)  # silent: failsafe hold, then land on a ground below the vehicle, then disarm
+    cmd = rig.server.commander
+    assert cmd.failsafe_count == 1 and not cmd.armed and cmd.failsafe is None
+    assert rig.server.state.on_ground and rig.server.plant.touchdown_speed_max < 1.0
+    assert rig.client.last["HEARTBEAT"].system_status == m2.MAV_STATE_STANDBY
+    texts = [t for _, t in rig.client.texts]
+    assert texts.index("Failsafe: offboard lost, holding position") < texts.index("Mode: HOLD") < texts.index("Mode: LAND")
+    # resuming OFFBOARD takes the landing ground away again (the paper scenario has none)
+    rig.to_offboard_armed(thrust=0.6)
+    assert not rig.server.plant.ground
+
+
+def test_control_period_must_be_whole_physics_steps():
+    with pytest.raises(ValueError, match="whole number"):
+        SitlConfig(control_period=0.0125, physics_rate=1000.0).validate()
+    with pytest.raises(ValueError, match="physics-rate"):
+        SitlConfig(physics_rate=500.0).validate()

@@ -178,3 +178,17 @@ def test_to_toml_escapes_name(tmp_path, name):
     p = tmp_path / "v.toml"
     p.write_text(v.to_toml())
     assert load_vehicle(p).name == name
+
+
+def test_json_vehicle_file_reads_like_toml(tmp_path):
+    import json
+    import tomllib
+
+    v = load_vehicle()
+    p = tmp_path / "v.json"
+    p.write_text(json.dumps(tomllib.loads(v.to_toml())))
+    w = load_vehicle(p)
+    assert (w.body, w.rotors, w.autopilot) == (v.body, v.rotors, v.autopilot)
+    p.write_text("{not json")
+    with pytest.raises(VehicleFileError, match="not valid JSON"):
+        load_vehicle(p)
