@@ -46,10 +46,6 @@ __all__ = [
 ]
 
 _SQRT_HALF = math.sqrt(0.5)
-# Rotation taking ENU world coordinates to NED: a half turn about (1, 1, 0)/sqrt(2).
-_Q_NED_FROM_ENU = np.array([0.0, _SQRT_HALF, _SQRT_HALF, 0.0])
-# Rotation taking FRD body coordinates to FLU: a half turn about body x.
-_Q_FLU_FROM_FRD = np.array([0.0, 1.0, 0.0, 0.0])
 
 
 def wrap_pi(angle: float | np.ndarray) -> float | np.ndarray:
@@ -168,7 +164,10 @@ def body_rates_from_euler_rates(eul: np.ndarray, deul: np.ndarray) -> np.ndarray
 
 def euler_rates_from_body_rates(eul: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Body rates [rad/s] -> Euler rates [rad/s]; singular at theta = ±pi/2 (SPEC's Euler limits)."""
-    return np.linalg.solve(euler_rate_matrix(eul), np.asarray(omega, dtype=float))
+    phi, theta, _ = eul
+    cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta)
+    p, q, r = omega
+    return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
 
 
 def enu_to_ned(v: np.ndarray) -> np.ndarray:
@@ -193,18 +192,28 @@ def frd_to_flu(v: np.ndarray) -> np.ndarray:
     return flu_to_frd(v)
 
 
+def _swap_frames(q: np.ndarray) -> np.ndarray:
+    """q_ENU->NED ⊗ q ⊗ q_FRD->FLU written out: s (w+z, x+y, x-y, w-z) with s = √½, then w >= 0.
+
+    The map is its own inverse (both frame changes are half turns), so it serves both directions.
+    """
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    s = _SQRT_HALF / n if w + z >= 0.0 else -_SQRT_HALF / n
+    return np.array([s * (w + z), s * (x + y), s * (x - y), s * (w - z)])
+
+
 def quat_enu_flu_to_ned_frd(q: np.ndarray) -> np.ndarray:
-    """Attitude quaternion FLU -> ENU  into  FRD -> NED (MAVLink's), w >= 0."""
-    out = quat_multiply(quat_multiply(_Q_NED_FROM_ENU, q), _Q_FLU_FROM_FRD)
-    out /= np.linalg.norm(out)
-    return -out if out[0] < 0 else out
+    """Attitude quaternion FLU -> ENU  into  FRD -> NED (MAVLink's), w >= 0.
+
+    Equals ``q_NED_from_ENU ⊗ q ⊗ q_FLU_from_FRD`` (half turns about (1,1,0)/√2 and about body x).
+    """
+    return _swap_frames(q)
 
 
 def quat_ned_frd_to_enu_flu(q: np.ndarray) -> np.ndarray:
     """Attitude quaternion FRD -> NED (MAVLink's)  into  FLU -> ENU, w >= 0."""
-    out = quat_multiply(quat_multiply(quat_conjugate(_Q_NED_FROM_ENU), q), quat_conjugate(_Q_FLU_FROM_FRD))
-    out /= np.linalg.norm(out)
-    return -out if out[0] < 0 else out
+    return _swap_frames(q)
 
 
 def euler_enu_flu_to_ned_frd(eul: np.ndarray) -> np.ndarray:

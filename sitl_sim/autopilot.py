@@ -131,6 +131,8 @@ class Commander:
 
     def __post_init__(self) -> None:
         self.position_controller = PositionController(self.vehicle)
+        self._thrust_max = self.vehicle.thrust_max
+        self._torque_max = self.vehicle.torque_max
 
     # ------------------------------------------------------------------ inputs
     def say(self, text: str, severity: int = SEV_INFO) -> None:
@@ -260,12 +262,12 @@ class Commander:
         return self.position_controller.command(state, self._hold_target, self._hold_yaw, dt)
 
     def _offboard_command(self, t: float, state: VehicleState, dt: float) -> ActuatorCommand:
-        fmax = self.vehicle.thrust_max
+        fmax = self._thrust_max
         act = self._last_actuator
         if act is not None and t - self._last_actuator_t <= 0.1 and self._last_actuator_t >= self._last_attitude_t - 0.1:
             assert act.torque is not None and act.thrust is not None
             return ActuatorCommand(
-                ActuatorMode.DIRECT, thrust=act.thrust * fmax, torque=act.torque * self.vehicle.torque_max
+                ActuatorMode.DIRECT, thrust=act.thrust * fmax, torque=act.torque * self._torque_max
             )
         sp = self._last_attitude
         if sp is None:

@@ -60,6 +60,9 @@ class PaperDisturbance:
 
     def sample(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
+        lo, hi = float(t.min()), float(t.max())
+        if not any(a <= hi and lo <= b for a, b in self.windows):  # most control periods: all off
+            return np.zeros((len(t), 6))
         on = self.active(t)
         a = np.stack([0.2 * np.sin(0.1 * t), 0.2 * np.cos(0.1 * t), np.full(t.shape, 0.1)], axis=-1)
         a *= on[:, None]

@@ -356,3 +356,40 @@ def rigid_advance(x, cmd, integ, dist, prm, h, n, aux):
         aux[j] = 0.0 if on_ground > 0.5 else k1[3 + j]
     aux[3] = on_ground
     aux[5] = F
+
+
+# ----------------------------------------------------------------------------- telemetry
+@njit(cache=True)
+def ned_telemetry(q, omega, p, v, acc, g, out):
+    """The MAVLink telemetry fields of an ENU/FLU truth, in NED/FRD (the hot path of every step).
+
+    Same conventions as :mod:`controller.frames` (tested against it and against independent
+    formulas): out = [roll, pitch, yaw, p, q, r (FRD), qw, qx, qy, qz (FRD->NED), north, east,
+    down, vn, ve, vd, fx, fy, fz (specific force, FRD)].
+    """
+    s = math.sqrt(0.5)
+    n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    w0, x0, y0, z0 = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    # q_ned = q(ENU->NED) (x) q (x) q(FRD->FLU), with w >= 0
+    w = s * (w0 + z0)
+    x = s * (x0 + y0)
+    y = s * (x0 - y0)
+    z = s * (w0 - z0)
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    out[0] = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    out[1] = math.asin(min(1.0, max(-1.0, 2 * (w * y - z * x))))
+    out[2] = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    out[3] = omega[0]
+    out[4] = -omega[1]
+    out[5] = -omega[2]
+    out[6], out[7], out[8], out[9] = w, x, y, z
+    out[10], out[11], out[12] = p[1], p[0], -p[2]
+    out[13], out[14], out[15] = v[1], v[0], -v[2]
+    R = np.empty((3, 3))
+    _rot_quat(w0, x0, y0, z0, R)
+    a0, a1, a2 = acc[0], acc[1], acc[2] + g
+    fx = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2
+    fy = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2
+    fz = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2
+    out[16], out[17], out[18] = fx, -fy, -fz

@@ -72,6 +72,7 @@ class LinkStats:
     disallowed_sender: int = 0
     unsupported: int = 0
     frames_sent: int = 0
+    frames_dropped: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -163,18 +164,26 @@ class UdpEndpoint:
             out.append(self.peer)
         return out
 
-    def send(self, msg: mavlink2.MAVLink_message) -> None:
-        """Pack (and sign) one message and send it to every destination; a full buffer drops it."""
+    def send(self, *msgs: mavlink2.MAVLink_message) -> None:
+        """Pack (and sign) messages and send them to every destination in one datagram.
+
+        Several frames in one datagram is how PX4 sends over UDP too; every MAVLink parser takes
+        them. A full socket buffer drops the datagram (UDP semantics), counted as not sent.
+        """
+        mav = self.mav
         if self.signed:  # pymavlink adds 1 per frame; keep the signing clock at least at wall time
-            self.mav.signing.timestamp = max(self.mav.signing.timestamp, _signing_timestamp())
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
+            mav.signing.timestamp = max(mav.signing.timestamp, _signing_timestamp())
+        parts = []
+        for msg in msgs:
+            parts.append(msg.pack(mav))
+            mav.seq = (mav.seq + 1) & 0xFF
+        buf = b"".join(parts) if len(parts) > 1 else parts[0]
         for dest in self.destinations():
             try:
                 self.sock.sendto(buf, dest)
-                self.stats.frames_sent += 1
-            except (BlockingIOError, ConnectionRefusedError, OSError):
-                pass
+                self.stats.frames_sent += len(parts)
+            except OSError:  # includes BlockingIOError and ConnectionRefusedError
+                self.stats.frames_dropped += len(parts)
 
     # ----------------------------------------------------------------- receiving
     def poll(self) -> list[tuple[mavlink2.MAVLink_message, tuple[str, int]]]:

@@ -13,6 +13,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from controller import frames
+from sitl_sim import kernels
 from sitl_sim.autopilot import Commander, FlightMode, OffboardSetpoint
 from sitl_sim.plant import VehicleState
 
@@ -104,23 +105,17 @@ def decode_actuator_target(msg: mavlink2.MAVLink_set_actuator_control_target_mes
 
 def telemetry(state: VehicleState, t_ms: int, gravity: float) -> list[mavlink2.MAVLink_message]:
     """ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, HIGHRES_IMU for the truth ``state``."""
-    q_ned = frames.quat_enu_flu_to_ned_frd(state.quaternion)
-    eul = frames.quaternion_to_euler(q_ned)
-    w = frames.flu_to_frd(state.body_rates)
-    p = frames.enu_to_ned(state.position)
-    v = frames.enu_to_ned(state.velocity)
-    f = frames.flu_to_frd(state.specific_force(gravity))
-    p_, q_, r_ = float(w[0]), float(w[1]), float(w[2])
+    f = np.empty(19)
+    kernels.ned_telemetry(state.quaternion, state.body_rates, state.position, state.velocity, state.acceleration,
+                          gravity, f)
+    v = f.tolist()
+    p_, q_, r_ = v[3], v[4], v[5]
     return [
-        mavlink2.MAVLink_attitude_message(t_ms, float(eul[0]), float(eul[1]), float(eul[2]), p_, q_, r_),
-        mavlink2.MAVLink_attitude_quaternion_message(
-            t_ms, float(q_ned[0]), float(q_ned[1]), float(q_ned[2]), float(q_ned[3]), p_, q_, r_, [0.0] * 4
-        ),
-        mavlink2.MAVLink_local_position_ned_message(
-            t_ms, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2])
-        ),
+        mavlink2.MAVLink_attitude_message(t_ms, v[0], v[1], v[2], p_, q_, r_),
+        mavlink2.MAVLink_attitude_quaternion_message(t_ms, v[6], v[7], v[8], v[9], p_, q_, r_, [0.0] * 4),
+        mavlink2.MAVLink_local_position_ned_message(t_ms, v[10], v[11], v[12], v[13], v[14], v[15]),
         mavlink2.MAVLink_highres_imu_message(
-            t_ms * 1000, float(f[0]), float(f[1]), float(f[2]), p_, q_, r_, 0.0, 0.0, 0.0,
+            t_ms * 1000, v[16], v[17], v[18], p_, q_, r_, 0.0, 0.0, 0.0,
             0.0, 0.0, float(state.position[2]), 20.0, 0b111111, 0,
         ),
     ]

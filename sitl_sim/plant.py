@@ -7,7 +7,7 @@ expose their truth as a :class:`VehicleState` in ENU world / FLU body, SI units,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import Protocol
 
@@ -38,16 +38,20 @@ class ActuatorCommand:
 
     mode: ActuatorMode = ActuatorMode.IDLE
     thrust: float = 0.0
-    attitude: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
-    rates: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    torque: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    attitude: np.ndarray | None = None  # None: level, heading east (identity)
+    rates: np.ndarray | None = None  # None: zero
+    torque: np.ndarray | None = None  # None: zero
 
     def pack(self, out: np.ndarray) -> np.ndarray:
+        """Write the kernels' command layout into ``out`` (12 floats)."""
         out[0] = float(self.mode)
         out[1] = self.thrust
-        out[2:6] = self.attitude
-        out[6:9] = self.rates
-        out[9:12] = self.torque
+        if self.attitude is None:
+            out[2:6] = (1.0, 0.0, 0.0, 0.0)
+        else:
+            out[2:6] = self.attitude
+        out[6:9] = 0.0 if self.rates is None else self.rates
+        out[9:12] = 0.0 if self.torque is None else self.torque
         return out
 
 

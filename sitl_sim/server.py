@@ -59,6 +59,7 @@ class SitlConfig:
     control_period: float = 0.01
     physics_rate: float = 1000.0
     lockstep_timeout: float = 0.5
+    lockstep_spin: float = 0.0003  # [s] busy-poll this long before sleeping in select (latency vs CPU)
     allow_sysids: tuple[int, ...] | None = None
     summary_json: str | None = None
     gcs_decimation: int = 10  # telemetry to the GCS link every n-th step
@@ -72,6 +73,8 @@ class SitlConfig:
             raise ValueError(f"--duration must be > 0 s, got {self.duration}")
         if not self.lockstep_timeout > 0:
             raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout}")
+        if not 0 <= self.lockstep_spin < self.lockstep_timeout:
+            raise ValueError(f"--lockstep-spin must be >= 0 and below --lockstep-timeout, got {self.lockstep_spin}")
         if self.control_period <= 0:
             raise ValueError(f"--control-period must be > 0, got {self.control_period}")
         if self.physics_rate < 1000.0:
@@ -217,13 +220,17 @@ class SitlServer:
 
     def _wait_until(self, deadline: float, until_setpoint: bool = False) -> None:
         socks = [link.sock for link in self.links]
+        spin_until = time.monotonic() + (self.cfg.lockstep_spin if until_setpoint else 0.0)
         while self._stop_reason is None:
             self._poll()
             if until_setpoint and self._step_ready:
                 return
-            remaining = deadline - time.monotonic()
+            now = time.monotonic()
+            remaining = deadline - now
             if remaining <= 0:
                 return
+            if now < spin_until:  # lockstep: the answer is usually a few 100 µs away; a sleep costs a wake-up
+                continue
             try:
                 select.select(socks, [], [], remaining)
             except InterruptedError:
@@ -268,27 +275,27 @@ class SitlServer:
         self._busy += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ output
-    def _broadcast(self, msg: mavlink2.MAVLink_message) -> None:
+    def _broadcast(self, *msgs: mavlink2.MAVLink_message) -> None:
         for link in self.links:
-            link.send(msg)
+            link.send(*msgs)
 
     def _send_telemetry(self) -> None:
         msgs = mv.telemetry(self._state, self.t_ms, self.vehicle.body.gravity)
-        for msg in msgs:
-            self.main.send(msg)
+        self.main.send(*msgs)  # one datagram per step
         if len(self.links) > 1 and self.steps % self.cfg.gcs_decimation == 0:
             for link in self.links[1:]:
-                for msg in msgs:
-                    link.send(msg)
+                link.send(*msgs)
 
     def _send_heartbeat(self) -> None:
         self._last_hb_sim = self.t
         self._last_hb_wall = time.monotonic()
         errors = sum(l.stats.bad_crc + l.stats.bad_frames + l.stats.bad_signature for l in self.links)
         wall = max(time.monotonic() - self._wall_start, 1e-9)
-        self._broadcast(mv.heartbeat(self.commander))
-        self._broadcast(mv.sys_status(errors, int(1000 * self._busy / wall)))
-        self._broadcast(mv.extended_sys_state(self.commander, self._state.on_ground))
+        self._broadcast(
+            mv.heartbeat(self.commander),
+            mv.sys_status(errors, int(1000 * self._busy / wall)),
+            mv.extended_sys_state(self.commander, self._state.on_ground),
+        )
 
     # ------------------------------------------------------------------ input
     def _poll(self) -> None:

@@ -155,15 +155,29 @@ def _lockstep(model: str, steps: int) -> dict:
     }
 
 
-def bench_sitl(seconds: float, steps: int) -> dict:
-    out: dict = {"benchmark": "sitl", "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                                                 "platform": platform.platform()}}
-    print("physics in process ...", file=sys.stderr, flush=True)
-    phys = [_physics("paper", seconds), _physics("rigid", seconds), _numpy_rk4_paper(min(seconds, 5.0))]
+def _median_of(runs: list[dict], key: str) -> dict:
+    """The run with the median ``key`` (so its breakdown belongs to it), plus every run's figure."""
+    ordered = sorted(runs, key=lambda r: r[key])
+    out = dict(ordered[len(ordered) // 2])
+    out[f"{key}_all_runs"] = [r[key] for r in runs]
+    return out
+
+
+def bench_sitl(seconds: float, steps: int, repeat: int) -> dict:
+    out: dict = {"benchmark": "sitl", "repeat": repeat, "statistic": "median of the repeats",
+                 "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()}}
+    print(f"physics in process ({repeat} runs each) ...", file=sys.stderr, flush=True)
+    phys = [
+        _median_of([_physics("paper", seconds) for _ in range(repeat)], "realtime_factor"),
+        _median_of([_physics("rigid", seconds) for _ in range(repeat)], "realtime_factor"),
+        _median_of([_numpy_rk4_paper(min(seconds, 5.0)) for _ in range(repeat)], "realtime_factor"),
+    ]
     out["physics"] = phys
     out["ratio_compiled_vs_numpy_paper"] = phys[0]["realtime_factor"] / phys[2]["realtime_factor"]
-    print("lockstep over UDP ...", file=sys.stderr, flush=True)
-    out["lockstep_udp"] = [_lockstep("paper", steps), _lockstep("rigid", steps)]
+    print(f"lockstep over UDP ({repeat} runs each) ...", file=sys.stderr, flush=True)
+    out["lockstep_udp"] = [
+        _median_of([_lockstep(model, steps) for _ in range(repeat)], "realtime_factor") for model in ("paper", "rigid")
+    ]
     out["targets"] = {
         "paper_physics_realtime_factor_min": 100.0,
         "lockstep_udp_realtime_factor_min": 20.0,
@@ -178,11 +192,12 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("sitl", help="physics in process and lockstep over UDP")
     s.add_argument("--seconds", type=float, default=30.0, help="simulated seconds per in-process run (default 30)")
     s.add_argument("--steps", type=int, default=3000, help="lockstep control periods over UDP (default 3000)")
+    s.add_argument("--repeat", type=int, default=3, help="runs of each measurement; the median is reported (default 3)")
     s.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
-    if not args.seconds > 0 or args.steps <= 300:
-        p.error("--seconds must be > 0 and --steps > 300")
-    result = bench_sitl(args.seconds, args.steps)
+    if not args.seconds > 0 or args.steps <= 300 or args.repeat < 1:
+        p.error("--seconds must be > 0, --steps > 300 and --repeat >= 1")
+    result = bench_sitl(args.seconds, args.steps, args.repeat)
     text = json.dumps(result, indent=2, default=lambda o: None if isinstance(o, float) and math.isnan(o) else o)
     print(text)
     if args.json:

@@ -27,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--lockstep", action="store_true", help="advance one step per setpoint stamped for it")
     mode.add_argument("--speed", type=float, default=1.0, help="real-time factor when not in lockstep (default 1)")
     p.add_argument("--lockstep-timeout", type=float, default=0.5, help="wall seconds to wait for a setpoint (default 0.5)")
+    p.add_argument("--lockstep-spin", type=float, default=0.0003, metavar="S",
+                   help="busy-poll S wall seconds for the setpoint before sleeping (default 0.0003; 0 saves CPU)")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--allow-sysid", type=int, action="append", metavar="N", help="accept commands only from these system ids")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
@@ -64,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             control_period=args.control_period,
             physics_rate=args.physics_rate,
             lockstep_timeout=args.lockstep_timeout,
+            lockstep_spin=args.lockstep_spin,
             allow_sysids=tuple(args.allow_sysid) if args.allow_sysid else None,
             summary_json=args.summary_json,
         )

@@ -390,3 +390,24 @@ def test_euler_rate_matrix_identity_when_level():
     # pure yaw rate of a pitched body has a body-x component -sin(theta) psi'
     w = fr.body_rates_from_euler_rates(np.array([0.0, 0.4, 0.0]), np.array([0.0, 0.0, 1.0]))
     assert np.allclose(w, [-math.sin(0.4), 0.0, math.cos(0.4)])
+
+
+def test_compiled_telemetry_kernel_agrees_with_the_frames_module():
+    frames = fr
+    """sitl_sim.kernels.ned_telemetry is the hot-path copy of these conversions: it must agree."""
+    from sitl_sim.kernels import ned_telemetry
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        eul = np.array([rng.uniform(-1.4, 1.4), rng.uniform(-1.4, 1.4), rng.uniform(-3.1, 3.1)])
+        q = frames.euler_to_quaternion(eul)
+        om, p, v, a = (rng.normal(size=3) for _ in range(4))
+        out = np.empty(19)
+        ned_telemetry(q, om, p, v, a, 9.8, out)
+        q_ned = frames.quat_enu_flu_to_ned_frd(q)
+        R = frames.quaternion_to_rotation(q)
+        assert out[0:3] == pytest.approx(frames.quaternion_to_euler(q_ned), abs=1e-9)
+        assert out[3:6] == pytest.approx(frames.flu_to_frd(om), abs=1e-12)
+        assert out[6:10] == pytest.approx(q_ned, abs=1e-9)
+        assert out[10:13] == pytest.approx(frames.enu_to_ned(p)) and out[13:16] == pytest.approx(frames.enu_to_ned(v))
+        assert out[16:19] == pytest.approx(frames.flu_to_frd(R.T @ (a + np.array([0, 0, 9.8]))), abs=1e-9)
