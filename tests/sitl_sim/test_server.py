@@ -457,3 +457,43 @@ def test_control_period_must_be_whole_physics_steps():
         SitlConfig(control_period=0.0125, physics_rate=1000.0).validate()
     with pytest.raises(ValueError, match="physics-rate"):
         SitlConfig(physics_rate=500.0).validate()
+
+
+def test_vehicle_sends_from_its_bound_port_and_answers_a_udpout_client(rig_factory):
+    """Clients reply to the source address, and a udpout-style client (sending first) is answered."""
+    import socket as so
+
+    rig = rig_factory(model="paper", scenario="hover")
+    vport = rig.server.main.local[1]
+    rig.server.step()
+    rig.client.sock.settimeout(1.0)
+    _, src = rig.client.sock.recvfrom(65535)
+    assert src == ("127.0.0.1", vport)
+    # a second client the vehicle was not configured for: it speaks first, then gets telemetry too
+    out = so.socket(so.AF_INET, so.SOCK_DGRAM)
+    try:
+        out.bind(("127.0.0.1", 0))
+        out.settimeout(1.0)
+        mav = m2.MAVLink(None, 200, 191)
+        out.sendto(m2.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav), ("127.0.0.1", vport))
+        rig.process()
+        rig.server.step()
+        data, src = out.recvfrom(65535)
+        kinds = {m.get_type() for m in m2.MAVLink(None).parse_buffer(data) or []}
+        assert src == ("127.0.0.1", vport) and "ATTITUDE" in kinds
+    finally:
+        out.close()
+
+
+def test_wind_profile_acts_through_the_drag(tmp_path):
+    """A steady wind w in a profile file pushes the vehicle like the force K_zeta w."""
+    from sitl_sim.scenario import make_scenario
+    from sitl_sim.vehicle import load_vehicle
+
+    v = load_vehicle()
+    f = tmp_path / "wind.csv"
+    f.write_text("# steady 5 m/s wind from the west (towards +x, ENU)\nt,wx\n0,5\n100,5\n")
+    scn = make_scenario("hover", v, disturbance_file=f)
+    d = scn.disturbance.sample(np.array([1.0, 50.0, 200.0]))
+    assert d[0, 0] == pytest.approx(v.body.drag_translational[0] * 5.0)
+    assert d[1, 0] == pytest.approx(d[0, 0]) and d[2, 0] == 0.0 and np.all(d[:, 1:] == 0.0)
