@@ -132,6 +132,70 @@ def trajectory_moments(
     )
 
 
+def interval_moments(
+    t: np.ndarray,
+    xi: np.ndarray,
+    u_int: np.ndarray,
+    v_int: np.ndarray,
+    samples_per_window: int,
+    game: Game,
+    bases: Bases,
+) -> WindowMoments:
+    """Windows from sampled ξ (K+1 samples) and per-interval inputs, the way flight data come.
+
+    ``u_int[k]`` is the input held over [t_k, t_k+1) (what the controller applied, zero-order hold)
+    and ``v_int[k]`` the lumped disturbance averaged over that interval (see
+    :func:`lumped_disturbance`). Products with φ use the interval mean of φ (exact for a linear φ of
+    a linearly interpolated ξ); φφᵀ and ξᵀQξ use the trapezoid rule on the samples.
+    """
+    M = samples_per_window
+    N = (len(t) - 1) // M
+    if M < 1 or N < 1:
+        raise ValueError(f"{len(t)} samples make no window of {M} intervals")
+    idx = np.arange(N)[:, None] * M + np.arange(M + 1)[None, :]  # samples (N, M+1)
+    iidx = idx[:, :-1]  # intervals (N, M)
+    tw, xw = t[idx], xi[idx]
+    dt = np.diff(tw, axis=1)  # (N, M)
+    w = np.zeros_like(tw)
+    w[:, :-1] += 0.5 * dt
+    w[:, 1:] += 0.5 * dt
+    pa, pd = bases.actor(xw), bases.disturbance(xw)
+    pa_mid = 0.5 * (pa[:, 1:] + pa[:, :-1])
+    pd_mid = 0.5 * (pd[:, 1:] + pd[:, :-1])
+    qx = np.einsum("nki,ij,nkj->nk", xw, game.costs.Q, xw)
+    return WindowMoments(
+        dphi_c=bases.critic(xw[:, -1]) - bases.critic(xw[:, 0]),
+        q_int=np.einsum("nk,nk->n", w, qx),
+        Maa=np.einsum("nk,nki,nkj->nij", w, pa, pa),
+        Mua=np.einsum("nk,nki,nkj->nij", dt, u_int[iidx], pa_mid),
+        Mdd=np.einsum("nk,nki,nkj->nij", w, pd, pd),
+        Mvd=np.einsum("nk,nki,nkj->nij", dt, v_int[iidx], pd_mid),
+        t0=tw[:, 0].copy(),
+        t1=tw[:, -1].copy(),
+    )
+
+
+def lumped_disturbance(t: np.ndarray, xi: np.ndarray, u_int: np.ndarray, game: Game) -> np.ndarray:
+    """Interval means of v from measured increments of ξ: the lower half of ξ̇ = Fξ + G(u + v)
+    integrated over each interval [t_k, t_k+1) with u held:
+
+        v̄_k = G_l⁻¹ [ (ξ_l(t_k+1) - ξ_l(t_k)) / h_k - F_l (ξ_k + ξ_k+1)/2 ] - u_k
+
+    (G_l, F_l: the rows of G, F that G acts on; nominal model). It needs only sampled telemetry
+    (velocities or Euler rates, and the reference), never the simulator's truth.
+    """
+    n = game.n
+    rows = np.flatnonzero(np.any(game.G != 0, axis=1))
+    Gl = game.G[rows]
+    Fl = game.F[rows]
+    h = np.diff(t)[:, None]
+    dxl = (xi[1:, rows] - xi[:-1, rows]) / h
+    mid = 0.5 * (xi[1:] + xi[:-1])
+    rhs = dxl - mid @ Fl.T
+    assert Gl.shape[0] == Gl.shape[1] and n == 2 * Gl.shape[0]
+    return np.linalg.solve(Gl, rhs.T).T - u_int
+
+
 def bellman_rows(mom: WindowMoments, Wa: np.ndarray, Wd: np.ndarray, game: Game) -> tuple[np.ndarray, np.ndarray]:
     """Ξ (N, n_w) and C (N,) of the regression for target policies W_a (na x m), W_d (nd x m)."""
     R, eta2 = game.costs.R, game.costs.eta2
@@ -159,3 +223,86 @@ def unpack_weights(w: np.ndarray, bases: Bases, m: int) -> tuple[np.ndarray, np.
     Wa = w[nc : nc + na * m].reshape(m, na).T
     Wd = w[nc + na * m : nc + na * m + nd * m].reshape(m, nd).T
     return Wc, Wa, Wd
+
+
+# --------------------------------------------------------------------------- sub-tick quadrature
+#: 3-point Gauss-Legendre on [0, 1]: nodes and weights (exact for polynomials of degree 5)
+GAUSS_NODES = 0.5 * (1.0 + np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)]))
+GAUSS_WEIGHTS = 0.5 * np.array([5.0, 8.0, 5.0]) / 9.0
+
+
+def hermite(y0: np.ndarray, yd0: np.ndarray, y1: np.ndarray, yd1: np.ndarray, h: float, s: np.ndarray):
+    """Cubic Hermite through (y0, ẏ0) at 0 and (y1, ẏ1) at h, evaluated at offsets s (G,).
+
+    y* are (..., d); returns y, ẏ, ÿ of shape (..., G, d).
+    """
+    x = (s / h)[:, None]  # (G, 1)
+    y0, yd0, y1, yd1 = (a[..., None, :] for a in (y0, yd0, y1, yd1))
+    h00, h10, h01, h11 = 2 * x**3 - 3 * x**2 + 1, x**3 - 2 * x**2 + x, -2 * x**3 + 3 * x**2, x**3 - x**2
+    d00, d10, d01, d11 = 6 * x**2 - 6 * x, 3 * x**2 - 4 * x + 1, -6 * x**2 + 6 * x, 3 * x**2 - 2 * x
+    e00, e10, e01, e11 = 12 * x - 6, 6 * x - 4, -12 * x + 6, 6 * x - 2
+    y = h00 * y0 + h10 * h * yd0 + h01 * y1 + h11 * h * yd1
+    yd = (d00 * y0 + d01 * y1) / h + d10 * yd0 + d11 * yd1
+    ydd = (e00 * y0 + e01 * y1) / h**2 + (e10 * yd0 + e11 * yd1) / h
+    return y, yd, ydd
+
+
+def subtick_moments(
+    t: np.ndarray,
+    y: np.ndarray,
+    yd: np.ndarray,
+    u_int: np.ndarray,
+    ref: np.ndarray,
+    ref_nodes: np.ndarray,
+    game: Game,
+    bases: Bases,
+    wrap: tuple[int, ...] = (),
+) -> WindowMoments:
+    """One window's moments with the integrals taken *inside* each tick (3-point Gauss).
+
+    ξ = [y - y_r; ẏ - ẏ_r]. The plant's y, ẏ are known at the ticks only: between them they are
+    the cubic Hermite through (y, ẏ) at both ends (so ÿ is linear in the tick and averages to the
+    measured increment). The reference is the controller's own and known exactly inside the tick.
+    v(τ) = G_l⁻¹[ë(τ) - F_l ξ(τ)] - u_k then carries the fast reference part exactly.
+
+    t (M+1,), y, yd (M+1, d): plant samples; u_int (M, m): held inputs; ref (M+1, 2, d): y_r, ẏ_r
+    at the ticks; ref_nodes (M, G, 3, d): y_r, ẏ_r, ÿ_r at t_k + h GAUSS_NODES; ``wrap``: indices of
+    angle components whose error is wrapped to (-π, π].
+    """
+    from controller.frames import wrap_pi
+
+    M = len(t) - 1
+    h = np.diff(t)  # (M,)
+    yy = np.array(y, dtype=float)
+    for i in wrap:  # unwrap the plant's angle so the interpolation never crosses ±π
+        yy[:, i] = np.unwrap(yy[:, i])
+    xi_t = np.concatenate([yy - ref[:, 0], yd - ref[:, 1]], axis=1)
+    for i in wrap:
+        xi_t[:, i] = wrap_pi(xi_t[:, i])
+    hh = float(h[0])
+    if np.max(np.abs(h - hh)) > 1e-9:
+        raise ValueError("sub-tick quadrature needs a constant control period")
+    s = hh * GAUSS_NODES
+    yg, ydg, yddg = hermite(yy[:-1], yd[:-1], yy[1:], yd[1:], hh, s)  # (M, G, d)
+    e = yg - ref_nodes[:, :, 0]
+    for i in wrap:
+        e[..., i] = wrap_pi(e[..., i])
+    xg = np.concatenate([e, ydg - ref_nodes[:, :, 1]], axis=-1)  # (M, G, n)
+    rows = np.flatnonzero(np.any(game.G != 0, axis=1))
+    Gl, Fl = game.G[rows], game.F[rows]
+    edd = yddg - ref_nodes[:, :, 2]
+    vg = np.linalg.solve(Gl, (edd - xg @ Fl.T).reshape(-1, len(rows)).T).T.reshape(M, len(GAUSS_NODES), -1)
+    vg = vg - u_int[:, None, :]
+    wg = h[:, None] * GAUSS_WEIGHTS[None, :]  # (M, G)
+    pa, pd = bases.actor(xg), bases.disturbance(xg)
+    qx = np.einsum("kgi,ij,kgj->kg", xg, game.costs.Q, xg)
+    return WindowMoments(
+        dphi_c=(bases.critic(xi_t[-1]) - bases.critic(xi_t[0]))[None],
+        q_int=np.array([np.sum(wg * qx)]),
+        Maa=np.einsum("kg,kgi,kgj->ij", wg, pa, pa)[None],
+        Mua=np.einsum("kg,ki,kgj->ij", wg, u_int, pa)[None],
+        Mdd=np.einsum("kg,kgi,kgj->ij", wg, pd, pd)[None],
+        Mvd=np.einsum("kg,kgi,kgj->ij", wg, vg, pd)[None],
+        t0=np.array([t[0]]),
+        t1=np.array([t[-1]]),
+    )

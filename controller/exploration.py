@@ -1,0 +1,59 @@
+"""The exploration signal added to the behaviour policy (SPEC §6).
+
+Without it the off-policy regression is rank-deficient (ũ = u - û is a linear function of ξ, and
+at j = 0 identically zero). It is a sum of sinusoids per input channel with frequencies spread
+log-uniformly over a band and seeded phases, switched off smoothly once the learned policy flies.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Exploration:
+    """e(t) = fade(t) · Σ_j a/√n sin(ω_j t + φ_j) per channel.
+
+    amplitude: RMS-ish size per channel (input units: m/s² for the position game, N m for the
+    attitude game); band [rad/s]; ``terms`` sinusoids per channel; ``seed`` fixes the phases.
+    """
+
+    amplitude: float
+    channels: int = 3
+    band: tuple[float, float] = (0.5, 10.0)
+    terms: int = 6
+    seed: int = 0
+    fade_time: float = 2.0  # [s] ramp to zero after stop()
+    _stop_t: float | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        if self.amplitude < 0 or self.terms < 1 or not 0 < self.band[0] < self.band[1]:
+            raise ValueError("exploration needs amplitude >= 0, terms >= 1 and a band 0 < lo < hi")
+        rng = np.random.default_rng(self.seed)
+        lo, hi = self.band
+        self._w = np.exp(rng.uniform(math.log(lo), math.log(hi), (self.channels, self.terms)))
+        self._phi = rng.uniform(0.0, 2 * math.pi, (self.channels, self.terms))
+        self._a = self.amplitude / math.sqrt(self.terms)
+
+    def stop(self, t: float) -> None:
+        """Fade out from time t [s] (idempotent)."""
+        if self._stop_t is None:
+            self._stop_t = t
+
+    def restart(self) -> None:
+        self._stop_t = None
+
+    @property
+    def active(self) -> bool:
+        return self._stop_t is None
+
+    def __call__(self, t: float) -> np.ndarray:
+        fade = 1.0
+        if self._stop_t is not None:
+            fade = max(0.0, 1.0 - (t - self._stop_t) / self.fade_time) if self.fade_time > 0 else 0.0
+            if fade == 0.0:
+                return np.zeros(self.channels)
+        return fade * self._a * np.sin(self._w * t + self._phi).sum(axis=1)

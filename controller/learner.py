@@ -1,0 +1,267 @@
+"""The online learner of one game: ingest ticks, build windows, run policy iteration in small
+steps between ticks, validate, and only then hand over the learned gain.
+
+Work per control tick is bounded (``rows_per_tick`` solver updates), so learning never blocks the
+tick, and it is deterministic: the same telemetry gives the same weights (replay relies on it).
+Iteration j uses the windows that existed when it started (``Iteration.windows`` of them, in
+arrival order), so a log can say exactly which data each iteration saw.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from controller.bases import critic_weights_to_P
+from controller.games import Game
+from controller.irl import (
+    Bases,
+    WindowMoments,
+    bellman_rows,
+    interval_moments,
+    lumped_disturbance,
+    subtick_moments,
+    unpack_weights,
+)
+from controller.policy_iteration import Iteration, relative_residual
+from controller.solvers import R3F2, Solver, make_solver
+
+
+class LearnerStatus(Enum):
+    """What the learner is doing; the value is the sentence a user reads."""
+
+    COLLECTING = "collecting data"
+    ITERATING = "policy iteration running"
+    LEARNED = "learned policy validated and in use"
+    NOT_CONVERGED = "did not converge: behaviour policy kept"
+    REJECTED = "learned weights rejected: behaviour policy kept"
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Learning settings of one game (SPEC §6: T = 0.1 s windows at 100 Hz)."""
+
+    solver: str = "r3f2"
+    rho: float = 1.0  # R3F2 forgetting factor
+    p0: float = 1e8  # R3F2 prior covariance scale (weak prior: the attitude rows are small)
+    gd_alpha: float = 0.5  # GD-RL step
+    window_ticks: int = 10  # samples per integration window (T = window_ticks * dt)
+    min_windows: int = 200  # windows before the first iteration (20 s: the slowest exploration tone)
+    rows_per_tick: int = 10  # solver updates per control tick
+    max_iterations: int = 10
+    tol: float = 2e-3  # convergence: relative weight step below this
+    warm_start: bool = True
+    max_residual: float = 0.05  # validation: relative Bellman residual
+    min_excitation: float = 1e-7  # validation: σ_min/σ_max of the regression rows
+
+    def make_solver(self) -> Solver:
+        if self.solver == "r3f2":
+            return R3F2(rho=self.rho, p0=self.p0)
+        if self.solver == "gd":
+            return make_solver("gd", alpha=self.gd_alpha)
+        return make_solver(self.solver)
+
+
+@dataclass
+class Validation:
+    """Outcome of the checks on a set of learned weights."""
+
+    ok: bool
+    reason: str
+    residual: float
+    excitation: float
+
+
+def validate(game: Game, bases: Bases, it: Iteration, Xi: np.ndarray, C: np.ndarray, cfg: LearnerConfig) -> Validation:
+    """Finite weights, critic P > 0, nominal closed loop F - G K stable, residual small, excitation sufficient."""
+    w = np.concatenate([it.Wc, it.Wa.T.reshape(-1), it.Wd.T.reshape(-1)])
+    if not np.all(np.isfinite(w)):
+        return Validation(False, "weights not finite", float("nan"), float("nan"))
+    s = np.linalg.svd(Xi, compute_uv=False)
+    excitation = float(s[-1] / s[0]) if s[0] > 0 else 0.0
+    residual = relative_residual(Xi, C, w)
+    P = critic_weights_to_P(bases.critic, it.Wc)
+    if np.min(np.linalg.eigvalsh(P)) <= 0:
+        return Validation(False, "critic not positive definite", residual, excitation)
+    poles = np.linalg.eigvals(game.F - game.G @ it.K)
+    if np.max(poles.real) >= 0:
+        return Validation(False, "closed loop of the nominal model unstable", residual, excitation)
+    if residual > cfg.max_residual:
+        return Validation(False, f"Bellman residual {residual:.1%} above {cfg.max_residual:.1%}", residual, excitation)
+    if excitation < cfg.min_excitation:
+        return Validation(False, f"excitation {excitation:.1e} below {cfg.min_excitation:.0e}", residual, excitation)
+    return Validation(True, "ok", residual, excitation)
+
+
+@dataclass
+class OnlineLearner:
+    """Off-policy IRL for one game, fed one sample per control tick.
+
+    ``ingest(t, xi, u)``: the error ξ measured at t [s] and the input u applied from t on.
+    ``work()``: a bounded slice of policy iteration. ``gain``: the validated K (u = -K ξ) or None.
+    """
+
+    game: Game
+    bases: Bases
+    K0: np.ndarray
+    cfg: LearnerConfig = field(default_factory=LearnerConfig)
+    status: LearnerStatus = LearnerStatus.COLLECTING
+    history: list[Iteration] = field(default_factory=list)
+    validations: list[Validation] = field(default_factory=list)
+    gain: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self._t: list[float] = []
+        self._xi: list[np.ndarray] = []
+        self._u: list[np.ndarray] = []
+        self._parts: list[WindowMoments] = []
+        self._moments: WindowMoments | None = None
+        self._n_stacked = 0
+        self._Wa = -np.asarray(self.K0, dtype=float).T
+        self._Wd = np.zeros_like(self._Wa)
+        self._w_prev = np.zeros(self.bases.n_weights(self.game.m))
+        self._solver: Solver | None = None
+        self._rows: tuple[np.ndarray, np.ndarray] | None = None
+        self._row_i = 0
+        self._n_used = 0
+        self.v_last: np.ndarray | None = None  # the newest interval's lumped-disturbance estimate
+        self._ticks_buf: list[tuple] = []
+
+    # ------------------------------------------------------------------ data
+    @property
+    def windows(self) -> int:
+        return len(self._parts)
+
+    def moments(self) -> WindowMoments:
+        """All windows so far, stacked (cached)."""
+        if self._moments is None or self._n_stacked != len(self._parts):
+            self._moments = WindowMoments.concat(self._parts)
+            self._n_stacked = len(self._parts)
+        return self._moments
+
+    def ingest_tick(
+        self,
+        t: float,
+        y: np.ndarray,
+        yd: np.ndarray,
+        u: np.ndarray,
+        ref: np.ndarray,
+        ref_nodes: np.ndarray,
+        wrap: tuple[int, ...] = (),
+    ) -> None:
+        """One tick in the controller's own coordinates, for integrals taken inside the ticks.
+
+        y, yd: the plant's measured y, ẏ (ξ = [y - y_r; ẏ - ẏ_r]); u: input held from t on;
+        ref (2, d): y_r, ẏ_r at t; ref_nodes (G, 3, d): y_r, ẏ_r, ÿ_r at t + h·GAUSS_NODES.
+        """
+        buf = self._ticks_buf
+        buf.append((float(t), np.array(y, float), np.array(yd, float), np.array(u, float),
+                    np.array(ref, float), np.array(ref_nodes, float)))
+        M = self.cfg.window_ticks
+        if len(buf) == M + 1:
+            t_a = np.array([b[0] for b in buf])
+            mom = subtick_moments(
+                t_a,
+                np.array([b[1] for b in buf]),
+                np.array([b[2] for b in buf]),
+                np.array([b[3] for b in buf[:-1]]),
+                np.array([b[4] for b in buf]),
+                np.array([b[5] for b in buf[:-1]]),
+                self.game,
+                self.bases,
+                wrap,
+            )
+            self._parts.append(mom)
+            del buf[:-1]
+
+    def ingest(self, t: float, xi: np.ndarray, u: np.ndarray) -> None:
+        self._t.append(float(t))
+        self._xi.append(np.array(xi, dtype=float))
+        self._u.append(np.array(u, dtype=float))
+        M = self.cfg.window_ticks
+        if len(self._t) == M + 1:
+            t_a = np.array(self._t)
+            xi_a = np.array(self._xi)
+            u_a = np.array(self._u[:-1])
+            v_a = lumped_disturbance(t_a, xi_a, u_a, self.game)
+            self.v_last = v_a[-1]
+            self._parts.append(interval_moments(t_a, xi_a, u_a, v_a, M, self.game, self.bases))
+            # the window's last sample starts the next window
+            self._t, self._xi, self._u = self._t[-1:], self._xi[-1:], self._u[-1:]
+
+    # ------------------------------------------------------------------ iterations
+    @property
+    def done(self) -> bool:
+        return self.status in (LearnerStatus.LEARNED, LearnerStatus.NOT_CONVERGED, LearnerStatus.REJECTED)
+
+    def work(self) -> Iteration | None:
+        """Advance policy iteration by at most ``rows_per_tick`` rows; returns a finished iteration."""
+        if self.done:
+            return None
+        if self._solver is None:
+            if self.windows < self.cfg.min_windows:
+                return None
+            self._start_iteration()
+            self.status = LearnerStatus.ITERATING
+        assert self._solver is not None and self._rows is not None
+        Xi, C = self._rows
+        end = min(self._row_i + self.cfg.rows_per_tick, len(C))
+        for i in range(self._row_i, end):
+            self._solver.update(Xi[i], float(C[i]))
+        self._row_i = end
+        if end < len(C):
+            return None
+        return self._finish_iteration()
+
+    def run_to_completion(self) -> None:
+        """Finish all iterations now (offline use; the flight uses :meth:`work`)."""
+        while not self.done:
+            if self._solver is None and self.windows < self.cfg.min_windows:
+                raise ValueError(f"only {self.windows} windows; the learner needs {self.cfg.min_windows}")
+            self.work()
+
+    def _start_iteration(self) -> None:
+        mom = self.moments()
+        self._n_used = len(mom)
+        self._rows = bellman_rows(mom, self._Wa, self._Wd, self.game)
+        self._solver = self.cfg.make_solver()
+        first = not self.history
+        self._solver.reset(len(self._w_prev), None if (first or not self.cfg.warm_start) else self._w_prev)
+        self._row_i = 0
+
+    def _finish_iteration(self) -> Iteration:
+        assert self._solver is not None and self._rows is not None
+        w = self._solver.weights
+        Wc, Wa, Wd = unpack_weights(w, self.bases, self.game.m)
+        step = float(np.linalg.norm(w - self._w_prev) / max(np.linalg.norm(w), 1e-300))
+        Xi, C = self._rows
+        it = Iteration(len(self.history) + 1, Wc.copy(), Wa.copy(), Wd.copy(), step, relative_residual(Xi, C, w), self._n_used)
+        self.history.append(it)
+        self._w_prev = w
+        self._solver, self._rows = None, None
+        if not np.all(np.isfinite(w)):
+            self.validations.append(Validation(False, "weights not finite", float("nan"), float("nan")))
+            self.status = LearnerStatus.REJECTED
+            return it
+        self._Wa, self._Wd = Wa, Wd
+        if it.j > 1 and step <= self.cfg.tol:
+            v = validate(self.game, self.bases, it, Xi, C, self.cfg)
+            self.validations.append(v)
+            if v.ok:
+                self.gain = it.K
+                self.status = LearnerStatus.LEARNED
+            else:
+                self.status = LearnerStatus.REJECTED
+        elif it.j >= self.cfg.max_iterations:
+            self.status = LearnerStatus.NOT_CONVERGED
+        return it
+
+    def describe(self) -> str:
+        """One line for logs and status: what it does and why."""
+        if self.status is LearnerStatus.COLLECTING:
+            return f"{self.game.name}: {self.status.value} ({self.windows}/{self.cfg.min_windows} windows)"
+        if self.status is LearnerStatus.REJECTED and self.validations:
+            return f"{self.game.name}: {self.status.value} ({self.validations[-1].reason})"
+        return f"{self.game.name}: {self.status.value} (iteration {len(self.history)})"

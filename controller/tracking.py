@@ -1,0 +1,175 @@
+"""The paper's robust tracking controller: two zero-sum games, learned online (SPEC §4-6).
+
+Each tick (telemetry in ENU/FLU -> commands):
+
+1. reference ζ_r, ψ_r -> ξ₁ = [ζ - ζ_r; ζ̇ - ζ̇_r]
+2. position game: u₁ = -K₁ ξ₁ (+ exploration while learning) -> (F, ϕ_r, θ_r) by the virtual control
+3. attitude reference: (ϕ_r, θ_r) through the command filter, ψ_r from the trajectory ->
+   ξ₂ = [ϑ - ϑ_r; ϑ̇ - ϑ̇_r] (yaw error wrapped)
+4. attitude game: u₂ = -K₂ ξ₂ (+ exploration) = the Euler-coordinate torque of SPEC eq. (1)
+5. both learners ingest (ξ, applied u) and do a bounded slice of policy iteration.
+
+K starts as the behaviour gain (an LQR design on the nominal model with unit weights: stabilising,
+deliberately not the game's answer) and becomes the learned gain once a learner validates it.
+Pure computation: no sockets, no pymavlink, no simulator truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+
+from controller import frames
+from controller.attitude_filter import CommandFilter
+from controller.bases import linear_basis, quadratic_basis
+from controller.exploration import Exploration
+from controller.games import Game, NominalModel, attitude_game, position_game
+from controller.irl import GAUSS_NODES, Bases
+from controller.learner import LearnerConfig, LearnerStatus, OnlineLearner
+from controller.reference import ReferenceSample, Trajectory
+from controller.virtual_control import solve_virtual_control
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What the controller measures, converted at the MAVLink boundary to ENU world / FLU body.
+
+    t: scenario time [s]; position [m]; velocity [m/s]; euler ZYX [rad]; body_rates FLU [rad/s].
+    """
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    euler: np.ndarray
+    body_rates: np.ndarray
+
+    @property
+    def euler_rates(self) -> np.ndarray:
+        return frames.euler_rates_from_body_rates(self.euler, self.body_rates)
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """Commands and internals of one tick (ENU/FLU, SI).
+
+    thrust [N]; attitude_ref: ZYX Euler [rad] the position game asks for (unfiltered roll/pitch
+    command and ψ_r; what an attitude-only autopilot is sent);
+    torque: u₂ [N m] in the paper's Euler coordinates; xi1, xi2 (6,); u1 [m/s²], u2 [N m] as applied.
+    """
+
+    t: float
+    thrust: float
+    attitude_ref: np.ndarray
+    torque: np.ndarray
+    xi1: np.ndarray
+    xi2: np.ndarray
+    u1: np.ndarray
+    u2: np.ndarray
+    reference: ReferenceSample
+    learned: tuple[bool, bool]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Settings of the game-theoretic controller (defaults: the paper scenario)."""
+
+    dt: float = 0.01  # control period [s]
+    filter_omega: float = 20.0  # attitude-reference filter bandwidth [rad/s]
+    learn: bool = True
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    explore_position: float = 0.5  # [m/s²] per axis while learning
+    explore_attitude: float = 0.05  # [N m] per axis while learning
+    explore_band_position: tuple[float, float] = (0.5, 10.0)  # [rad/s]
+    explore_band_attitude: tuple[float, float] = (0.5, 10.0)  # [rad/s]
+    seed: int = 0
+    tilt_max: float = 1.2  # [rad]
+    thrust_max: float = math.inf  # [N]
+    torque_max: tuple[float, float, float] = (math.inf, math.inf, math.inf)  # [N m]
+    work_every: int = 1  # learner slices every n ticks
+
+
+def behaviour_gain(game: Game) -> np.ndarray:
+    """A stabilising LQR gain on the nominal model with Q = I, R = I (not the game's solution)."""
+    P = sla.solve_continuous_are(game.F, game.G, np.eye(game.n), np.eye(game.m))
+    return game.G.T @ P
+
+
+class GameTheoreticController:
+    """Both games with their online learners; ``tick(telemetry)`` once per control period."""
+
+    def __init__(self, model: NominalModel, trajectory: Trajectory, cfg: ControllerConfig | None = None,
+                 gains: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        self.model = model
+        self.trajectory = trajectory
+        self.cfg = cfg or ControllerConfig()
+        self.games = (position_game(model), attitude_game(model))
+        self.bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
+        self.K_behaviour = tuple(behaviour_gain(g) for g in self.games) if gains is None else gains
+        self.K = [np.array(k, dtype=float) for k in self.K_behaviour]
+        lc = self.cfg.learner
+        self.learners = tuple(OnlineLearner(g, self.bases, k, lc) for g, k in zip(self.games, self.K_behaviour))
+        c = self.cfg
+        explore = c.learn
+        self.exploration = (
+            Exploration(c.explore_position if explore else 0.0, band=c.explore_band_position, seed=c.seed),
+            Exploration(c.explore_attitude if explore else 0.0, band=c.explore_band_attitude, seed=c.seed + 1),
+        )
+        self.filter = CommandFilter(omega=c.filter_omega, dt=c.dt)
+        self._started = False
+        self._ticks = 0
+        self._torque_max = np.array(c.torque_max, dtype=float)
+
+    @property
+    def learned(self) -> tuple[bool, bool]:
+        return tuple(lr.status is LearnerStatus.LEARNED for lr in self.learners)  # type: ignore[return-value]
+
+    def tick(self, tel: Telemetry) -> ControlOutput:
+        c, m = self.cfg, self.model
+        ref = self.trajectory.sample(tel.t)
+        # ---- position game
+        xi1 = np.concatenate([tel.position - ref.pos, tel.velocity - ref.vel])
+        u1_cmd = -self.K[0] @ xi1 + self.exploration[0](tel.t)
+        vc = solve_virtual_control(u1_cmd, ref.yaw, m.mass, m.gravity, c.thrust_max, c.tilt_max)
+        # ---- attitude reference (filtered roll/pitch, analytic heading)
+        if not self._started:
+            self.filter.reset(np.array([vc.roll, vc.pitch]))
+            self._started = True
+        else:
+            self.filter.advance()
+        att_ref = np.array([self.filter.x[0], self.filter.x[1], ref.yaw])
+        att_rate_ref = np.array([self.filter.xdot[0], self.filter.xdot[1], ref.yaw_rate])
+        self.filter.set(np.array([vc.roll, vc.pitch]))
+        # ---- attitude game
+        e_att = tel.euler - att_ref
+        e_att[2] = frames.wrap_pi(e_att[2])
+        xi2 = np.concatenate([e_att, tel.euler_rates - att_rate_ref])
+        u2 = -self.K[1] @ xi2 + self.exploration[1](tel.t)
+        u2 = np.clip(u2, -self._torque_max, self._torque_max)
+        # ---- learning (integrals inside each tick: the reference is ours and known exactly there)
+        if c.learn:
+            offsets = c.dt * GAUSS_NODES
+            for i, lr in enumerate(self.learners):
+                if lr.done:
+                    continue
+                nodes = [self.trajectory.sample(tel.t + o) for o in offsets]
+                if i == 0:
+                    ref_t = np.stack([ref.pos, ref.vel])
+                    ref_n = np.array([[r.pos, r.vel, r.acc] for r in nodes])
+                    lr.ingest_tick(tel.t, tel.position, tel.velocity, vc.u1_applied, ref_t, ref_n)
+                else:
+                    inside = self.filter.inside(offsets)  # (G, 3, 2): roll/pitch, their rates and accelerations
+                    yaw_n = np.array([[r.yaw, r.yaw_rate, r.yaw_acc] for r in nodes])  # (G, 3)
+                    ref_n = np.concatenate([inside, yaw_n[:, :, None]], axis=2)
+                    ref_t = np.stack([att_ref, att_rate_ref])
+                    lr.ingest_tick(tel.t, tel.euler, tel.euler_rates, u2, ref_t, ref_n, wrap=(2,))
+                if self._ticks % c.work_every == 0:
+                    lr.work()
+                    if lr.status is LearnerStatus.LEARNED and lr.gain is not None:
+                        self.K[i] = lr.gain
+                        self.exploration[i].stop(tel.t)
+        self._ticks += 1
+        return ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
+                             vc.u1_applied, u2, ref, self.learned)

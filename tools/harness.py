@@ -1,0 +1,106 @@
+"""In-process flight: the ``sitl_sim`` plant and a controller, no sockets, same signals as MAVLink.
+
+Each control period the plant's truth is turned into exactly the telemetry fields the SITL sends
+(NED/FRD, float32 as on the wire), converted back by the bridge's boundary code, fed to the
+controller, and its commands are quantised as SET_ACTUATOR_CONTROL_TARGET would carry them
+(normalised, float32, clamped) before the plant holds them for the period. So what converges here
+converges in flight over MAVLink.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge.telemetry import telemetry_from_ned
+from controller import frames
+from controller.metrics import FlightMetrics, flight_metrics
+from controller.tracking import ControlOutput, Telemetry
+from sitl_sim import kernels
+from sitl_sim.plant import ActuatorCommand, ActuatorMode, make_plant
+from sitl_sim.scenario import make_scenario
+from sitl_sim.vehicle import VehicleParams, load_vehicle
+
+
+@dataclass
+class FlightLog:
+    """Per-tick records of an in-process flight (ENU/FLU, SI) and its metrics."""
+
+    t: np.ndarray
+    position: np.ndarray
+    ref_position: np.ndarray
+    euler: np.ndarray
+    ref_euler: np.ndarray
+    xi1: np.ndarray
+    xi2: np.ndarray
+    u1: np.ndarray
+    u2: np.ndarray
+    thrust: np.ndarray
+    learned: np.ndarray  # (N, 2) bool
+    truth_disturbance: np.ndarray  # (N, 6) d_ζ, d_ϑ applied by the plant (evaluation only)
+    metrics: FlightMetrics
+    wall_s: float
+    controller_s: float
+    extra: dict = field(default_factory=dict)
+
+
+class Controller:
+    """What the harness flies: ``tick(Telemetry) -> ControlOutput``."""
+
+    def tick(self, tel: Telemetry) -> ControlOutput: ...
+
+
+def fly(
+    controller: Controller,
+    model: str = "paper",
+    scenario: str = "paper",
+    duration: float = 150.0,
+    vehicle: VehicleParams | None = None,
+    dt: float = 0.01,
+    progress=None,  # noqa: ANN001 - callable(fraction) or None
+) -> FlightLog:
+    """Fly ``duration`` seconds of ``scenario`` on plant ``model`` with ``controller``."""
+    vehicle = vehicle or load_vehicle()
+    scn = make_scenario(scenario, vehicle)
+    plant = make_plant(model, vehicle, ground=scn.ground)
+    plant.reset(scn.initial)
+    fmax, tmax, g = vehicle.thrust_max, vehicle.torque_max, vehicle.body.gravity
+    n = int(round(duration / dt))
+    rec = {k: [] for k in ("pos", "ref", "eul", "refeul", "xi1", "xi2", "u1", "u2", "F", "learned", "d")}
+    f = np.empty(19)
+    wall0 = time.perf_counter()
+    ctrl_s = 0.0
+    for k in range(n):
+        t = k * dt
+        st = plant.state()
+        kernels.ned_telemetry(st.quaternion, st.body_rates, st.position, st.velocity, st.acceleration, g, f)
+        w = f.astype(np.float32).astype(float)  # what MAVLink's float fields carry
+        tel = telemetry_from_ned(t, w[10:13], w[13:16], w[0:3], w[3:6])
+        c0 = time.perf_counter()
+        out = controller.tick(tel)
+        ctrl_s += time.perf_counter() - c0
+        thrust = float(np.float32(min(max(out.thrust / fmax, 0.0), 1.0)))
+        tq = np.clip(frames.flu_to_frd(out.torque) / tmax, -1.0, 1.0).astype(np.float32).astype(float)
+        cmd = ActuatorCommand(ActuatorMode.DIRECT, thrust=thrust * fmax, torque=frames.frd_to_flu(tq) * tmax)
+        plant.advance(dt, cmd, scn.disturbance, t)
+        rec["pos"].append(tel.position)
+        rec["ref"].append(out.reference.pos)
+        rec["eul"].append(tel.euler)
+        rec["refeul"].append(out.attitude_ref)
+        rec["xi1"].append(out.xi1)
+        rec["xi2"].append(out.xi2)
+        rec["u1"].append(out.u1)
+        rec["u2"].append(out.u2)
+        rec["F"].append(out.thrust)
+        rec["learned"].append(out.learned)
+        rec["d"].append(scn.disturbance.sample(np.array([t]))[0])
+        if progress is not None and k % 500 == 0:
+            progress(k / n)
+    wall = time.perf_counter() - wall0
+    arr = {k: np.array(v) for k, v in rec.items()}
+    ts = np.arange(n) * dt
+    metrics = flight_metrics(ts, arr["xi1"], arr["u1"], arr["xi2"], arr["u2"], arr["xi2"][:, 2], dt)
+    return FlightLog(ts, arr["pos"], arr["ref"], arr["eul"], arr["refeul"], arr["xi1"], arr["xi2"], arr["u1"],
+                     arr["u2"], arr["F"], arr["learned"], arr["d"], metrics, wall, ctrl_s)
