@@ -173,6 +173,8 @@ def euler_rates_from_body_rates(eul: np.ndarray, omega: np.ndarray) -> np.ndarra
 def enu_to_ned(v: np.ndarray) -> np.ndarray:
     """World vector ENU -> NED: north = y_enu, east = x_enu, down = -z_enu (works on (..., 3))."""
     v = np.asarray(v, dtype=float)
+    if v.ndim == 1:
+        return np.array([v[1], v[0], -v[2]])
     return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
 
 
@@ -184,6 +186,8 @@ def ned_to_enu(v: np.ndarray) -> np.ndarray:
 def flu_to_frd(v: np.ndarray) -> np.ndarray:
     """Body vector FLU -> FRD: a half turn about body x (works on (..., 3))."""
     v = np.asarray(v, dtype=float)
+    if v.ndim == 1:
+        return np.array([v[0], -v[1], -v[2]])
     return np.stack([v[..., 0], -v[..., 1], -v[..., 2]], axis=-1)
 
 
@@ -219,14 +223,16 @@ def quat_ned_frd_to_enu_flu(q: np.ndarray) -> np.ndarray:
 def euler_enu_flu_to_ned_frd(eul: np.ndarray) -> np.ndarray:
     """ZYX Euler angles of FLU in ENU -> ZYX Euler angles of FRD in NED (MAVLink ATTITUDE).
 
-    Equals ``[phi, -theta, pi/2 - psi]`` wrapped; computed through the rotation to stay exact.
+    Exactly ``[phi, -theta, pi/2 - psi]`` (yaw wrapped): T = Rz(π/2) Rx(π) and the body half turn
+    Rx(π) commute through the ZYX product as Rx(π) Rz(ψ) = Rz(-ψ) Rx(π), Rx(π) Ry(θ) = Ry(-θ) Rx(π).
     """
-    return quaternion_to_euler(quat_enu_flu_to_ned_frd(euler_to_quaternion(eul)))
+    phi, theta, psi = eul
+    return np.array([float(phi), -float(theta), float(wrap_pi(np.pi / 2 - psi))])
 
 
 def euler_ned_frd_to_enu_flu(eul: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles of FRD in NED (MAVLink) -> ZYX Euler angles of FLU in ENU."""
-    return quaternion_to_euler(quat_ned_frd_to_enu_flu(euler_to_quaternion(eul)))
+    """ZYX Euler angles of FRD in NED (MAVLink) -> ZYX Euler angles of FLU in ENU (the same map)."""
+    return euler_enu_flu_to_ned_frd(eul)
 
 
 def yaw_enu_to_ned(yaw: float | np.ndarray) -> float | np.ndarray:

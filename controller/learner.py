@@ -9,6 +9,7 @@ arrival order), so a log can say exactly which data each iteration saw.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -79,20 +80,25 @@ def validate(game: Game, bases: Bases, it: Iteration, Xi: np.ndarray, C: np.ndar
     w = np.concatenate([it.Wc, it.Wa.T.reshape(-1), it.Wd.T.reshape(-1)])
     if not np.all(np.isfinite(w)):
         return Validation(False, "weights not finite", float("nan"), float("nan"))
-    s = np.linalg.svd(Xi, compute_uv=False)
-    excitation = float(s[-1] / s[0]) if s[0] > 0 else 0.0
+    exc = excitation(Xi)
     residual = relative_residual(Xi, C, w)
     P = critic_weights_to_P(bases.critic, it.Wc)
     if np.min(np.linalg.eigvalsh(P)) <= 0:
-        return Validation(False, "critic not positive definite", residual, excitation)
+        return Validation(False, "critic not positive definite", residual, exc)
     poles = np.linalg.eigvals(game.F - game.G @ it.K)
     if np.max(poles.real) >= 0:
-        return Validation(False, "closed loop of the nominal model unstable", residual, excitation)
+        return Validation(False, "closed loop of the nominal model unstable", residual, exc)
     if residual > cfg.max_residual:
-        return Validation(False, f"Bellman residual {residual:.1%} above {cfg.max_residual:.1%}", residual, excitation)
-    if excitation < cfg.min_excitation:
-        return Validation(False, f"excitation {excitation:.1e} below {cfg.min_excitation:.0e}", residual, excitation)
-    return Validation(True, "ok", residual, excitation)
+        return Validation(False, f"Bellman residual {residual:.1%} above {cfg.max_residual:.1%}", residual, exc)
+    if exc < cfg.min_excitation:
+        return Validation(False, f"excitation {exc:.1e} below {cfg.min_excitation:.0e}", residual, exc)
+    return Validation(True, "ok", residual, exc)
+
+
+def excitation(Xi: np.ndarray) -> float:
+    """σ_min/σ_max of the regression rows: 0 when some weight direction is not seen by the data."""
+    s = np.linalg.svd(Xi, compute_uv=False)
+    return float(s[-1] / s[0]) if len(s) == Xi.shape[1] and s[0] > 0 else 0.0
 
 
 @dataclass
@@ -128,6 +134,10 @@ class OnlineLearner:
         self._n_used = 0
         self.v_last: np.ndarray | None = None  # the newest interval's lumped-disturbance estimate
         self._ticks_buf: list[tuple] = []
+        self.seconds = 0.0  # wall time spent in policy iteration
+        self.excitation = float("nan")  # σ_min/σ_max of the rows when iteration was last considered
+        self.waiting = ""  # why iteration has not started although there are enough windows
+        self._next_try = 0
 
     # ------------------------------------------------------------------ data
     @property
@@ -200,9 +210,24 @@ class OnlineLearner:
         """Advance policy iteration by at most ``rows_per_tick`` rows; returns a finished iteration."""
         if self.done:
             return None
+        t0 = time.perf_counter()
+        try:
+            return self._work()
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+    def _work(self) -> Iteration | None:
         if self._solver is None:
-            if self.windows < self.cfg.min_windows:
+            if self.windows < max(self.cfg.min_windows, self._next_try):
                 return None
+            if not self.history:  # the data must pin every weight down before iterating at all
+                Xi, _ = bellman_rows(self.moments(), self._Wa, self._Wd, self.game)
+                self.excitation = excitation(Xi)
+                if self.excitation < self.cfg.min_excitation:
+                    self.waiting = f"excitation {self.excitation:.1e} below {self.cfg.min_excitation:.0e}"
+                    self._next_try = self.windows + self.cfg.min_windows // 4
+                    return None
+                self.waiting = ""
             self._start_iteration()
             self.status = LearnerStatus.ITERATING
         assert self._solver is not None and self._rows is not None
@@ -221,6 +246,13 @@ class OnlineLearner:
             if self._solver is None and self.windows < self.cfg.min_windows:
                 raise ValueError(f"only {self.windows} windows; the learner needs {self.cfg.min_windows}")
             self.work()
+
+    def residual_at(self, Wc: np.ndarray, Wa: np.ndarray, Wd: np.ndarray) -> float:
+        """Relative Bellman residual of given weights on all windows so far (e.g. the exact solution)."""
+        from controller.irl import pack_weights
+
+        Xi, C = bellman_rows(self.moments(), Wa, Wd, self.game)
+        return relative_residual(Xi, C, pack_weights(Wc, Wa, Wd))
 
     def _start_iteration(self) -> None:
         mom = self.moments()
@@ -261,7 +293,8 @@ class OnlineLearner:
     def describe(self) -> str:
         """One line for logs and status: what it does and why."""
         if self.status is LearnerStatus.COLLECTING:
-            return f"{self.game.name}: {self.status.value} ({self.windows}/{self.cfg.min_windows} windows)"
+            why = f"; {self.waiting}" if self.waiting else ""
+            return f"{self.game.name}: {self.status.value} ({self.windows}/{self.cfg.min_windows} windows{why})"
         if self.status is LearnerStatus.REJECTED and self.validations:
             return f"{self.game.name}: {self.status.value} ({self.validations[-1].reason})"
         return f"{self.game.name}: {self.status.value} (iteration {len(self.history)})"

@@ -68,7 +68,7 @@ def fly(
     plant.reset(scn.initial)
     fmax, tmax, g = vehicle.thrust_max, vehicle.torque_max, vehicle.body.gravity
     n = int(round(duration / dt))
-    rec = {k: [] for k in ("pos", "ref", "eul", "refeul", "xi1", "xi2", "u1", "u2", "F", "learned", "d")}
+    rec = {k: [] for k in ("pos", "ref", "eul", "refeul", "xi1", "xi2", "u1", "u2", "F", "learned")}
     f = np.empty(19)
     wall0 = time.perf_counter()
     ctrl_s = 0.0
@@ -95,12 +95,12 @@ def fly(
         rec["u2"].append(out.u2)
         rec["F"].append(out.thrust)
         rec["learned"].append(out.learned)
-        rec["d"].append(scn.disturbance.sample(np.array([t]))[0])
         if progress is not None and k % 500 == 0:
             progress(k / n)
     wall = time.perf_counter() - wall0
     arr = {k: np.array(v) for k, v in rec.items()}
     ts = np.arange(n) * dt
+    arr["d"] = scn.disturbance.sample(ts)
     metrics = flight_metrics(ts, arr["xi1"], arr["u1"], arr["xi2"], arr["u2"], arr["xi2"][:, 2], dt)
     return FlightLog(ts, arr["pos"], arr["ref"], arr["eul"], arr["refeul"], arr["xi1"], arr["xi2"], arr["u1"],
                      arr["u2"], arr["F"], arr["learned"], arr["d"], metrics, wall, ctrl_s)

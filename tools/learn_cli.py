@@ -1,0 +1,101 @@
+"""``uav-learn``: fly a scenario in process with learning on; write the learned games as JSON.
+
+The plant is ``sitl_sim``'s, the signals are those MAVLink telemetry carries (see
+:mod:`tools.harness`), and every learned P, K is compared with the exact GARE solution (SPEC §5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from controller.bases import P_to_critic_weights
+from controller.games import NominalModel
+from controller.gare import relative_error, solve_gare
+from controller.learner import LearnerConfig
+from controller.reference import FigureEight
+from controller.tracking import ControllerConfig, GameTheoreticController
+from sitl_sim.vehicle import VehicleFileError, load_vehicle
+from tools.harness import fly
+
+
+def game_report(ctrl: GameTheoreticController, i: int) -> dict:
+    """The per-game JSON block shared by uav-learn, uav-ctl and uav-replay."""
+    lr = ctrl.learners[i]
+    sol = solve_gare(lr.game)
+    out: dict = {
+        "status": lr.status.name.lower(),
+        "status_text": lr.describe(),
+        "iterations": len(lr.history),
+        "windows": lr.windows,
+        "learning_s": lr.seconds,
+        "gare": {"P": sol.P.tolist(), "K": sol.K.tolist(), "L": sol.L.tolist()},
+        "residual_at_exact": lr.residual_at(P_to_critic_weights(ctrl.bases.critic, sol.P), -sol.K.T, sol.L.T)
+        if lr.windows else None,
+        "history": [it.as_dict(ctrl.bases) for it in lr.history],
+    }
+    if lr.history:
+        it = lr.history[-1]
+        out.update(
+            P=it.P(ctrl.bases).tolist(),
+            K=it.K.tolist(),
+            L=it.L.tolist(),
+            error_vs_gare={"P": relative_error(it.P(ctrl.bases), sol.P), "K": relative_error(it.K, sol.K),
+                           "L": relative_error(it.L, sol.L)},
+            validation=lr.validations[-1].__dict__ if lr.validations else None,
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="uav-learn", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", choices=("paper",), default="paper")
+    p.add_argument("--model", choices=("paper", "rigid"), default="paper", help="plant (default paper)")
+    p.add_argument("--solver", choices=("r3f2", "ls", "gd"), default="r3f2")
+    p.add_argument("--seed", type=int, default=0, help="exploration phases (default 0)")
+    p.add_argument("--duration", type=float, default=150.0, help="simulated seconds (default 150)")
+    p.add_argument("--vehicle", metavar="FILE", help="vehicle file of the plant (default: the paper's)")
+    p.add_argument("--nominal", metavar="FILE", help="vehicle file the controller believes (default: --vehicle)")
+    p.add_argument("--json", metavar="FILE", help="write the learned games here")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        vehicle = load_vehicle(args.vehicle)
+        nominal = load_vehicle(args.nominal) if args.nominal else vehicle
+    except VehicleFileError as exc:
+        print(f"uav-learn: error: {exc}", file=sys.stderr)
+        return 2
+    cfg = ControllerConfig(seed=args.seed, thrust_max=vehicle.thrust_max, torque_max=tuple(vehicle.torque_max),
+                           learner=LearnerConfig(solver=args.solver))
+    ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
+
+    def progress(frac: float) -> None:
+        if not args.quiet:
+            print(f"\ruav-learn: flying {args.scenario} ({args.model} plant, {args.solver}) {frac:5.0%}", end="",
+                  file=sys.stderr, flush=True)
+
+    log = fly(ctrl, model=args.model, scenario=args.scenario, duration=args.duration, vehicle=vehicle, progress=progress)
+    report = {name: game_report(ctrl, i) for i, name in enumerate(("position", "attitude"))}
+    report["metrics"] = log.metrics.as_dict()
+    report["settings"] = {"solver": args.solver, "seed": args.seed, "model": args.model, "duration": args.duration,
+                          "wall_s": log.wall_s}
+    if not args.quiet:
+        print(f"\ruav-learn: flew {args.duration:g} s in {log.wall_s:.2f} s wall" + " " * 30, file=sys.stderr)
+        for name in ("position", "attitude"):
+            r = report[name]
+            err = r.get("error_vs_gare", {})
+            print(f"  {name:8s} {r['status_text']}; P {err.get('P', float('nan')):.3%} K {err.get('K', float('nan')):.3%} "
+                  f"from the GARE solution; residual at the exact solution {r['residual_at_exact']:.1e}",
+                  file=sys.stderr)
+        m = log.metrics
+        print(f"  J1 = {m.J1:.3f}  J2 = {m.J2:.4f}  RMS position error after 10 s = {m.rms_pos_after_10s:.3f} m",
+              file=sys.stderr)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return 0 if all(report[n]["status"] == "learned" for n in ("position", "attitude")) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
