@@ -46,7 +46,7 @@ class LearnerConfig:
 
     solver: str = "r3f2"
     rho: float = 1.0  # R3F2 forgetting factor
-    p0: float = 1e8  # R3F2 prior covariance scale (weak prior: the attitude rows are small)
+    p0: float = 1e10  # R3F2 prior covariance P₀ = p0 I, for rows scaled to unit mean norm
     gd_alpha: float = 0.5  # GD-RL step
     window_ticks: int = 10  # samples per integration window (T = window_ticks * dt)
     min_windows: int = 200  # windows before the first iteration (20 s: the slowest exploration tone)
@@ -257,7 +257,11 @@ class OnlineLearner:
     def _start_iteration(self) -> None:
         mom = self.moments()
         self._n_used = len(mom)
-        self._rows = bellman_rows(mom, self._Wa, self._Wd, self.game)
+        Xi, C = bellman_rows(mom, self._Wa, self._Wd, self.game)
+        # one global scale so an average row has unit norm: the least-squares answer is unchanged,
+        # and R3F2's prior P₀ = p0 I means the same whatever the size of the errors in this flight
+        scale = 1.0 / max(float(np.sqrt(np.mean(np.sum(Xi * Xi, axis=1)))), 1e-300)
+        self._rows = (Xi * scale, C * scale)
         self._solver = self.cfg.make_solver()
         first = not self.history
         self._solver.reset(len(self._w_prev), None if (first or not self.cfg.warm_start) else self._w_prev)

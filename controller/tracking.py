@@ -25,6 +25,7 @@ import scipy.linalg as sla
 from controller import frames
 from controller.attitude_filter import CommandFilter
 from controller.bases import linear_basis, quadratic_basis
+from controller.disturbance_estimate import DisturbanceObserver, coupling_term
 from controller.exploration import Exploration
 from controller.games import Game, NominalModel, attitude_game, position_game
 from controller.irl import GAUSS_NODES, Bases
@@ -82,13 +83,16 @@ class ControllerConfig:
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     explore_position: float = 0.5  # [m/s²] per axis while learning
     explore_attitude: float = 0.05  # [N m] per axis while learning
-    explore_band_position: tuple[float, float] = (0.5, 10.0)  # [rad/s]
-    explore_band_attitude: tuple[float, float] = (0.5, 10.0)  # [rad/s]
+    explore_band_position: tuple[float, float] = (2.0, 10.0)  # [rad/s]: little position error per unit excitation
+    explore_band_attitude: tuple[float, float] = (2.0, 10.0)  # [rad/s]
     seed: int = 0
     tilt_max: float = 1.2  # [rad]
     thrust_max: float = math.inf  # [N]
     torque_max: tuple[float, float, float] = (math.inf, math.inf, math.inf)  # [N m]
     work_every: int = 1  # learner slices every n ticks
+    feedforward: bool = False  # add the reference terms of v (ζ̈_r, ζ̇_r, ϑ̇_r, ϑ̈_r)
+    compensate: bool = False  # subtract the external disturbance estimated from telemetry
+    compensation_tau: float = 0.1  # [s] low-pass of the disturbance estimate
 
 
 def behaviour_gain(game: Game) -> np.ndarray:
@@ -121,6 +125,11 @@ class GameTheoreticController:
         self._started = False
         self._ticks = 0
         self._torque_max = np.array(c.torque_max, dtype=float)
+        self.observers = tuple(DisturbanceObserver(g, c.compensation_tau) for g in self.games)
+        self._prev: dict | None = None  # last tick's reference and commands (for the observers)
+        self._Kz = np.array(model.drag_translational) / model.mass
+        self._Kt = np.array(model.drag_rotational)
+        self._J = np.array(model.inertia)
 
     @property
     def learned(self) -> tuple[bool, bool]:
@@ -132,6 +141,14 @@ class GameTheoreticController:
         # ---- position game
         xi1 = np.concatenate([tel.position - ref.pos, tel.velocity - ref.vel])
         u1_cmd = -self.K[0] @ xi1 + self.exploration[0](tel.t)
+        # feedforward and compensation act against v: for learning they are booked on the v channel
+        # (G(u + v) is all the plant sees), so the u channel keeps the behaviour policy's excitation
+        extra1 = np.zeros(3)
+        if c.feedforward:  # cancel the reference part of v₁ = -(K_ζ/m) ζ̇_r - ζ̈_r + d_ζ/m + f_ϑ
+            extra1 += ref.acc + self._Kz * ref.vel
+        if c.compensate:
+            extra1 -= self.observers[0].estimate
+        u1_cmd = u1_cmd + extra1
         vc = solve_virtual_control(u1_cmd, ref.yaw, m.mass, m.gravity, c.thrust_max, c.tilt_max)
         # ---- attitude reference (filtered roll/pitch, analytic heading)
         if not self._started:
@@ -147,7 +164,15 @@ class GameTheoreticController:
         e_att[2] = frames.wrap_pi(e_att[2])
         xi2 = np.concatenate([e_att, tel.euler_rates - att_rate_ref])
         u2 = -self.K[1] @ xi2 + self.exploration[1](tel.t)
-        u2 = np.clip(u2, -self._torque_max, self._torque_max)
+        att_acc_ref = np.array([*self.filter.xddot, ref.yaw_acc])
+        extra2 = np.zeros(3)
+        if c.feedforward:  # cancel the reference part of v₂ = -K_ϑ ϑ̇_r - J ϑ̈_r + d_ϑ
+            extra2 += self._Kt * att_rate_ref + self._J * att_acc_ref
+        if c.compensate:
+            extra2 -= self.observers[1].estimate
+        u2 = np.clip(u2 + extra2, -self._torque_max, self._torque_max)
+        if c.compensate:
+            self._observe(tel, ref, att_ref, att_rate_ref, xi1, xi2, vc, u2)
         # ---- learning (integrals inside each tick: the reference is ours and known exactly there)
         if c.learn:
             offsets = c.dt * GAUSS_NODES
@@ -158,13 +183,13 @@ class GameTheoreticController:
                 if i == 0:
                     ref_t = np.stack([ref.pos, ref.vel])
                     ref_n = np.array([[r.pos, r.vel, r.acc] for r in nodes])
-                    lr.ingest_tick(tel.t, tel.position, tel.velocity, vc.u1_applied, ref_t, ref_n)
+                    lr.ingest_tick(tel.t, tel.position, tel.velocity, vc.u1_applied - extra1, ref_t, ref_n)
                 else:
                     inside = self.filter.inside(offsets)  # (G, 3, 2): roll/pitch, their rates and accelerations
                     yaw_n = np.array([[r.yaw, r.yaw_rate, r.yaw_acc] for r in nodes])  # (G, 3)
                     ref_n = np.concatenate([inside, yaw_n[:, :, None]], axis=2)
                     ref_t = np.stack([att_ref, att_rate_ref])
-                    lr.ingest_tick(tel.t, tel.euler, tel.euler_rates, u2, ref_t, ref_n, wrap=(2,))
+                    lr.ingest_tick(tel.t, tel.euler, tel.euler_rates, u2 - extra2, ref_t, ref_n, wrap=(2,))
                 if self._ticks % c.work_every == 0:
                     lr.work()
                     if lr.status is LearnerStatus.LEARNED and lr.gain is not None:
@@ -173,3 +198,24 @@ class GameTheoreticController:
         self._ticks += 1
         return ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
                              vc.u1_applied, u2, ref, self.learned)
+
+    def _observe(self, tel, ref, att_ref, att_rate_ref, xi1, xi2, vc, u2) -> None:  # noqa: ANN001
+        """Feed the disturbance observers, removing what the controller knows over the last period."""
+        known1 = known2 = None
+        p = self._prev
+        if p is not None:
+            h = tel.t - p["t"]
+            known1 = -self._Kz * (ref.pos - p["ref_pos"]) / h - (ref.vel - p["ref_vel"]) / h
+            m = self.model.mass
+            known1 = known1 + 0.5 * (
+                coupling_term(p["F"], m, p["euler"], p["cmd_att"]) + coupling_term(p["F"], m, tel.euler, p["cmd_att"])
+            )
+            d_att = att_ref - p["att_ref"]
+            d_att[2] = frames.wrap_pi(d_att[2])
+            known2 = -self._Kt * d_att / h - self._J * (att_rate_ref - p["att_rate_ref"]) / h
+        self.observers[0].update(tel.t, xi1, vc.u1_applied, known1)
+        self.observers[1].update(tel.t, xi2, u2, known2)
+        self._prev = {
+            "t": tel.t, "ref_pos": ref.pos, "ref_vel": ref.vel, "F": vc.thrust, "euler": tel.euler,
+            "cmd_att": np.array([vc.roll, vc.pitch, ref.yaw]), "att_ref": att_ref, "att_rate_ref": att_rate_ref,
+        }
