@@ -1,0 +1,142 @@
+"""``uav-compare``: one in-process flight of each controller on the same scenario, side by side
+with the paper's Table 2 (SPEC §3, §7).
+
+Controllers: ``r3f2-irl`` (the paper's method), ``gd-rl`` (normalised gradient descent on the same
+regression), ``ls-irl`` (batch least squares), ``gare-hinf`` (the exact model-based game gains),
+``pid`` (PX4-style cascade), and the variants ``r3f2-irl-ff`` / ``gare-hinf-ff`` (reference
+feedforward + compensation of the disturbance estimated from telemetry).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+PAPER_TABLE2 = {"gd-rl": {"J1": 10.20, "J2": 0.0576}, "r3f2-irl": {"J1": 7.6775, "J2": 0.0582}}
+CONTROLLERS = ("r3f2-irl", "gd-rl", "ls-irl", "gare-hinf", "pid", "r3f2-irl-ff", "gare-hinf-ff")
+
+
+def build(name: str, vehicle, nominal, seed: int):  # noqa: ANN001, ANN201
+    """The controller called ``name`` for this vehicle (nominal model from ``nominal``)."""
+    from controller.baselines import CascadedPID
+    from controller.games import NominalModel
+    from controller.gare import solve_gare
+    from controller.learner import LearnerConfig
+    from controller.reference import FigureEight
+    from controller.tracking import ControllerConfig, GameTheoreticController
+
+    model = NominalModel.from_vehicle(nominal)
+    limits = {"thrust_max": vehicle.thrust_max, "torque_max": tuple(vehicle.torque_max)}
+    if name == "pid":
+        return CascadedPID(model, FigureEight(), **limits)
+    ff = name.endswith("-ff")
+    base = name.removesuffix("-ff")
+    if base == "gare-hinf":
+        cfg = ControllerConfig(learn=False, feedforward=ff, compensate=ff, seed=seed, **limits)
+        probe = GameTheoreticController(model, FigureEight(), cfg)
+        return GameTheoreticController(model, FigureEight(), cfg, gains=tuple(solve_gare(g).K for g in probe.games))
+    solver = {"r3f2-irl": "r3f2", "gd-rl": "gd", "ls-irl": "ls"}[base]
+    cfg = ControllerConfig(feedforward=ff, compensate=ff, seed=seed, learner=LearnerConfig(solver=solver), **limits)
+    return GameTheoreticController(model, FigureEight(), cfg)
+
+
+def run_one(name: str, duration: float, seed: int, mass_scale: float = 1.0, inertia_scale: float = 1.0,
+            vehicle_file: str | None = None) -> dict:
+    """Fly one controller; returns its row (runs in a worker process)."""
+    from controller.gare import relative_error, solve_gare
+    from sitl_sim.vehicle import load_vehicle
+    from tools.harness import fly
+
+    nominal = load_vehicle(vehicle_file)
+    body = dataclasses.replace(nominal.body, mass=nominal.body.mass * mass_scale,
+                               inertia=tuple(j * inertia_scale for j in nominal.body.inertia))
+    vehicle = dataclasses.replace(nominal, body=body)
+    ctrl = build(name, vehicle, nominal, seed)
+    log = fly(ctrl, duration=duration, vehicle=vehicle)
+    row = {"name": name, **log.metrics.as_dict(), "mass_scale": mass_scale, "inertia_scale": inertia_scale,
+           "compute_per_tick_us": 1e6 * log.controller_s / len(log.t), "wall_s": log.wall_s}
+    learners = getattr(ctrl, "learners", ())
+    for game, lr in zip(("position", "attitude"), learners):
+        sol = solve_gare(lr.game)
+        it = lr.history[-1] if lr.history else None
+        switch = log.t[np.argmax(log.learned[:, 0 if game == "position" else 1])] if log.learned.any() else None
+        row[game] = {
+            "status": lr.status.name.lower(),
+            "iterations": len(lr.history),
+            "P_error": relative_error(it.P(ctrl.bases), sol.P) if it else None,
+            "K_error": relative_error(it.K, sol.K) if it else None,
+            "switched_at_s": float(switch) if switch is not None and lr.gain is not None else None,
+        }
+    return row
+
+
+def _fmt(v, spec: str) -> str:  # noqa: ANN001
+    return format(v, spec) if isinstance(v, (int, float)) and v is not None else "-"
+
+
+def print_table(rows: list[dict], out=sys.stdout) -> None:  # noqa: ANN001
+    head = (f"{'controller':14s} {'J1':>7s} {'J2':>7s} {'paper J1':>8s} {'paper J2':>8s} {'RMS pos':>8s} "
+            f"{'RMS>10s':>8s} {'max>10s':>8s} {'RMS yaw':>8s} {'µs/tick':>8s}  learned (iterations, P error)")
+    print(head, file=out)
+    print("-" * len(head), file=out)
+    for r in rows:
+        paper = PAPER_TABLE2.get(r["name"], {})
+        learned = ""
+        if "position" in r:
+            learned = "  ".join(
+                f"{g[:3]}: {r[g]['status']} ({r[g]['iterations']}, {_fmt(r[g]['P_error'], '.2%')})" for g in ("position", "attitude"))
+        print(f"{r['name']:14s} {r['J1']:7.3f} {r['J2']:7.4f} {_fmt(paper.get('J1'), '8.3f'):>8s} "
+              f"{_fmt(paper.get('J2'), '8.4f'):>8s} {r['rms_pos']:8.3f} {r['rms_pos_after_10s']:8.4f} "
+              f"{r['max_pos_after_10s']:8.3f} {r['rms_yaw']:8.4f} {r['compute_per_tick_us']:8.1f}  {learned}", file=out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="uav-compare", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", choices=("paper",), default="paper")
+    p.add_argument("--controllers", default=",".join(CONTROLLERS), help=f"comma list (default: {','.join(CONTROLLERS)})")
+    p.add_argument("--duration", type=float, default=150.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--robustness", action="store_true", help="also fly r3f2-irl-ff and gare-hinf with mass and inertia ±30 %%")
+    p.add_argument("--vehicle", metavar="FILE", help="nominal vehicle file (default: the paper's)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--json", metavar="FILE")
+    args = p.parse_args(argv)
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    bad = [n for n in names if n not in CONTROLLERS]
+    if bad:
+        p.error(f"unknown controller(s) {bad}; choose from {', '.join(CONTROLLERS)}")
+    jobs = [(n, 1.0, 1.0) for n in names]
+    if args.robustness:
+        jobs += [(n, s, s) for n in ("r3f2-irl-ff", "gare-hinf") for s in (0.7, 1.3)]
+    rows: list[dict] = []
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futs = {pool.submit(run_one, n, args.duration, args.seed, ms, js, args.vehicle): (n, ms) for n, ms, js in jobs}
+        for k, fut in enumerate(as_completed(futs), 1):
+            n, ms = futs[fut]
+            rows.append(fut.result())
+            print(f"uav-compare: [{k}/{len(jobs)}] {n}{'' if ms == 1.0 else f' (mass, inertia x{ms})'} flown",
+                  file=sys.stderr, flush=True)
+    order = {(n, ms): i for i, (n, ms, _) in enumerate(jobs)}
+    rows.sort(key=lambda r: order[(r["name"], r["mass_scale"])])
+    nominal_rows = [r for r in rows if r["mass_scale"] == 1.0]
+    print(f"\n{args.scenario} scenario, {args.duration:g} s, seed {args.seed} (J̄ without the -η²‖v‖² term, SPEC §7)\n")
+    print_table(nominal_rows)
+    robust = [r for r in rows if r["mass_scale"] != 1.0]
+    if robust:
+        print("\nrobustness: plant mass and inertia scaled, controller keeps the nominal vehicle file\n")
+        print_table([dict(r, name=f"{r['name']} x{r['mass_scale']:g}") for r in robust])
+    if args.json:
+        Path(args.json).write_text(json.dumps({"scenario": args.scenario, "duration": args.duration, "seed": args.seed,
+                                               "paper_table2": PAPER_TABLE2, "controllers": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
