@@ -133,7 +133,8 @@ class OnlineLearner:
         self._row_i = 0
         self._n_used = 0
         self.v_last: np.ndarray | None = None  # the newest interval's lumped-disturbance estimate
-        self._ticks_buf: list[tuple] = []
+        self._acc: dict | None = None  # the window being accumulated by ingest_tick
+        self._prev_tick: tuple | None = None
         self.seconds = 0.0  # wall time spent in policy iteration
         self.excitation = float("nan")  # σ_min/σ_max of the rows when iteration was last considered
         self.waiting = ""  # why iteration has not started although there are enough windows
@@ -165,26 +166,48 @@ class OnlineLearner:
 
         y, yd: the plant's measured y, ẏ (ξ = [y - y_r; ẏ - ẏ_r]); u: input held from t on;
         ref (2, d): y_r, ẏ_r at t; ref_nodes (G, 3, d): y_r, ẏ_r, ÿ_r at t + h·GAUSS_NODES.
+        Each interval is integrated when its end sample arrives (compiled, a few µs), so a window
+        costs the same on every tick.
         """
-        buf = self._ticks_buf
-        buf.append((float(t), np.array(y, float), np.array(yd, float), np.array(u, float),
-                    np.array(ref, float), np.array(ref_nodes, float)))
-        M = self.cfg.window_ticks
-        if len(buf) == M + 1:
-            t_a = np.array([b[0] for b in buf])
-            mom = subtick_moments(
-                t_a,
-                np.array([b[1] for b in buf]),
-                np.array([b[2] for b in buf]),
-                np.array([b[3] for b in buf[:-1]]),
-                np.array([b[4] for b in buf]),
-                np.array([b[5] for b in buf[:-1]]),
-                self.game,
-                self.bases,
-                wrap,
-            )
-            self._parts.append(mom)
-            del buf[:-1]
+        from controller.frames import wrap_pi
+        from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS
+        from controller.irl_kernels import accumulate_interval
+
+        y = np.asarray(y, dtype=float)
+        yd = np.asarray(yd, dtype=float)
+        ref = np.asarray(ref, dtype=float)
+        d = len(y)
+        xi = np.concatenate([y - ref[0], yd - ref[1]])
+        for i in wrap:
+            xi[i] = wrap_pi(xi[i])
+        acc = self._acc
+        if acc is None:
+            rows = np.flatnonzero(np.any(self.game.G != 0, axis=1))
+            wmask = np.zeros(d, dtype=np.int64)
+            wmask[list(wrap)] = 1
+            self._acc_static = (self.game.F[rows].copy(), np.linalg.inv(self.game.G[rows]), self.game.costs.Q.copy(), wmask)
+            acc = self._acc = self._new_window(t, xi)
+        else:
+            prev = self._prev_tick
+            Fl, Gli, Q, wmask = self._acc_static
+            accumulate_interval(t - prev[0], prev[1], prev[2], y, yd, prev[3], prev[4], Fl, Gli, Q, wmask,
+                                GAUSS_NODES, GAUSS_WEIGHTS, acc["Maa"], acc["Mua"], acc["Mvd"], acc["q"])
+            acc["k"] += 1
+            if acc["k"] == self.cfg.window_ticks:
+                c = self.bases.critic
+                self._parts.append(WindowMoments(
+                    dphi_c=(c(xi) - c(acc["xi0"]))[None], q_int=acc["q"].copy(), Maa=acc["Maa"][None].copy(),
+                    Mua=acc["Mua"][None].copy(), Mdd=acc["Maa"][None].copy(), Mvd=acc["Mvd"][None].copy(),
+                    t0=np.array([acc["t0"]]), t1=np.array([t])))
+                acc = self._acc = self._new_window(t, xi)
+        self._prev_tick = (float(t), y.copy(), yd.copy(), np.array(u, dtype=float), np.array(ref_nodes, dtype=float))
+
+    def _new_window(self, t: float, xi: np.ndarray) -> dict:
+        if self.bases.actor.degrees != (1,) or self.bases.disturbance.degrees != (1,):
+            raise ValueError("ingest_tick accumulates linear actor/disturbance bases; use subtick_moments otherwise")
+        n, m = self.game.n, self.game.m
+        return {"t0": float(t), "xi0": xi.copy(), "k": 0, "Maa": np.zeros((n, n)), "Mua": np.zeros((m, n)),
+                "Mvd": np.zeros((m, n)), "q": np.zeros(1)}
 
     def ingest(self, t: float, xi: np.ndarray, u: np.ndarray) -> None:
         self._t.append(float(t))

@@ -186,6 +186,70 @@ def bench_sitl(seconds: float, steps: int, repeat: int) -> dict:
     return out
 
 
+def bench_learner(repeat: int) -> dict:
+    """R3F2 update per window vs batch LS re-solve as the data grow; the control tick; a 150-s flight."""
+    from controller.games import NominalModel
+    from controller.reference import FigureEight
+    from controller.solvers import R3F2
+    from controller.tracking import ControllerConfig, GameTheoreticController
+    from sitl_sim.vehicle import load_vehicle
+    from tools.harness import fly
+
+    rng = np.random.default_rng(0)
+    n = 57
+    growth = []
+    for N in (100, 1000, 10000):
+        Xi, C = rng.normal(size=(N, n)), rng.normal(size=N)
+        r = R3F2()
+        r.reset(n)
+        r.fit(Xi[:-200], C[:-200])  # a data set of N windows so far...
+        t0 = time.perf_counter()
+        for i in range(N - 200, N):  # ...then each new window: one recursive update
+            r.update(Xi[i], float(C[i]))
+        r3f2_s = (time.perf_counter() - t0) / 200
+        reps = max(3, int(2000 / N))
+        t0 = time.perf_counter()
+        for _ in range(reps):  # batch LS must re-solve everything for each new window
+            np.linalg.lstsq(Xi, C, rcond=None)
+        ls_s = (time.perf_counter() - t0) / reps
+        growth.append({"windows": N, "r3f2_update_us": r3f2_s * 1e6, "ls_resolve_us": ls_s * 1e6,
+                       "ratio_ls_over_r3f2": ls_s / r3f2_s})
+        print(f"  {N:6d} windows: R3F2 update {r3f2_s * 1e6:8.1f} µs, LS re-solve {ls_s * 1e6:9.1f} µs", file=sys.stderr)
+    v = load_vehicle()
+    flights = []
+    for variant in ("r3f2-irl", "r3f2-irl-ff"):
+        runs = []
+        for _ in range(repeat):
+            ff = variant.endswith("-ff")
+            cfg = ControllerConfig(thrust_max=v.thrust_max, torque_max=tuple(v.torque_max), feedforward=ff, compensate=ff)
+            ctrl = GameTheoreticController(NominalModel.from_vehicle(v), FigureEight(), cfg)
+            log = fly(ctrl, duration=150.0, vehicle=v)
+            ticks = log.tick_s * 1e6
+            learning = ~log.learned.all(axis=1)
+            runs.append({
+                "flight_wall_s": log.wall_s,
+                "tick_median_us": float(np.median(ticks)),
+                "tick_p99_us": float(np.percentile(ticks, 99)),
+                "tick_max_us": float(ticks.max()),
+                "tick_median_while_learning_us": float(np.median(ticks[learning])) if learning.any() else None,
+                "tick_p99_while_learning_us": float(np.percentile(ticks[learning], 99)) if learning.any() else None,
+            })
+        runs.sort(key=lambda r: r["flight_wall_s"])
+        best = dict(runs[len(runs) // 2], controller=variant, flight_wall_s_all_runs=[r["flight_wall_s"] for r in runs])
+        flights.append(best)
+        print(f"  {variant}: 150-s flight {best['flight_wall_s']:.2f} s wall, tick median {best['tick_median_us']:.0f} µs,"
+              f" p99 {best['tick_p99_us']:.0f} µs", file=sys.stderr)
+    return {
+        "benchmark": "learner", "repeat": repeat,
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
+        "update_vs_resolve": growth,
+        "flights": flights,
+        "targets": {"tick_median_us_max": 200.0, "tick_p99_us_max": 1000.0, "flight_wall_s_max": 3.0,
+                    "met": all(f["tick_median_us"] <= 200 and f["tick_p99_us"] <= 1000 and f["flight_wall_s"] <= 3.0
+                               for f in flights)},
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-bench", description="Benchmarks (JSON on stdout or --json FILE).")
     sub = p.add_subparsers(dest="what", required=True)
@@ -194,10 +258,18 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--steps", type=int, default=3000, help="lockstep control periods over UDP (default 3000)")
     s.add_argument("--repeat", type=int, default=3, help="runs of each measurement; the median is reported (default 3)")
     s.add_argument("--json", metavar="FILE", help="write the result here as well")
+    lp = sub.add_parser("learner", help="R3F2 vs LS as data grow, the control tick, a 150-s in-process flight")
+    lp.add_argument("--repeat", type=int, default=3, help="flights per variant; the median is reported (default 3)")
+    lp.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
-    if not args.seconds > 0 or args.steps <= 300 or args.repeat < 1:
-        p.error("--seconds must be > 0, --steps > 300 and --repeat >= 1")
-    result = bench_sitl(args.seconds, args.steps, args.repeat)
+    if args.what == "learner":
+        if args.repeat < 1:
+            p.error("--repeat must be >= 1")
+        result = bench_learner(args.repeat)
+    else:
+        if not args.seconds > 0 or args.steps <= 300 or args.repeat < 1:
+            p.error("--seconds must be > 0, --steps > 300 and --repeat >= 1")
+        result = bench_sitl(args.seconds, args.steps, args.repeat)
     text = json.dumps(result, indent=2, default=lambda o: None if isinstance(o, float) and math.isnan(o) else o)
     print(text)
     if args.json:

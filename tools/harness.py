@@ -43,6 +43,7 @@ class FlightLog:
     metrics: FlightMetrics
     wall_s: float
     controller_s: float
+    tick_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # controller time of each tick [s]
     extra: dict = field(default_factory=dict)
 
 
@@ -72,6 +73,7 @@ def fly(
     f = np.empty(19)
     wall0 = time.perf_counter()
     ctrl_s = 0.0
+    tick_s = np.empty(n)
     for k in range(n):
         t = k * dt
         st = plant.state()
@@ -80,7 +82,8 @@ def fly(
         tel = telemetry_from_ned(t, w[10:13], w[13:16], w[0:3], w[3:6])
         c0 = time.perf_counter()
         out = controller.tick(tel)
-        ctrl_s += time.perf_counter() - c0
+        tick_s[k] = time.perf_counter() - c0
+        ctrl_s += tick_s[k]
         thrust = float(np.float32(min(max(out.thrust / fmax, 0.0), 1.0)))
         tq = np.clip(frames.flu_to_frd(out.torque) / tmax, -1.0, 1.0).astype(np.float32).astype(float)
         cmd = ActuatorCommand(ActuatorMode.DIRECT, thrust=thrust * fmax, torque=frames.frd_to_flu(tq) * tmax)
@@ -103,4 +106,4 @@ def fly(
     arr["d"] = scn.disturbance.sample(ts)
     metrics = flight_metrics(ts, arr["xi1"], arr["u1"], arr["xi2"], arr["u2"], arr["xi2"][:, 2], dt)
     return FlightLog(ts, arr["pos"], arr["ref"], arr["eul"], arr["refeul"], arr["xi1"], arr["xi2"], arr["u1"],
-                     arr["u2"], arr["F"], arr["learned"], arr["d"], metrics, wall, ctrl_s)
+                     arr["u2"], arr["F"], arr["learned"], arr["d"], metrics, wall, ctrl_s, tick_s)

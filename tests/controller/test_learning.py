@@ -180,3 +180,31 @@ def test_make_solver_names_the_choices():
         make_solver("adam")
     with pytest.raises(ValueError, match="rho"):
         R3F2(rho=1.5)
+
+
+def test_compiled_tick_by_tick_windows_equal_the_numpy_window_quadrature():
+    """OnlineLearner.ingest_tick (compiled, per interval) == irl.subtick_moments (numpy, per window)."""
+    from controller.irl import GAUSS_NODES, subtick_moments
+    from controller.learner import LearnerConfig, OnlineLearner
+
+    game = GAMES["attitude"]
+    rng = np.random.default_rng(9)
+    M, h = 10, 0.01
+    t = np.arange(3 * M + 1) * h
+    y = np.cumsum(rng.normal(scale=0.01, size=(len(t), 3)), axis=0)
+    y[:, 2] += 3.1  # the yaw crosses ±π: the error is wrapped
+    y[:, 2] = (y[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    yd = rng.normal(size=(len(t), 3))
+    u = rng.normal(size=(len(t), 3))
+    ref = rng.normal(scale=0.1, size=(len(t), 2, 3))
+    ref_nodes = rng.normal(scale=0.1, size=(len(t), len(GAUSS_NODES), 3, 3))
+    lr = OnlineLearner(game, B, np.zeros((3, 6)), LearnerConfig(window_ticks=M))
+    for k in range(len(t)):
+        lr.ingest_tick(t[k], y[k], yd[k], u[k], ref[k], ref_nodes[k], wrap=(2,))
+    assert lr.windows == 3
+    for w in range(3):
+        s = slice(w * M, w * M + M + 1)
+        ref_mom = subtick_moments(t[s], y[s], yd[s], u[s][:-1], ref[s], ref_nodes[s][:-1], game, B, wrap=(2,))
+        got = lr._parts[w]
+        for f in ("dphi_c", "q_int", "Maa", "Mua", "Mdd", "Mvd", "t0", "t1"):
+            assert getattr(got, f) == pytest.approx(getattr(ref_mom, f), rel=1e-9, abs=1e-12), f

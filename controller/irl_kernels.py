@@ -1,0 +1,74 @@
+"""Compiled per-interval quadrature for the Bellman regression (the learner's hot path).
+
+The same mathematics as :func:`controller.irl.subtick_moments` for linear actor and disturbance
+bases (φ_a = φ_d = ξ, the paper's 6-6-3 structure), one control interval at a time, so a window's
+integrals are accumulated tick by tick instead of in one burst at the window's end. Tested for
+agreement with the numpy version.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _wrap(a):
+    return math.pi - ((math.pi - a) % (2.0 * math.pi))
+
+
+@njit(cache=True)
+def accumulate_interval(h, y0, yd0, y1, yd1, u, refn, Fl, Gl_inv, Q, wrap, nodes, weights, Maa, Mua, Mvd, q):
+    """Add one interval's 3-point Gauss contributions to the running window sums (in place).
+
+    h [s]; y0, yd0, y1, yd1 (d,): plant samples at both ends; u (d,): input held over the interval;
+    refn (G, 3, d): y_r, ẏ_r, ÿ_r at the nodes; Fl (d, 2d), Gl_inv (d, d): the rows of F that G acts
+    on and the inverse of those rows of G; Q (2d, 2d); wrap (d,): 1 where the error is an angle;
+    Maa (2d, 2d) += ∫ξξᵀ; Mua (d, 2d) += ∫uξᵀ; Mvd (d, 2d) += ∫vξᵀ; q (1,) += ∫ξᵀQξ.
+    """
+    d = y0.shape[0]
+    n = 2 * d
+    xi = np.empty(n)
+    edd = np.empty(d)
+    v = np.empty(d)
+    y1u = np.empty(d)
+    for i in range(d):
+        y1u[i] = y0[i] + _wrap(y1[i] - y0[i]) if wrap[i] else y1[i]
+    for g in range(nodes.shape[0]):
+        x = nodes[g]
+        x2 = x * x
+        x3 = x2 * x
+        h00, h10, h01, h11 = 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + x, -2 * x3 + 3 * x2, x3 - x2
+        d00, d10, d01, d11 = 6 * x2 - 6 * x, 3 * x2 - 4 * x + 1, -6 * x2 + 6 * x, 3 * x2 - 2 * x
+        e00, e10, e01, e11 = 12 * x - 6, 6 * x - 4, -12 * x + 6, 6 * x - 2
+        for i in range(d):
+            yy = h00 * y0[i] + h10 * h * yd0[i] + h01 * y1u[i] + h11 * h * yd1[i]
+            yyd = (d00 * y0[i] + d01 * y1u[i]) / h + d10 * yd0[i] + d11 * yd1[i]
+            yydd = (e00 * y0[i] + e01 * y1u[i]) / (h * h) + (e10 * yd0[i] + e11 * yd1[i]) / h
+            e = yy - refn[g, 0, i]
+            xi[i] = _wrap(e) if wrap[i] else e
+            xi[d + i] = yyd - refn[g, 1, i]
+            edd[i] = yydd - refn[g, 2, i]
+        for i in range(d):
+            acc = edd[i]
+            for j in range(n):
+                acc -= Fl[i, j] * xi[j]
+            edd[i] = acc
+        for i in range(d):
+            acc = 0.0
+            for j in range(d):
+                acc += Gl_inv[i, j] * edd[j]
+            v[i] = acc - u[i]
+        w = h * weights[g]
+        qq = 0.0
+        for a in range(n):
+            for b in range(n):
+                Maa[a, b] += w * xi[a] * xi[b]
+                qq += xi[a] * Q[a, b] * xi[b]
+        q[0] += w * qq
+        for i in range(d):
+            for a in range(n):
+                Mua[i, a] += w * u[i] * xi[a]
+                Mvd[i, a] += w * v[i] * xi[a]
