@@ -107,3 +107,24 @@ def test_uav_learn_writes_the_per_game_layout(tmp_path):
         assert 1 <= g["iterations"] <= 10 and len(g["history"]) == g["iterations"]
         assert g["error_vs_gare"]["P"] < 0.02 and g["learning_s"] > 0
     assert d["metrics"]["J1"] > 0
+
+
+def test_uav_compare_and_uav_plot_write_what_they_say(tmp_path):
+    bindir = Path(sys.executable).parent
+    out = tmp_path / "cmp.json"
+    res = subprocess.run([str(bindir / "uav-compare"), "--controllers", "r3f2-irl,gd-rl,pid", "--duration", "25",
+                          "--json", str(out), "--jobs", "2"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    d = json.loads(out.read_text())
+    names = [c["name"] for c in d["controllers"]]
+    assert names == ["r3f2-irl", "gd-rl", "pid"]
+    for c in d["controllers"]:
+        for key in ("J1", "J2", "rms_pos", "rms_pos_after_10s", "max_pos_after_10s", "rms_yaw", "compute_per_tick_us"):
+            assert np.isfinite(c[key])
+    assert "paper J1" in res.stdout and "r3f2-irl" in res.stdout and "[3/3]" in res.stderr
+    res = subprocess.run([str(bindir / "uav-plot"), "--controllers", "r3f2-irl", "--duration", "22", "--out",
+                          str(tmp_path / "plots")], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    for name in ("xy.png", "path3d.png", "errors.png", "states_r3f2-irl.png", "convergence_r3f2-irl.png"):
+        f = tmp_path / "plots" / name
+        assert f.exists() and f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

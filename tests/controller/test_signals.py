@@ -1,0 +1,120 @@
+"""The pieces between telemetry and the games: virtual control, command filter, and the lumped
+disturbance estimated from telemetry checked against the physics of the plant."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from controller.attitude_filter import CommandFilter
+from controller.disturbance_estimate import DisturbanceObserver
+from controller.frames import euler_to_rotation
+from controller.games import NominalModel, attitude_game
+from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS
+from controller.reference import Circle, FigureEight, Hover
+from controller.tracking import ControllerConfig, GameTheoreticController
+from controller.virtual_control import solve_virtual_control
+from sitl_sim.disturbance import PaperDisturbance
+from sitl_sim.vehicle import load_vehicle
+from tools.harness import fly
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.5])
+def test_virtual_control_inverts_u1(yaw):
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        u1 = rng.normal(scale=2.0, size=3)
+        vc = solve_virtual_control(u1, yaw, 2.33, 9.8, tilt_max=1.5)
+        assert not vc.saturated
+        rebuilt = -9.8 * np.array([0, 0, 1.0]) + vc.thrust / 2.33 * euler_to_rotation([vc.roll, vc.pitch, yaw])[:, 2]
+        assert rebuilt == pytest.approx(u1, abs=1e-9) and vc.u1_applied == pytest.approx(u1)
+
+
+def test_virtual_control_limits_and_reports_what_it_applies():
+    vc = solve_virtual_control(np.array([30.0, 0.0, -20.0]), 0.0, 2.33, 9.8, thrust_max=40.0, tilt_max=0.5)
+    assert vc.saturated and vc.thrust <= 40.0 + 1e-9
+    assert abs(vc.pitch) <= 0.5 + 1e-9
+    rebuilt = -9.8 * np.array([0, 0, 1.0]) + vc.thrust / 2.33 * euler_to_rotation([vc.roll, vc.pitch, 0.0])[:, 2]
+    assert vc.u1_applied == pytest.approx(rebuilt)
+
+
+def test_command_filter_is_the_exact_solution_of_its_ode():
+    f = CommandFilter(omega=20.0, dt=0.01)
+    f.reset(np.array([0.1, -0.2]))
+    commands = [np.array([0.5, 0.0]), np.array([0.2, 0.3]), np.array([-0.1, 0.1])]
+    x0 = np.array([0.1, -0.2, 0.0, 0.0])
+    for c in commands:
+        f.set(c)
+        inside = f.inside(0.01 * GAUSS_NODES)
+        w = 20.0
+
+        def ode(t, s, c=c):
+            return np.concatenate([s[2:], w * w * (c - s[:2]) - 2 * w * s[2:]])
+
+        sol = solve_ivp(ode, (0, 0.01), x0, rtol=1e-12, atol=1e-14, dense_output=True)
+        for g, tau in enumerate(0.01 * GAUSS_NODES):
+            s = sol.sol(tau)
+            assert inside[g, 0] == pytest.approx(s[:2], abs=1e-10)
+            assert inside[g, 1] == pytest.approx(s[2:], abs=1e-9)
+            assert inside[g, 2] == pytest.approx(ode(tau, s)[2:], abs=1e-7)
+        f.advance()
+        x0 = sol.y[:, -1]
+        assert f.x == pytest.approx(x0[:2], abs=1e-10) and f.xdot == pytest.approx(x0[2:], abs=1e-9)
+
+
+@pytest.mark.parametrize("traj", [FigureEight(), Circle(), Hover()], ids=["figure8", "circle", "hover"])
+def test_reference_derivatives_are_consistent(traj):
+    h = 1e-5
+    for t in (0.0, 3.3, 17.0, 91.0):
+        a, b, c = traj.sample(t - h), traj.sample(t), traj.sample(t + h)
+        assert (c.pos - a.pos) / (2 * h) == pytest.approx(b.vel, abs=1e-6)
+        assert (c.vel - a.vel) / (2 * h) == pytest.approx(b.acc, abs=1e-6)
+        dyaw = math.remainder(c.yaw - a.yaw, 2 * math.pi) / (2 * h)
+        assert dyaw == pytest.approx(b.yaw_rate, abs=1e-6)
+        assert (c.yaw_rate - a.yaw_rate) / (2 * h) == pytest.approx(b.yaw_acc, abs=1e-6)
+    p = FigureEight().sample(0.0)
+    assert p.pos == pytest.approx([0.0, 0.0, 8.0]) and p.yaw == pytest.approx(1.0)
+
+
+def test_attitude_lumped_disturbance_from_telemetry_matches_the_physics():
+    """Paper plant: v₂ = -K_ϑ ϑ̇_r - J ϑ̈_r + d_ϑ exactly. Its interval mean, estimated from telemetry
+    (float32 Euler angles and body rates), must equal the one computed from the known disturbance
+    and the controller's own reference filter — never from the simulator's state."""
+    v = load_vehicle()
+    model = NominalModel.from_vehicle(v)
+    cfg = ControllerConfig(thrust_max=v.thrust_max, torque_max=tuple(v.torque_max), learn=False)
+    ctrl = GameTheoreticController(model, FigureEight(), cfg)
+    obs = DisturbanceObserver(attitude_game(model), tau=0.0)
+    game_refs = []
+    orig_tick = ctrl.tick
+
+    def tick(tel):
+        out = orig_tick(tel)
+        obs.update(tel.t, out.xi2, out.u2)
+        game_refs.append((tel.t, ctrl.filter.x.copy(), ctrl.filter.xdot.copy(), obs.lumped.copy()))
+        return out
+
+    ctrl.tick = tick
+    fly(ctrl, duration=22.0, vehicle=v)
+    d = PaperDisturbance()
+    J, Kt = np.array(model.inertia), np.array(model.drag_rotational)
+    errs, sizes = [], []
+    traj = FigureEight()
+    edges = [e for w in d.windows for e in w]
+    for (t0, x0, xd0, _), (t1, x1, xd1, v_est) in zip(game_refs[1000:-1], game_refs[1001:]):
+        h = t1 - t0
+        if any(t0 - 1e-9 <= e <= t1 + 1e-9 for e in edges):  # d jumps here: its Gauss mean is not exact
+            continue
+        r0, r1 = traj.sample(t0), traj.sample(t1)
+        # the attitude reference held over [t0, t1]: filtered roll/pitch (x, xdot at the ends), analytic yaw
+        mean_rate = np.array([*(x1 - x0) / h, math.remainder(r1.yaw - r0.yaw, 2 * math.pi) / h])
+        mean_acc = np.array([*(xd1 - xd0) / h, (r1.yaw_rate - r0.yaw_rate) / h])
+        mean_d = sum(w * d.sample(np.array([t0 + h * s]))[0, 3:] for s, w in zip(GAUSS_NODES, GAUSS_WEIGHTS))
+        truth = -Kt * mean_rate - J * mean_acc + mean_d
+        errs.append(np.abs(v_est - truth).max())
+        sizes.append(np.abs(truth).max())
+    assert len(errs) > 1000
+    assert max(errs) < 1e-4 * max(sizes)
