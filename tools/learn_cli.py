@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("position", "attitude"):
             r = report[name]
             err = r.get("error_vs_gare", {})
-            print(f"  {name:8s} {r['status_text']}; P {err.get('P', float('nan')):.3%} K {err.get('K', float('nan')):.3%} "
+            print(f"  {r['status_text']}; P {err.get('P', float('nan')):.3%} K {err.get('K', float('nan')):.3%} "
                   f"from the GARE solution; residual at the exact solution {r['residual_at_exact']:.1e}",
                   file=sys.stderr)
         m = log.metrics
