@@ -1,0 +1,159 @@
+"""MAVLink 2 framing shared by both processes (the SITL's link and the companion's).
+
+- :func:`parse_datagram`: every valid frame of one datagram, found by magic byte and length and
+  checked one by one (CRC, signature); whatever does not decode is counted and skipped, so garbage or
+  a truncated frame never swallows the next valid one. A frame of an unknown message id cannot be
+  CRC-checked, so it is skipped byte-wise too.
+- :class:`VerifiedSigningMAVLink`: pymavlink's codec with the signature verified before the replay
+  timestamp moves (see its docstring), and :func:`pack` keeping the signing clock at wall time.
+- :func:`load_signing_key`: a 32-byte key from a file (never printed).
+
+No sockets here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+MAGIC_V2 = 0xFD
+MAGIC_V1 = 0xFE
+
+
+class SigningKeyError(ValueError):
+    """A signing key file that cannot be used."""
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a MAVLink 2 signing key: a file of 32 raw bytes or 64 hex digits (the key is never printed)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise SigningKeyError(f"cannot read signing key {path}: {exc.strerror}") from None
+    if len(data) == 32:
+        return data
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise SigningKeyError(f"signing key {path} must hold 32 raw bytes or 64 hex digits (it has {len(data)} bytes)")
+
+
+def signing_timestamp() -> int:
+    """MAVLink 2 signing time: 10 µs units since 2015-01-01 UTC."""
+    return int((time.time() - 1420070400) * 100_000)
+
+
+class VerifiedSigningMAVLink(mavlink2.MAVLink):
+    """pymavlink's MAVLink with the signature verified *before* the stream timestamp is updated.
+
+    pymavlink (2.4.50) records a frame's timestamp before checking its signature, so one forged
+    frame with a large timestamp, spoofing another sender's (link, system, component), makes every
+    later authentic frame of that sender look like a replay. Here only authentic frames move a
+    stream's timestamp (MAVLink 2 message signing: timestamps must increase per stream; a new
+    stream may start at most one minute behind our time).
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        assert key is not None
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = self.signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return False  # replayed or reordered
+        if last is None and timestamp + 6_000_000 < self.signing.timestamp:
+            return False  # a new stream more than a minute old
+        self.signing.stream_timestamps[stream] = timestamp
+        self.signing.timestamp = max(self.signing.timestamp, timestamp)
+        return True
+
+
+
+def make_mav(sysid: int, compid: int, signing_key: bytes | None = None) -> VerifiedSigningMAVLink:
+    """A codec for our (sysid, compid); with a key it signs everything and accepts only signed frames."""
+    mav = VerifiedSigningMAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if signing_key is not None:
+        mav.signing.secret_key = signing_key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = 0
+        mav.signing.timestamp = signing_timestamp()
+        mav.signing.allow_unsigned_callback = None  # reject every unsigned frame
+    return mav
+
+
+def pack(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> bytes:
+    """Frames of ``msgs`` back to back (one datagram), sequence numbers advanced, signed if set up."""
+    if mav.signing.sign_outgoing:  # pymavlink adds 1 per frame; keep the signing clock at wall time
+        mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
+    parts = []
+    for msg in msgs:
+        parts.append(msg.pack(mav))
+        mav.seq = (mav.seq + 1) & 0xFF
+    return b"".join(parts)
+
+
+def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVLink_message]:  # noqa: ANN001
+    """Every valid frame in one datagram; everything else is counted in ``st`` (a stats object with
+    garbage_bytes, bad_crc, bad_signature, bad_frames, unknown_messages, frames) and skipped."""
+    msgs: list[mavlink2.MAVLink_message] = []
+    n = len(data)
+    i = 0
+    while i < n:
+        b = data[i]
+        if b == MAGIC_V2:
+            if i + 3 > n:
+                st.garbage_bytes += n - i
+                break
+            total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        elif b == MAGIC_V1:
+            if i + 2 > n:
+                st.garbage_bytes += n - i
+                break
+            total = 8 + data[i + 1]
+        else:
+            st.garbage_bytes += 1
+            i += 1
+            continue
+        if i + total > n:
+            st.bad_frames += 1  # truncated: rescan from the next byte
+            st.garbage_bytes += 1
+            i += 1
+            continue
+        try:
+            msg = mav.decode(bytearray(data[i : i + total]))
+        except mavlink2.MAVError as exc:
+            text = str(exc.message if hasattr(exc, "message") else exc)
+            if "CRC" in text:
+                st.bad_crc += 1
+            elif "signature" in text:
+                st.bad_signature += 1
+            else:
+                st.bad_frames += 1
+            st.garbage_bytes += 1
+            i += 1
+            continue
+        except Exception:  # noqa: BLE001 - a frame must never crash the vehicle
+            st.bad_frames += 1
+            st.garbage_bytes += 1
+            i += 1
+            continue
+        if isinstance(msg, mavlink2.MAVLink_unknown):
+            # an id we do not know cannot be CRC-checked (no CRC_EXTRA): it may be garbage that
+            # looks like a header, so it must not swallow the bytes after it
+            st.unknown_messages += 1
+            i += 1
+            continue
+        i += total
+        st.frames += 1
+        msgs.append(msg)
+    return msgs
