@@ -19,32 +19,18 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.factory import CONTROLLERS
+
 PAPER_TABLE2 = {"gd-rl": {"J1": 10.20, "J2": 0.0576}, "r3f2-irl": {"J1": 7.6775, "J2": 0.0582}}
-CONTROLLERS = ("r3f2-irl", "gd-rl", "ls-irl", "gare-hinf", "pid", "r3f2-irl-ff", "gare-hinf-ff")
 
 
 def build(name: str, vehicle, nominal, seed: int):  # noqa: ANN001, ANN201
-    """The controller called ``name`` for this vehicle (nominal model from ``nominal``)."""
-    from controller.baselines import CascadedPID
+    """The controller called ``name`` for this plant, believing the ``nominal`` vehicle file."""
+    from controller.factory import make_controller
     from controller.games import NominalModel
-    from controller.gare import solve_gare
-    from controller.learner import LearnerConfig
-    from controller.reference import FigureEight
-    from controller.tracking import ControllerConfig, GameTheoreticController
 
-    model = NominalModel.from_vehicle(nominal)
-    limits = {"thrust_max": vehicle.thrust_max, "torque_max": tuple(vehicle.torque_max)}
-    if name == "pid":
-        return CascadedPID(model, FigureEight(), **limits)
-    ff = name.endswith("-ff")
-    base = name.removesuffix("-ff")
-    if base == "gare-hinf":
-        cfg = ControllerConfig(learn=False, feedforward=ff, compensate=ff, seed=seed, **limits)
-        probe = GameTheoreticController(model, FigureEight(), cfg)
-        return GameTheoreticController(model, FigureEight(), cfg, gains=tuple(solve_gare(g).K for g in probe.games))
-    solver = {"r3f2-irl": "r3f2", "gd-rl": "gd", "ls-irl": "ls"}[base]
-    cfg = ControllerConfig(feedforward=ff, compensate=ff, seed=seed, learner=LearnerConfig(solver=solver), **limits)
-    return GameTheoreticController(model, FigureEight(), cfg)
+    return make_controller(name, NominalModel.from_vehicle(nominal), thrust_max=vehicle.thrust_max,
+                           torque_max=tuple(vehicle.torque_max), seed=seed)
 
 
 def run_one(name: str, duration: float, seed: int, mass_scale: float = 1.0, inertia_scale: float = 1.0,

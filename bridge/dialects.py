@@ -1,0 +1,93 @@
+"""Autopilot dialects: how each autopilot is asked for offboard control, hold and land, and what it
+accepts. One small class per autopilot; the control loop only calls these members.
+
+- :class:`PX4` — OFFBOARD (custom main mode 6) after > 2 Hz of setpoints for 1 s; HOLD = AUTO.LOITER;
+  attitude + normalised thrust (SET_ATTITUDE_TARGET); hover thrust from MPC_THR_HOVER.
+- :class:`UavSim` — our SITL: PX4's rules plus the torque path (SET_ACTUATOR_CONTROL_TARGET) and the
+  airframe in parameters (UAV_THR_MAX, UAV_TRQ_MAX_R/P/Y).
+- :class:`ArduPilot` — Copter GUIDED_NOGPS (20) with GUID_OPTIONS bit 3 so SET_ATTITUDE_TARGET
+  thrust means thrust; hover thrust from MOT_THST_HOVER; BRAKE/LOITER to hold, LAND to land.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+
+@dataclass(frozen=True)
+class Dialect:
+    """What differs between autopilots (defaults: PX4)."""
+
+    name: str = "px4"
+    takes_torque: bool = False
+    hover_param: str = "MPC_THR_HOVER"
+    params: tuple[str, ...] = ("MPC_THR_HOVER",)
+
+    def offboard_custom(self) -> tuple[int, int, int]:
+        """DO_SET_MODE (param1 base mode, param2, param3) for offboard control."""
+        return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)
+
+    def hold_custom(self) -> tuple[int, int, int]:
+        return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3)
+
+    def land_custom(self) -> tuple[int, int, int]:
+        return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 6)
+
+    def in_offboard(self, hb: mavlink2.MAVLink_message) -> bool:
+        return (hb.custom_mode >> 16) & 0xFF == 6
+
+    def setup_params(self) -> list[tuple[str, float]]:
+        """Parameters to set before flying."""
+        return []
+
+
+@dataclass(frozen=True)
+class PX4(Dialect):
+    pass
+
+
+@dataclass(frozen=True)
+class UavSim(Dialect):
+    name: str = "uav-sitl"
+    takes_torque: bool = True
+    params: tuple[str, ...] = ("MPC_THR_HOVER", "UAV_THR_MAX", "UAV_TRQ_MAX_R", "UAV_TRQ_MAX_P", "UAV_TRQ_MAX_Y",
+                               "UAV_MASS")
+
+
+COPTER_GUIDED_NOGPS = 20
+COPTER_BRAKE = 17
+COPTER_LAND = 9
+
+
+@dataclass(frozen=True)
+class ArduPilot(Dialect):
+    name: str = "ardupilot"
+    hover_param: str = "MOT_THST_HOVER"
+    params: tuple[str, ...] = ("MOT_THST_HOVER", "GUID_OPTIONS")
+
+    def offboard_custom(self) -> tuple[int, int, int]:
+        return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED_NOGPS, 0)
+
+    def hold_custom(self) -> tuple[int, int, int]:
+        return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_BRAKE, 0)
+
+    def land_custom(self) -> tuple[int, int, int]:
+        return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_LAND, 0)
+
+    def in_offboard(self, hb: mavlink2.MAVLink_message) -> bool:
+        return hb.custom_mode == COPTER_GUIDED_NOGPS
+
+    def setup_params(self) -> list[tuple[str, float]]:
+        # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not a climb rate
+        return [("GUID_OPTIONS", 8.0)]
+
+
+def detect(hb: mavlink2.MAVLink_message, params: dict[str, float]) -> Dialect:
+    """The dialect of a vehicle from its HEARTBEAT (and parameters it answered)."""
+    if hb.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ArduPilot()
+    if hb.autopilot == mavlink2.MAV_AUTOPILOT_PX4:
+        return UavSim() if "UAV_THR_MAX" in params else PX4()
+    return PX4()

@@ -1,0 +1,218 @@
+"""The companion's MAVLink link: connection strings, locking onto one vehicle, counters.
+
+- ``udpin:HOST:PORT`` (default ``udpin:0.0.0.0:14540``, PX4 SITL's offboard port) binds and answers
+  the vehicle it locked onto; ``udpout:HOST:PORT`` sends to the vehicle from a free local port.
+  Both parse each datagram on its own (:mod:`bridge.framing`).
+- ``tcp:HOST:PORT`` and serial devices (``/dev/ttyACM0[,BAUD]``) go through pymavlink's mavutil,
+  which frames the byte stream.
+
+The link locks onto the first autopilot heartbeat (or the system id asked for): from then on only
+that system, from that address, is listened to, and setpoints go nowhere else — garbage or another
+sender never moves where they go. This is the only module of ``bridge`` with sockets.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import time
+from dataclasses import asdict, dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bridge.framing import make_mav, pack, parse_datagram
+
+ONBOARD_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+
+
+class LinkError(OSError):
+    """The link cannot be opened or the vehicle cannot be reached; the message says what to do."""
+
+
+@dataclass
+class ConnStats:
+    """Counters of the companion's link."""
+
+    datagrams: int = 0
+    bytes: int = 0
+    frames: int = 0
+    garbage_bytes: int = 0
+    bad_crc: int = 0
+    bad_signature: int = 0
+    bad_frames: int = 0
+    unknown_messages: int = 0
+    foreign: int = 0  # valid frames from anyone but the locked vehicle
+    frames_sent: int = 0
+    send_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """The vehicle the link locked onto."""
+
+    sysid: int
+    compid: int
+    autopilot: int
+    vtype: int
+    address: object
+
+
+def _is_autopilot(hb: mavlink2.MAVLink_message) -> bool:
+    return hb.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and hb.type not in (
+        mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_TYPE_GIMBAL)
+
+
+class MavLink:
+    """Base: ``recv(timeout)`` -> messages of the locked vehicle; ``send(*msgs)``; ``vehicle``."""
+
+    def __init__(self, sysid: int, compid: int, signing_key: bytes | None, want_sysid: int | None) -> None:
+        self.stats = ConnStats()
+        self.mav = make_mav(sysid, compid, signing_key)
+        self.vehicle: Vehicle | None = None
+        self.want_sysid = want_sysid
+
+    def _filter(self, msg: mavlink2.MAVLink_message, addr: object) -> bool:
+        """Keep only the locked vehicle's frames; lock on the first autopilot heartbeat."""
+        v = self.vehicle
+        if v is None:
+            if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT and _is_autopilot(msg) and (
+                self.want_sysid is None or msg.get_srcSystem() == self.want_sysid
+            ):
+                self.vehicle = Vehicle(msg.get_srcSystem(), msg.get_srcComponent(), msg.autopilot, msg.type, addr)
+                return True
+            return False
+        if msg.get_srcSystem() != v.sysid or (addr is not None and addr != v.address):
+            self.stats.foreign += 1
+            return False
+        return True
+
+    def close(self) -> None: ...
+
+
+class UdpLink(MavLink):
+    """udpin / udpout over one UDP socket, each datagram parsed on its own."""
+
+    def __init__(self, bind: tuple[str, int], remote: tuple[str, int] | None, sysid: int, compid: int,
+                 signing_key: bytes | None = None, want_sysid: int | None = None) -> None:
+        super().__init__(sysid, compid, signing_key, want_sysid)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(bind)
+        except OSError as exc:
+            self.sock.close()
+            raise LinkError(exc.errno, f"cannot bind UDP {bind[0]}:{bind[1]} ({exc.strerror}); is another "
+                            "companion (uav-ctl, MAVSDK, MAVProxy) using it? choose another --connect port") from None
+        self.sock.setblocking(False)
+        self.remote = remote
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def recv(self, timeout: float) -> list[mavlink2.MAVLink_message]:
+        """Valid frames of the locked vehicle from every datagram waiting (first wait up to timeout)."""
+        out: list[mavlink2.MAVLink_message] = []
+        ready, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
+        if not ready:
+            return out
+        for _ in range(512):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionResetError:
+                continue
+            self.stats.datagrams += 1
+            self.stats.bytes += len(data)
+            for msg in parse_datagram(self.mav, data, self.stats):
+                if self.remote is not None and self.vehicle is None and addr != self.remote:
+                    self.stats.foreign += 1
+                    continue
+                if self._filter(msg, addr):
+                    out.append(msg)
+        return out
+
+    def send(self, *msgs: mavlink2.MAVLink_message) -> None:
+        dest = self.vehicle.address if self.vehicle is not None else self.remote
+        if dest is None:
+            return  # udpin before the vehicle is known: nowhere to send yet
+        buf = pack(self.mav, *msgs)
+        try:
+            self.sock.sendto(buf, dest)
+            self.stats.frames_sent += len(msgs)
+        except OSError:
+            self.stats.send_errors += 1
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class MavutilLink(MavLink):
+    """tcp: and serial through pymavlink's mavutil (stream framing)."""
+
+    def __init__(self, device: str, sysid: int, compid: int, signing_key: bytes | None = None,
+                 want_sysid: int | None = None, baud: int = 57600) -> None:
+        super().__init__(sysid, compid, signing_key, want_sysid)
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil  # imported here: mavutil picks its dialect at import time
+
+        try:
+            self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=sysid, source_component=compid,
+                                                   dialect="common", autoreconnect=False)
+        except Exception as exc:  # noqa: BLE001 - mavutil raises many kinds
+            raise LinkError(f"cannot open {device}: {exc}") from None
+        self.conn.mav = self.mav  # our codec (verified signing) for both directions
+        self.mav.robust_parsing = True
+
+    def recv(self, timeout: float) -> list[mavlink2.MAVLink_message]:
+        out = []
+        end = time.monotonic() + timeout
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                if time.monotonic() >= end:
+                    break
+                time.sleep(0.0005)
+                continue
+            if isinstance(msg, mavlink2.MAVLink_bad_data):
+                self.stats.bad_frames += 1
+                continue
+            self.stats.frames += 1
+            if self._filter(msg, None):
+                out.append(msg)
+            if time.monotonic() >= end and out:
+                break
+        return out
+
+    def send(self, *msgs: mavlink2.MAVLink_message) -> None:
+        try:
+            self.conn.write(pack(self.mav, *msgs))
+            self.stats.frames_sent += len(msgs)
+        except OSError:
+            self.stats.send_errors += 1
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def open_link(conn: str, sysid: int = 245, compid: int = ONBOARD_COMPID, signing_key: bytes | None = None,
+              want_sysid: int | None = None) -> MavLink:
+    """Open a pymavlink-style connection string (udpin:, udpout:, udp:, tcp:, or a serial device)."""
+    kind, _, rest = conn.partition(":")
+    if kind in ("udpin", "udp", "udpout"):
+        host, _, port = rest.rpartition(":")
+        try:
+            addr = (host or "0.0.0.0", int(port))
+        except ValueError:
+            raise LinkError(f"--connect {conn!r}: expected {kind}:HOST:PORT") from None
+        if kind == "udpout":
+            return UdpLink(("0.0.0.0" if addr[0] not in ("127.0.0.1", "localhost") else "127.0.0.1", 0), addr,
+                           sysid, compid, signing_key, want_sysid)
+        return UdpLink(addr, None, sysid, compid, signing_key, want_sysid)
+    if kind in ("tcp", "tcpin") or conn.startswith("/dev/") or conn.upper().startswith("COM"):
+        device, _, baud = conn.partition(",")
+        return MavutilLink(device, sysid, compid, signing_key, want_sysid, int(baud) if baud else 57600)
+    raise LinkError(f"--connect {conn!r}: use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device")

@@ -1,0 +1,49 @@
+"""Controllers by name (the same names everywhere: uav-compare, uav-ctl, uav-fly).
+
+``r3f2-irl`` (the paper's method), ``gd-rl``, ``ls-irl``, ``gare-hinf`` (exact model-based gains),
+``pid`` (PX4-style cascade), and ``-ff`` variants (reference feedforward + disturbance compensation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from controller.baselines import CascadedPID
+from controller.games import NominalModel
+from controller.gare import solve_gare
+from controller.learner import LearnerConfig
+from controller.reference import FigureEight, Trajectory
+from controller.tracking import ControllerConfig, GameTheoreticController
+
+CONTROLLERS = ("r3f2-irl", "gd-rl", "ls-irl", "gare-hinf", "pid", "r3f2-irl-ff", "gare-hinf-ff")
+_SOLVER = {"r3f2-irl": "r3f2", "gd-rl": "gd", "ls-irl": "ls"}
+
+
+def make_controller(
+    name: str,
+    model: NominalModel,
+    trajectory: Trajectory | None = None,
+    thrust_max: float = math.inf,
+    torque_max: tuple[float, float, float] = (math.inf,) * 3,
+    seed: int = 0,
+    learn: bool = True,
+    explore_scale: float = 1.0,
+):  # noqa: ANN201 - GameTheoreticController | CascadedPID
+    """The controller called ``name`` (see :data:`CONTROLLERS`)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+    trajectory = trajectory or FigureEight()
+    if name == "pid":
+        return CascadedPID(model, trajectory, thrust_max=thrust_max, torque_max=torque_max)
+    ff = name.endswith("-ff")
+    base = name.removesuffix("-ff")
+    cfg = ControllerConfig(thrust_max=thrust_max, torque_max=tuple(torque_max), feedforward=ff, compensate=ff, seed=seed)
+    cfg = replace(cfg, explore_position=cfg.explore_position * explore_scale,
+                  explore_attitude=cfg.explore_attitude * explore_scale)
+    if base == "gare-hinf":
+        cfg = replace(cfg, learn=False)
+        probe = GameTheoreticController(model, trajectory, cfg)
+        return GameTheoreticController(model, trajectory, cfg, gains=tuple(solve_gare(g).K for g in probe.games))
+    cfg = replace(cfg, learn=learn, learner=LearnerConfig(solver=_SOLVER[base]))
+    return GameTheoreticController(model, trajectory, cfg)
