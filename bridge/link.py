@@ -108,14 +108,25 @@ class UdpLink(MavLink):
                             "companion (uav-ctl, MAVSDK, MAVProxy) using it? choose another --connect port") from None
         self.sock.setblocking(False)
         self.remote = remote
+        self.spin = 0.0003  # [s] busy-poll before sleeping (see recv)
 
     def fileno(self) -> int:
         return self.sock.fileno()
 
     def recv(self, timeout: float) -> list[mavlink2.MAVLink_message]:
-        """Valid frames of the locked vehicle from every datagram waiting (first wait up to timeout)."""
+        """Valid frames of the locked vehicle from every datagram waiting (first wait up to timeout).
+
+        It busy-polls for ``spin`` seconds before sleeping: a lockstep vehicle answers within a few
+        hundred µs, and a sleep costs a scheduler wake-up each tick.
+        """
         out: list[mavlink2.MAVLink_message] = []
-        ready, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
+        spin_end = time.monotonic() + min(self.spin, timeout)
+        while True:
+            ready, _, _ = select.select([self.sock], [], [], 0.0)
+            if ready or time.monotonic() >= spin_end:
+                break
+        if not ready:
+            ready, _, _ = select.select([self.sock], [], [], max(timeout - self.spin, 0.0))
         if not ready:
             return out
         for _ in range(512):

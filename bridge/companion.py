@@ -1,0 +1,405 @@
+"""The companion process: MAVLink telemetry -> ENU/FLU -> controller -> NED/FRD setpoints.
+
+Phases (a small state machine, driven by each telemetry tick, never blocking it):
+
+    CONNECT   wait for the vehicle's heartbeat (clear time-out), lock onto it, learn its dialect
+    PARAMS    read the hover thrust and airframe parameters it has
+    STREAM    stream neutral setpoints (hold the attitude, hover thrust) for > 1 s
+    OFFBOARD  ask for offboard control (PX4/our SITL: OFFBOARD; ArduPilot: GUIDED_NOGPS)
+    ARM       arm; the scenario clock starts at the tick the vehicle is armed in offboard
+    FLY       the controller flies; setpoints are stamped with the telemetry's time_boot_ms
+    DONE      leave the vehicle holding (HOLD/BRAKE) and say so
+
+Each tick: ATTITUDE + LOCAL_POSITION_NED (same or newer stamps) -> bridge.telemetry (NED -> ENU)
+-> controller.tick -> SET_ACTUATOR_CONTROL_TARGET (torque path, where the vehicle takes it) and
+SET_ATTITUDE_TARGET (q_r, normalised thrust), one datagram.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bridge.dialects import Dialect, detect
+from bridge.link import LinkError, MavLink
+from bridge.telemetry import telemetry_from_ned
+from controller import frames
+from controller.metrics import flight_metrics
+
+
+class Phase(Enum):
+    """Where the companion is; the value is the sentence a user reads."""
+
+    CONNECT = "waiting for the vehicle's heartbeat"
+    PARAMS = "reading parameters"
+    STREAM = "streaming setpoints before asking for offboard"
+    OFFBOARD = "asking for offboard control"
+    ARM = "arming"
+    FLY = "flying"
+    DONE = "done"
+
+
+class CompanionError(RuntimeError):
+    """The flight cannot go on; the message says why and what to do."""
+
+
+@dataclass
+class CompanionConfig:
+    """Settings of one companion session (SI units)."""
+
+    duration: float = 150.0  # [s] of scenario time, then hold and exit
+    attitude_loop: str = "auto"  # 'companion' (send torque), 'autopilot' (attitude only), 'auto'
+    heartbeat_timeout: float = 10.0  # [s] wall, to find the vehicle
+    telemetry_timeout: float = 0.5  # [s] wall without attitude/position: safe command, stop learning
+    vehicle_lost_timeout: float = 3.0  # [s] wall without anything from the vehicle: give up
+    param_timeout: float = 2.0  # [s] wall
+    stream_before_offboard: float = 1.2  # [s] of telemetry time (PX4 wants > 2 Hz for 1 s)
+    hover_thrust: float | None = None  # normalised; None: read it from the vehicle
+    mass: float = 2.33  # nominal [kg] for thrust normalisation when the vehicle has no UAV_THR_MAX
+    gravity: float = 9.8
+    thrust_max: float | None = None  # [N] at 1.0; None: from UAV_THR_MAX or hover thrust
+    torque_max: tuple[float, float, float] | None = None  # [N m] at ±1.0
+    progress: object = None  # callable(str) for status lines, or None
+
+
+@dataclass
+class FlightRecord:
+    """Per-tick records for the summary (ENU/FLU, SI)."""
+
+    t: list[float] = field(default_factory=list)
+    xi1: list[np.ndarray] = field(default_factory=list)
+    xi2: list[np.ndarray] = field(default_factory=list)
+    u1: list[np.ndarray] = field(default_factory=list)
+    u2: list[np.ndarray] = field(default_factory=list)
+    learned: list[tuple[bool, bool]] = field(default_factory=list)
+    latency_s: list[float] = field(default_factory=list)
+
+
+class Companion:
+    """One flight of ``controller`` through ``link`` (see the module docstring)."""
+
+    def __init__(self, link: MavLink, controller, cfg: CompanionConfig) -> None:  # noqa: ANN001
+        self.link, self.ctrl, self.cfg = link, controller, cfg
+        self.phase = Phase.CONNECT
+        self.dialect: Dialect | None = None
+        self.params: dict[str, float] = {}
+        self.record = FlightRecord()
+        self.ticks = 0
+        self.telemetry_dropped = 0  # stale or out-of-order samples rejected
+        self.telemetry_timeouts = 0
+        self.statustext: list[str] = []
+        self._att = self._pos = None
+        self._last_tick_ms = -1
+        self._stream_start_ms: int | None = None
+        self._t0_ms: int | None = None
+        self._pending: tuple[int, float] | None = None  # (command, wall deadline)
+        self._deferred = None  # telemetry tick waiting for the arm ACK
+        self._last_rx = time.monotonic()
+        self._last_tel = time.monotonic()
+        self._last_hb_sent = 0.0
+        self._safe = False
+        self.exit_reason = ""
+        self.wall_start = time.monotonic()
+        self.hb = None
+
+    # ------------------------------------------------------------------ helpers
+    def say(self, text: str) -> None:
+        if self.cfg.progress is not None:
+            self.cfg.progress(text)
+
+    @property
+    def torque_path(self) -> bool:
+        if self.cfg.attitude_loop == "companion":
+            return True
+        if self.cfg.attitude_loop == "autopilot":
+            return False
+        return bool(self.dialect and self.dialect.takes_torque)
+
+    def _target(self) -> tuple[int, int]:
+        v = self.link.vehicle
+        return (v.sysid, v.compid) if v else (1, 1)
+
+    def _command(self, command: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.link.send(mavlink2.MAVLink_command_long_message(*self._target(), command, 0, *p))
+        self._pending = (command, time.monotonic() + 1.0)
+
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now - self._last_hb_sent >= 1.0:
+            self._last_hb_sent = now
+            self.link.send(mavlink2.MAVLink_heartbeat_message(
+                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
+
+    # ------------------------------------------------------------------ setpoints
+    def _thrust_norm(self, F: float) -> float:
+        fmax = self.cfg.thrust_max
+        if fmax is None:
+            hover = self.cfg.hover_thrust if self.cfg.hover_thrust is not None else 0.5
+            fmax = self.cfg.mass * self.cfg.gravity / hover
+        return min(max(F / fmax, 0.0), 1.0)
+
+    def _setpoints(self, stamp_ms: int, thrust_norm: float, euler_enu: np.ndarray, torque: np.ndarray | None) -> None:
+        q = frames.quat_enu_flu_to_ned_frd(frames.euler_to_quaternion(euler_enu))
+        sys_, comp = self._target()
+        msgs = []
+        if torque is not None:
+            tmax = np.array(self.cfg.torque_max or (1.0, 1.0, 1.0))
+            ctl = np.clip(frames.flu_to_frd(torque) / tmax, -1.0, 1.0)
+            msgs.append(mavlink2.MAVLink_set_actuator_control_target_message(
+                stamp_ms * 1000, 0, sys_, comp, [float(ctl[0]), float(ctl[1]), float(ctl[2]), thrust_norm, 0, 0, 0, 0]))
+        msgs.append(mavlink2.MAVLink_set_attitude_target_message(
+            stamp_ms, sys_, comp, 0b00000111, [float(v) for v in q], 0.0, 0.0, 0.0, thrust_norm))
+        self.link.send(*msgs)
+
+    def _neutral(self, stamp_ms: int, euler_enu: np.ndarray) -> None:
+        hover = self.cfg.hover_thrust if self.cfg.hover_thrust is not None else 0.5
+        self._setpoints(stamp_ms, hover, euler_enu, None)
+
+    # ------------------------------------------------------------------ input
+    def _handle(self, msg) -> None:  # noqa: ANN001
+        mid = msg.get_msgId()
+        if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            self.hb = msg
+        elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
+            if self._att is not None and msg.time_boot_ms < self._att.time_boot_ms:
+                self.telemetry_dropped += 1
+            else:
+                self._att = msg
+        elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if self._pos is not None and msg.time_boot_ms < self._pos.time_boot_ms:
+                self.telemetry_dropped += 1
+            else:
+                self._pos = msg
+        elif mid == mavlink2.MAVLINK_MSG_ID_PARAM_VALUE:
+            self.params[msg.param_id] = float(msg.param_value)
+        elif mid == mavlink2.MAVLINK_MSG_ID_STATUSTEXT:
+            self.statustext.append(msg.text)
+            self.say(f"vehicle: {msg.text}")
+        elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK and self._pending and msg.command == self._pending[0]:
+            self._on_ack(msg.command, msg.result)
+
+    def _on_ack(self, command: int, result: int) -> None:
+        self._pending = None
+        ok = result == mavlink2.MAV_RESULT_ACCEPTED
+        if command == mavlink2.MAV_CMD_DO_SET_MODE and self.phase is Phase.OFFBOARD:
+            if ok:
+                self.phase = Phase.ARM
+                self.say("offboard control granted; arming")
+            else:
+                self.say(f"offboard request refused (result {result}); streaming on and asking again")
+                self._stream_start_ms = None
+                self.phase = Phase.STREAM
+        elif command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and self.phase is Phase.ARM:
+            if ok:
+                self._start_flight()
+            else:
+                self.say(f"arming refused (result {result}); retrying")
+                if self._deferred is not None:
+                    tel_ms, euler = self._deferred
+                    self._neutral(tel_ms, euler)
+                    self._deferred = None
+
+    # ------------------------------------------------------------------ the run
+    def run(self) -> dict:
+        """Fly to the end (or raise :class:`CompanionError`); returns the summary."""
+        try:
+            self._connect()
+            self._read_params()
+            self.phase = Phase.STREAM
+            self._last_tel = time.monotonic()
+            self.say(f"{self.dialect.name}: {Phase.STREAM.value}")
+            while self.phase is not Phase.DONE:
+                msgs = self.link.recv(0.05)
+                now = time.monotonic()
+                if msgs:
+                    self._last_rx = now
+                elif now - self._last_rx > self.cfg.vehicle_lost_timeout:
+                    raise CompanionError(f"nothing from the vehicle for {self.cfg.vehicle_lost_timeout:g} s: "
+                                         "it stopped or the link is down")
+                for msg in msgs:
+                    self._handle(msg)
+                self._heartbeat()
+                self._maybe_tick(now)
+                if self._pending and now > self._pending[1]:
+                    self._on_ack(self._pending[0], mavlink2.MAV_RESULT_FAILED)
+        except KeyboardInterrupt:
+            self.exit_reason = "interrupted"
+            self._leave_safe()
+            raise
+        self._leave_safe()
+        return self.summary()
+
+    def _connect(self) -> None:
+        self.say(Phase.CONNECT.value)
+        end = time.monotonic() + self.cfg.heartbeat_timeout
+        while self.link.vehicle is None:
+            if time.monotonic() > end:
+                raise CompanionError(f"no autopilot heartbeat within {self.cfg.heartbeat_timeout:g} s: is the vehicle "
+                                     "running and sending to this address? (PX4 SITL: udpin:0.0.0.0:14540; "
+                                     "ArduPilot SITL: tcp:127.0.0.1:5760)")
+            for msg in self.link.recv(0.1):
+                self._handle(msg)
+            self._heartbeat()
+        v = self.link.vehicle
+        self.say(f"locked onto system {v.sysid} component {v.compid} (autopilot {v.autopilot})")
+
+    def _read_params(self) -> None:
+        self.phase = Phase.PARAMS
+        names = ("MPC_THR_HOVER", "UAV_THR_MAX", "UAV_TRQ_MAX_R", "UAV_TRQ_MAX_P", "UAV_TRQ_MAX_Y", "UAV_MASS")
+        if self.link.vehicle.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            names = ("MOT_THST_HOVER", "GUID_OPTIONS")
+        sys_, comp = self._target()
+        end = time.monotonic() + self.cfg.param_timeout
+        asked = 0.0
+        while time.monotonic() < end:
+            if time.monotonic() - asked > 0.3:
+                asked = time.monotonic()
+                for n in names:
+                    if n not in self.params:
+                        self.link.send(mavlink2.MAVLink_param_request_read_message(sys_, comp, n.encode(), -1))
+            for msg in self.link.recv(0.05):
+                self._handle(msg)
+                if self._att is not None and self._pos is not None and self._att.time_boot_ms > self._last_tick_ms:
+                    self._stream_tick()  # keep lockstep vehicles moving while parameters arrive
+            if all(n in self.params for n in names[:1]) and (names[0] != "MPC_THR_HOVER" or "UAV_THR_MAX" in self.params
+                                                              or time.monotonic() > end - self.cfg.param_timeout / 2):
+                break
+        self.dialect = detect(self.hb, self.params)
+        hover_name = self.dialect.hover_param
+        if self.cfg.hover_thrust is None and hover_name in self.params:
+            self.cfg.hover_thrust = self.params[hover_name]
+        if self.cfg.thrust_max is None and "UAV_THR_MAX" in self.params:
+            self.cfg.thrust_max = self.params["UAV_THR_MAX"]
+        if self.cfg.torque_max is None and all(f"UAV_TRQ_MAX_{a}" in self.params for a in "RPY"):
+            self.cfg.torque_max = tuple(self.params[f"UAV_TRQ_MAX_{a}"] for a in "RPY")
+        if self.torque_path and self.cfg.torque_max is None:
+            raise CompanionError("the torque path needs the vehicle's torque scale (UAV_TRQ_MAX_R/P/Y); use "
+                                 "--attitude-loop autopilot for an attitude-only autopilot")
+        for name, bit in self.dialect.setup_params():
+            value = float(int(self.params.get(name, 0)) | int(bit))
+            self.link.send(mavlink2.MAVLink_param_set_message(sys_, comp, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32))
+        self.say(f"dialect {self.dialect.name}; hover thrust {self.cfg.hover_thrust}; "
+                 f"{'torque path (companion closes the attitude loop)' if self.torque_path else 'attitude setpoints (autopilot closes the attitude loop)'}")
+
+    # ------------------------------------------------------------------ ticks
+    def _stream_tick(self) -> None:
+        att = self._att
+        stamp = max(att.time_boot_ms, self._pos.time_boot_ms)
+        self._last_tick_ms = stamp
+        euler = frames.euler_ned_frd_to_enu_flu(np.array([att.roll, att.pitch, att.yaw]))
+        self._neutral(stamp, euler)
+
+    def _maybe_tick(self, now: float) -> None:
+        att, pos = self._att, self._pos
+        if att is None or pos is None:
+            return
+        stamp = max(att.time_boot_ms, pos.time_boot_ms)
+        if stamp <= self._last_tick_ms:
+            if now - self._last_tel > self.cfg.telemetry_timeout and not self._safe:
+                self._safe = True
+                self.telemetry_timeouts += 1
+                self.say(f"no telemetry for {self.cfg.telemetry_timeout:g} s: holding a safe command, learning paused")
+            if self._safe and self.phase is Phase.FLY:
+                euler = frames.euler_ned_frd_to_enu_flu(np.array([att.roll, att.pitch, att.yaw]))
+                self._neutral(self._last_tick_ms, np.array([0.0, 0.0, euler[2]]))
+            return
+        if abs(att.time_boot_ms - pos.time_boot_ms) > 50:
+            return  # wait until both samples describe (about) the same instant
+        if self._safe:
+            self._safe = False
+            self.say("telemetry is back: resynchronised")
+        self._last_tel = now
+        self._last_tick_ms = stamp
+        euler = frames.euler_ned_frd_to_enu_flu(np.array([att.roll, att.pitch, att.yaw]))
+        if self.phase is Phase.STREAM:
+            self._stream_start_ms = stamp if self._stream_start_ms is None else self._stream_start_ms
+            self._neutral(stamp, euler)
+            if (stamp - self._stream_start_ms) / 1000.0 >= self.cfg.stream_before_offboard and self._pending is None:
+                self.phase = Phase.OFFBOARD
+                self.say(Phase.OFFBOARD.value)
+                self._command(mavlink2.MAV_CMD_DO_SET_MODE, *self.dialect.offboard_custom())
+        elif self.phase is Phase.OFFBOARD:
+            self._neutral(stamp, euler)
+        elif self.phase is Phase.ARM:
+            if self._pending is None and self._deferred is None:
+                # the arm goes out alone: this tick's setpoint waits for the ACK, so the first setpoint
+                # of the flight is the controller's at scenario time 0 (lockstep vehicles wait for it)
+                self._deferred = (stamp, euler)
+                self._command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            else:
+                self._neutral(stamp, euler)
+        elif self.phase is Phase.FLY:
+            self._fly_tick(stamp, att, pos, now)
+
+    def _start_flight(self) -> None:
+        stamp, _ = self._deferred if self._deferred is not None else (self._last_tick_ms, None)
+        self._deferred = None
+        self._t0_ms = stamp
+        self.phase = Phase.FLY
+        self.say("armed in offboard: scenario clock started, the controller flies")
+        self._fly_tick(stamp, self._att, self._pos, time.monotonic())
+
+    def _fly_tick(self, stamp: int, att, pos, now: float) -> None:  # noqa: ANN001
+        t = (stamp - self._t0_ms) / 1000.0
+        if t > self.cfg.duration + 1e-9:
+            self.exit_reason = "duration reached"
+            self.phase = Phase.DONE
+            return
+        tel = telemetry_from_ned(t, [pos.x, pos.y, pos.z], [pos.vx, pos.vy, pos.vz], [att.roll, att.pitch, att.yaw],
+                                 [att.rollspeed, att.pitchspeed, att.yawspeed])
+        out = self.ctrl.tick(tel)
+        torque = out.torque if self.torque_path else None
+        self._setpoints(stamp, self._thrust_norm(out.thrust), out.attitude_ref, torque)
+        self.record.latency_s.append(time.monotonic() - now)
+        r = self.record
+        r.t.append(t)
+        r.xi1.append(out.xi1)
+        r.xi2.append(out.xi2)
+        r.u1.append(out.u1)
+        r.u2.append(out.u2)
+        r.learned.append(out.learned)
+        self.ticks += 1
+
+    # ------------------------------------------------------------------ exit
+    def _leave_safe(self) -> None:
+        if self.link.vehicle is None or self.dialect is None:
+            return
+        try:
+            self.link.send(mavlink2.MAVLink_command_long_message(
+                *self._target(), mavlink2.MAV_CMD_DO_SET_MODE, 0, *self.dialect.hold_custom(), 0, 0, 0, 0))
+            self.say("left the vehicle holding position (HOLD)")
+        except (OSError, LinkError):
+            pass
+
+    def summary(self) -> dict:
+        from controller.report import game_report
+
+        r = self.record
+        wall = time.monotonic() - self.wall_start
+        out: dict = {"ticks": self.ticks, "telemetry_dropped": self.telemetry_dropped,
+                     "telemetry_timeouts": self.telemetry_timeouts, "wall_s": wall,
+                     "scenario_s": r.t[-1] if r.t else 0.0,
+                     "realtime_factor": (r.t[-1] / wall) if r.t and wall > 0 else 0.0,
+                     "dialect": self.dialect.name if self.dialect else None, "torque_path": self.torque_path,
+                     "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason}
+        if r.t:
+            dt = float(np.median(np.diff(r.t))) if len(r.t) > 1 else 0.01
+            t = np.array(r.t)
+            m = flight_metrics(t, np.array(r.xi1), np.array(r.u1), np.array(r.xi2), np.array(r.u2),
+                               np.array(r.xi2)[:, 2], dt)
+            out.update(m.as_dict())
+            lat = np.array(r.latency_s) * 1e3
+            out["tick_latency_ms"] = {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99))}
+            learned = np.array(r.learned)
+            out["switched_at_s"] = [float(t[np.argmax(learned[:, i])]) if learned[:, i].any() else None for i in range(2)]
+        for i, name in enumerate(("position", "attitude")):
+            if getattr(self.ctrl, "learners", ()):
+                out[name] = game_report(self.ctrl, i)
+        return out
+
+

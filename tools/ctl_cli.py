@@ -1,0 +1,78 @@
+"""``uav-ctl``: the companion process — flies the learned games against our SITL, PX4 or ArduPilot."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from bridge.companion import Companion, CompanionConfig, CompanionError
+from bridge.framing import SigningKeyError, load_signing_key
+from bridge.link import LinkError, open_link
+from controller.factory import CONTROLLERS, make_controller
+from controller.games import NominalModel
+from sitl_sim.vehicle import VehicleFileError, load_vehicle
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uav-ctl", description=__doc__.splitlines()[0])
+    p.add_argument("--connect", default="udpin:0.0.0.0:14540",
+                   help="pymavlink connection string (default udpin:0.0.0.0:14540; udpout:, tcp:, serial)")
+    p.add_argument("--scenario", choices=("paper",), default="paper", help="reference, costs and learning of the paper")
+    p.add_argument("--duration", type=float, default=150.0, help="scenario seconds to fly, then hold (default 150)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="r3f2-irl")
+    p.add_argument("--no-learn", action="store_true", help="fly the behaviour policy only")
+    p.add_argument("--explore-scale", type=float, default=1.0, help="scale of the exploration signal (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto",
+                   help="who closes the attitude loop (auto: the companion where the vehicle takes torque)")
+    p.add_argument("--vehicle", metavar="FILE", help="nominal vehicle file (default: the paper's quadrotor)")
+    p.add_argument("--sysid", type=int, default=245, help="our MAVLink system id (default 245)")
+    p.add_argument("--target-sysid", type=int, help="lock onto this vehicle system id (default: the first autopilot)")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
+    p.add_argument("--heartbeat-timeout", type=float, default=10.0)
+    p.add_argument("--json", metavar="FILE", help="write the flight summary here")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        vehicle = load_vehicle(args.vehicle)
+        key = load_signing_key(args.signing_key) if args.signing_key else None
+        link = open_link(args.connect, sysid=args.sysid, signing_key=key, want_sysid=args.target_sysid)
+    except (VehicleFileError, SigningKeyError, LinkError, ValueError) as exc:
+        print(f"uav-ctl: error: {exc}", file=sys.stderr)
+        return 2
+    model = NominalModel.from_vehicle(vehicle)
+    ctrl = make_controller(args.controller, model, thrust_max=vehicle.thrust_max, torque_max=tuple(vehicle.torque_max),
+                           seed=args.seed, learn=not args.no_learn, explore_scale=args.explore_scale)
+    say = None if args.quiet else (lambda text: print(f"uav-ctl: {text}", file=sys.stderr, flush=True))
+    cfg = CompanionConfig(duration=args.duration, attitude_loop=args.attitude_loop,
+                          heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
+                          gravity=vehicle.body.gravity, progress=say)
+    comp = Companion(link, ctrl, cfg)
+    code = 0
+    try:
+        summary = comp.run()
+    except CompanionError as exc:
+        print(f"uav-ctl: error: {exc}", file=sys.stderr)
+        summary, code = comp.summary(), 1
+    except KeyboardInterrupt:
+        print("uav-ctl: interrupted; the vehicle was asked to hold position", file=sys.stderr)
+        summary, code = comp.summary(), 130
+    finally:
+        link.close()
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=1))
+    if not args.quiet and "J1" in summary:
+        print(f"uav-ctl: {summary['ticks']} ticks, J1 = {summary['J1']:.3f}, J2 = {summary['J2']:.4f}, "
+              f"RMS position error after 10 s {summary['rms_pos_after_10s']:.3f} m, "
+              f"{summary['realtime_factor']:.1f}x real time", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,102 @@
+"""``uav-fly``: the whole flight as two OS processes — ``uav-sitl`` and ``uav-ctl`` on free loopback
+ports — then the summary beside the paper's Table 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from controller.factory import CONTROLLERS
+from tools.compare_cli import PAPER_TABLE2
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _exe(name: str) -> list[str]:
+    exe = Path(sys.executable).parent / name
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", f"tools.{name.removeprefix('uav-')}_cli"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="uav-fly", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", choices=("paper",), default="paper")
+    p.add_argument("--model", choices=("paper", "rigid"), default="paper")
+    p.add_argument("--controller", choices=CONTROLLERS, default="r3f2-irl")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", default=True, help="lockstep (default)")
+    mode.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
+    p.add_argument("--duration", type=float, default=150.0)
+    p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto")
+    p.add_argument("--json", metavar="FILE", help="write the controller's summary here")
+    p.add_argument("--plots", metavar="DIR", help="also write uav-plot's figures here (in-process flights)")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    vport, cport = _free_port(), _free_port()
+    wall0 = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        ctl_json = Path(args.json) if args.json else Path(tmp) / "ctl.json"
+        sitl_json = Path(tmp) / "sitl.json"
+        sitl = _exe("uav-sitl") + ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                                   "--model", args.model, "--scenario", args.scenario,
+                                   "--duration", f"{args.duration + 0.5:g}", "--summary-json", str(sitl_json), "--quiet"]
+        if not args.realtime:
+            sitl.append("--lockstep")
+        ctl = _exe("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
+                                 "--controller", args.controller, "--attitude-loop", args.attitude_loop,
+                                 "--json", str(ctl_json)] + (["--quiet"] if args.quiet else [])
+        procs = [subprocess.Popen(sitl), subprocess.Popen(ctl)]
+        code = 0
+        try:
+            while procs[1].poll() is None:
+                if procs[0].poll() is not None:
+                    print("uav-fly: the SITL exited before the controller finished", file=sys.stderr)
+                    code = 1
+                    break
+                time.sleep(0.05)
+            code = code or procs[1].returncode or 0
+        except KeyboardInterrupt:
+            print("uav-fly: interrupted; stopping both processes", file=sys.stderr)
+            code = 130
+        finally:
+            for proc in reversed(procs):
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGINT if proc is procs[1] else signal.SIGTERM)
+            for proc in procs:
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        wall = time.monotonic() - wall0
+        summary = json.loads(ctl_json.read_text()) if ctl_json.exists() else {}
+    if "J1" in summary:
+        paper = PAPER_TABLE2.get(args.controller, {})
+        print(f"\nuav-fly: {args.scenario} scenario, {args.model} plant, {args.controller}, "
+              f"{'real time' if args.realtime else 'lockstep'}: {summary['scenario_s']:.1f} s flown in {wall:.1f} s wall "
+              f"(both processes, start-up included)")
+        print(f"  J1 = {summary['J1']:.3f} (paper {paper.get('J1', '-')})   J2 = {summary['J2']:.4f} (paper {paper.get('J2', '-')})")
+        print(f"  RMS position error {summary['rms_pos']:.3f} m, after 10 s {summary['rms_pos_after_10s']:.3f} m")
+        for g in ("position", "attitude"):
+            if g in summary:
+                err = summary[g].get("error_vs_gare", {})
+                print(f"  {summary[g]['status_text']}; P {err.get('P', float('nan')):.3%} from the GARE solution")
+    if args.plots:
+        from tools.plot_cli import main as plot_main
+
+        plot_main(["--out", args.plots, "--controllers", args.controller, "--duration", f"{args.duration:g}"])
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
