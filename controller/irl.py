@@ -132,49 +132,6 @@ def trajectory_moments(
     )
 
 
-def interval_moments(
-    t: np.ndarray,
-    xi: np.ndarray,
-    u_int: np.ndarray,
-    v_int: np.ndarray,
-    samples_per_window: int,
-    game: Game,
-    bases: Bases,
-) -> WindowMoments:
-    """Windows from sampled ξ (K+1 samples) and per-interval inputs, the way flight data come.
-
-    ``u_int[k]`` is the input held over [t_k, t_k+1) (what the controller applied, zero-order hold)
-    and ``v_int[k]`` the lumped disturbance averaged over that interval (see
-    :func:`lumped_disturbance`). Products with φ use the interval mean of φ (exact for a linear φ of
-    a linearly interpolated ξ); φφᵀ and ξᵀQξ use the trapezoid rule on the samples.
-    """
-    M = samples_per_window
-    N = (len(t) - 1) // M
-    if M < 1 or N < 1:
-        raise ValueError(f"{len(t)} samples make no window of {M} intervals")
-    idx = np.arange(N)[:, None] * M + np.arange(M + 1)[None, :]  # samples (N, M+1)
-    iidx = idx[:, :-1]  # intervals (N, M)
-    tw, xw = t[idx], xi[idx]
-    dt = np.diff(tw, axis=1)  # (N, M)
-    w = np.zeros_like(tw)
-    w[:, :-1] += 0.5 * dt
-    w[:, 1:] += 0.5 * dt
-    pa, pd = bases.actor(xw), bases.disturbance(xw)
-    pa_mid = 0.5 * (pa[:, 1:] + pa[:, :-1])
-    pd_mid = 0.5 * (pd[:, 1:] + pd[:, :-1])
-    qx = np.einsum("nki,ij,nkj->nk", xw, game.costs.Q, xw)
-    return WindowMoments(
-        dphi_c=bases.critic(xw[:, -1]) - bases.critic(xw[:, 0]),
-        q_int=np.einsum("nk,nk->n", w, qx),
-        Maa=np.einsum("nk,nki,nkj->nij", w, pa, pa),
-        Mua=np.einsum("nk,nki,nkj->nij", dt, u_int[iidx], pa_mid),
-        Mdd=np.einsum("nk,nki,nkj->nij", w, pd, pd),
-        Mvd=np.einsum("nk,nki,nkj->nij", dt, v_int[iidx], pd_mid),
-        t0=tw[:, 0].copy(),
-        t1=tw[:, -1].copy(),
-    )
-
-
 def lumped_disturbance(t: np.ndarray, xi: np.ndarray, u_int: np.ndarray, game: Game) -> np.ndarray:
     """Interval means of v from measured increments of ξ: the lower half of ξ̇ = Fξ + G(u + v)
     integrated over each interval [t_k, t_k+1) with u held:

@@ -17,15 +17,9 @@ import numpy as np
 
 from controller.bases import critic_weights_to_P
 from controller.games import Game
-from controller.irl import (
-    Bases,
-    WindowMoments,
-    bellman_rows,
-    interval_moments,
-    lumped_disturbance,
-    subtick_moments,
-    unpack_weights,
-)
+from controller.frames import wrap_pi
+from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS, Bases, WindowMoments, bellman_rows, unpack_weights
+from controller.irl_kernels import accumulate_interval
 from controller.policy_iteration import Iteration, relative_residual
 from controller.solvers import R3F2, Solver, make_solver
 
@@ -49,6 +43,7 @@ class LearnerConfig:
     p0: float = 1e10  # R3F2 prior covariance P₀ = p0 I, for rows scaled to unit mean norm
     gd_alpha: float = 0.5  # GD-RL step
     window_ticks: int = 10  # samples per integration window (T = window_ticks * dt)
+    dt: float = 0.01  # [s] the control period the windows assume
     min_windows: int = 200  # windows before the first iteration (20 s: the slowest exploration tone)
     rows_per_tick: int = 10  # solver updates per control tick
     max_iterations: int = 10
@@ -135,6 +130,8 @@ class OnlineLearner:
         self.v_last: np.ndarray | None = None  # the newest interval's lumped-disturbance estimate
         self._acc: dict | None = None  # the window being accumulated by ingest_tick
         self._prev_tick: tuple | None = None
+        self.dropped_windows = 0  # windows discarded (irregular sampling, angle error at ±π)
+        self._pending_rows: tuple[np.ndarray, np.ndarray] | None = None
         self.seconds = 0.0  # wall time spent in policy iteration
         self.excitation = float("nan")  # σ_min/σ_max of the rows when iteration was last considered
         self.waiting = ""  # why iteration has not started although there are enough windows
@@ -169,10 +166,6 @@ class OnlineLearner:
         Each interval is integrated when its end sample arrives (compiled, a few µs), so a window
         costs the same on every tick.
         """
-        from controller.frames import wrap_pi
-        from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS
-        from controller.irl_kernels import accumulate_interval
-
         y = np.asarray(y, dtype=float)
         yd = np.asarray(yd, dtype=float)
         ref = np.asarray(ref, dtype=float)
@@ -189,12 +182,28 @@ class OnlineLearner:
             acc = self._acc = self._new_window(t, xi)
         else:
             prev = self._prev_tick
+            h = t - prev[0]
+            if not abs(h - self.cfg.dt) <= 0.25 * self.cfg.dt:
+                # a lost, repeated or late sample: the reference nodes assume the nominal period, so
+                # this window is dropped and a new one starts here (counted)
+                self.dropped_windows += 1
+                acc = self._acc = self._new_window(t, xi)
+                self._prev_tick = (float(t), y.copy(), yd.copy(), np.array(u, dtype=float), np.array(ref_nodes, dtype=float))
+                return
             Fl, Gli, Q, wmask = self._acc_static
             accumulate_interval(t - prev[0], prev[1], prev[2], y, yd, prev[3], prev[4], Fl, Gli, Q, wmask,
                                 GAUSS_NODES, GAUSS_WEIGHTS, acc["Maa"], acc["Mua"], acc["Mvd"], acc["q"])
             acc["k"] += 1
+            if wrap and np.any(np.abs(xi[list(wrap)]) > 3.0):
+                acc["wrapped"] = True  # the angle error is near ±π: V is not periodic, drop the window
             if acc["k"] == self.cfg.window_ticks:
                 c = self.bases.critic
+                if acc.get("wrapped"):
+                    self.dropped_windows += 1
+                    acc = self._acc = self._new_window(t, xi)
+                    self._prev_tick = (float(t), y.copy(), yd.copy(), np.array(u, dtype=float),
+                                       np.array(ref_nodes, dtype=float))
+                    return
                 self._parts.append(WindowMoments(
                     dphi_c=(c(xi) - c(acc["xi0"]))[None], q_int=acc["q"].copy(), Maa=acc["Maa"][None].copy(),
                     Mua=acc["Mua"][None].copy(), Mdd=acc["Maa"][None].copy(), Mvd=acc["Mvd"][None].copy(),
@@ -208,21 +217,6 @@ class OnlineLearner:
         n, m = self.game.n, self.game.m
         return {"t0": float(t), "xi0": xi.copy(), "k": 0, "Maa": np.zeros((n, n)), "Mua": np.zeros((m, n)),
                 "Mvd": np.zeros((m, n)), "q": np.zeros(1)}
-
-    def ingest(self, t: float, xi: np.ndarray, u: np.ndarray) -> None:
-        self._t.append(float(t))
-        self._xi.append(np.array(xi, dtype=float))
-        self._u.append(np.array(u, dtype=float))
-        M = self.cfg.window_ticks
-        if len(self._t) == M + 1:
-            t_a = np.array(self._t)
-            xi_a = np.array(self._xi)
-            u_a = np.array(self._u[:-1])
-            v_a = lumped_disturbance(t_a, xi_a, u_a, self.game)
-            self.v_last = v_a[-1]
-            self._parts.append(interval_moments(t_a, xi_a, u_a, v_a, M, self.game, self.bases))
-            # the window's last sample starts the next window
-            self._t, self._xi, self._u = self._t[-1:], self._xi[-1:], self._u[-1:]
 
     # ------------------------------------------------------------------ iterations
     @property
@@ -244,7 +238,8 @@ class OnlineLearner:
             if self.windows < max(self.cfg.min_windows, self._next_try):
                 return None
             if not self.history:  # the data must pin every weight down before iterating at all
-                Xi, _ = bellman_rows(self.moments(), self._Wa, self._Wd, self.game)
+                Xi, C = bellman_rows(self.moments(), self._Wa, self._Wd, self.game)
+                self._pending_rows = (Xi, C)
                 self.excitation = excitation(Xi)
                 if self.excitation < self.cfg.min_excitation:
                     self.waiting = f"excitation {self.excitation:.1e} below {self.cfg.min_excitation:.0e}"
@@ -280,7 +275,11 @@ class OnlineLearner:
     def _start_iteration(self) -> None:
         mom = self.moments()
         self._n_used = len(mom)
-        Xi, C = bellman_rows(mom, self._Wa, self._Wd, self.game)
+        if self._pending_rows is not None and len(self._pending_rows[1]) == len(mom):
+            Xi, C = self._pending_rows
+        else:
+            Xi, C = bellman_rows(mom, self._Wa, self._Wd, self.game)
+        self._pending_rows = None
         # one global scale so an average row has unit norm: the least-squares answer is unchanged,
         # and R3F2's prior P₀ = p0 I means the same whatever the size of the errors in this flight
         scale = 1.0 / max(float(np.sqrt(np.mean(np.sum(Xi * Xi, axis=1)))), 1e-300)

@@ -89,7 +89,7 @@ class ControllerConfig:
     tilt_max: float = 1.2  # [rad]
     thrust_max: float = math.inf  # [N]
     torque_max: tuple[float, float, float] = (math.inf, math.inf, math.inf)  # [N m]
-    work_every: int = 1  # learner slices every n ticks
+    work_every: int = 1  # each learner works every 2·n ticks (the two games take turns)
     feedforward: bool = False  # add the reference terms of v (ζ̈_r, ζ̇_r, ϑ̇_r, ϑ̈_r)
     compensate: bool = False  # subtract the external disturbance estimated from telemetry
     compensation_tau: float = 0.1  # [s] low-pass of the disturbance estimate
@@ -162,7 +162,8 @@ class GameTheoreticController:
         # ---- attitude game
         e_att = tel.euler - att_ref
         e_att[2] = frames.wrap_pi(e_att[2])
-        xi2 = np.concatenate([e_att, tel.euler_rates - att_rate_ref])
+        euler_rates = tel.euler_rates
+        xi2 = np.concatenate([e_att, euler_rates - att_rate_ref])
         u2 = -self.K[1] @ xi2 + self.exploration[1](tel.t)
         att_acc_ref = np.array([*self.filter.xddot, ref.yaw_acc])
         extra2 = np.zeros(3)
@@ -174,12 +175,13 @@ class GameTheoreticController:
         if c.compensate:
             self._observe(tel, ref, att_ref, att_rate_ref, xi1, xi2, vc, u2)
         # ---- learning (integrals inside each tick: the reference is ours and known exactly there)
-        if c.learn:
+        if c.learn and not all(lr.done for lr in self.learners):
             offsets = c.dt * GAUSS_NODES
+            nodes = [self.trajectory.sample(tel.t + o) for o in offsets]
             for i, lr in enumerate(self.learners):
                 if lr.done:
+                    self.exploration[i].stop(tel.t)  # learned, or gave up: exploring further is only cost
                     continue
-                nodes = [self.trajectory.sample(tel.t + o) for o in offsets]
                 if i == 0:
                     ref_t = np.stack([ref.pos, ref.vel])
                     ref_n = np.array([[r.pos, r.vel, r.acc] for r in nodes])
@@ -189,8 +191,8 @@ class GameTheoreticController:
                     yaw_n = np.array([[r.yaw, r.yaw_rate, r.yaw_acc] for r in nodes])  # (G, 3)
                     ref_n = np.concatenate([inside, yaw_n[:, :, None]], axis=2)
                     ref_t = np.stack([att_ref, att_rate_ref])
-                    lr.ingest_tick(tel.t, tel.euler, tel.euler_rates, u2 - extra2, ref_t, ref_n, wrap=(2,))
-                if self._ticks % c.work_every == 0:
+                    lr.ingest_tick(tel.t, tel.euler, euler_rates, u2 - extra2, ref_t, ref_n, wrap=(2,))
+                if (self._ticks + i) % (2 * c.work_every) == 0:  # the two games take turns
                     lr.work()
                     if lr.status is LearnerStatus.LEARNED and lr.gain is not None:
                         self.K[i] = lr.gain

@@ -40,33 +40,3 @@ def simulate(game, Kb, T=60.0, h=1e-3, every=10, seed=0, explore=1.0, v_amp=0.3)
         x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return np.array(ts), np.array(xs), np.array(us), np.array(vs)
 
-
-def simulate_held(game, Kb, T=60.0, h=1e-3, every=10, seed=0, explore=1.0, v_amp=0.3):
-    """As flight data come: u = -K_b ξ_k + e(t_k) held over each 10-ms tick; v continuous and
-    unknown to the learner (it gets only ξ samples and the held u)."""
-    rng = np.random.default_rng(seed)
-    n, m = game.n, game.m
-    fe, pe = rng.uniform(0.3, 8.0, (m, 6)), rng.uniform(0, 2 * np.pi, (m, 6))
-    fv, pv = rng.uniform(0.1, 3.0, (m, 3)), rng.uniform(0, 2 * np.pi, (m, 3))
-
-    def vsig(t):
-        return v_amp * np.sin(fv * t + pv).sum(1)
-
-    x = rng.normal(size=n)
-    ts, xs, us = [], [], []
-    steps = int(round(T / h))
-    u = None
-    for k in range(steps + 1):
-        t = k * h
-        if k % every == 0:
-            ts.append(t)
-            xs.append(x.copy())
-            u = -Kb @ x + explore * np.sin(fe * t + pe).sum(1)
-            us.append(u)
-        f = lambda tt, xx: game.F @ xx + game.G @ (u + vsig(tt))  # noqa: E731
-        k1 = f(t, x)
-        k2 = f(t + h / 2, x + h / 2 * k1)
-        k3 = f(t + h / 2, x + h / 2 * k2)
-        k4 = f(t + h, x + h * k3)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return np.array(ts), np.array(xs), np.array(us[:-1])

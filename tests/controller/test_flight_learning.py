@@ -91,7 +91,7 @@ def test_learning_never_does_more_than_its_slice_per_tick():
 
     lr._work = counting
     fly(ctrl, duration=22.0)
-    assert len(calls) > 100 and max(calls) <= 7
+    assert len(calls) > 50 and max(calls) <= 7
 
 
 def test_uav_learn_writes_the_per_game_layout(tmp_path):

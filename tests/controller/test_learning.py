@@ -166,12 +166,15 @@ def test_each_solver_against_a_batch_solve_on_the_same_rows(data, name):
     ls.reset(57)
     ls.fit(Xi, C)
     assert ls.weights == pytest.approx(lsq)
-    gd = NormalizedGD(alpha=0.5, epochs=3)
-    gd.reset(57)
-    gd.fit(Xi, C)
-    # gradient descent moves towards the least-squares answer but is far slower (the paper's point)
-    e0, e1 = np.linalg.norm(lsq), np.linalg.norm(gd.weights - lsq)
-    assert e1 < e0 and relative_residual(Xi, C, gd.weights) < 1.0
+    # gradient descent moves towards the least-squares answer, but slowly (the paper's point)
+    errs = []
+    for epochs in (1, 10, 100):
+        gd = NormalizedGD(alpha=0.5, epochs=epochs)
+        gd.reset(57)
+        gd.fit(Xi, C)
+        errs.append(np.linalg.norm(gd.weights - lsq))
+    assert errs[2] < errs[1] < errs[0] < np.linalg.norm(lsq)
+    assert errs[2] > 1e-3 * np.linalg.norm(lsq)  # still not there after 100 passes
 
 
 def test_make_solver_names_the_choices():
@@ -198,6 +201,8 @@ def test_compiled_tick_by_tick_windows_equal_the_numpy_window_quadrature():
     u = rng.normal(size=(len(t), 3))
     ref = rng.normal(scale=0.1, size=(len(t), 2, 3))
     ref_nodes = rng.normal(scale=0.1, size=(len(t), len(GAUSS_NODES), 3, 3))
+    ref[:, 0, 2] += y[:, 2]  # the heading reference follows the plant across ±π: small, wrapped errors
+    ref_nodes[:, :, 0, 2] += y[:, None, 2]
     lr = OnlineLearner(game, B, np.zeros((3, 6)), LearnerConfig(window_ticks=M))
     for k in range(len(t)):
         lr.ingest_tick(t[k], y[k], yd[k], u[k], ref[k], ref_nodes[k], wrap=(2,))
@@ -208,3 +213,52 @@ def test_compiled_tick_by_tick_windows_equal_the_numpy_window_quadrature():
         got = lr._parts[w]
         for f in ("dphi_c", "q_int", "Maa", "Mua", "Mdd", "Mvd", "t0", "t1"):
             assert getattr(got, f) == pytest.approx(getattr(ref_mom, f), rel=1e-9, abs=1e-12), f
+
+
+def test_sub_tick_quadrature_matches_the_exact_integrals_of_a_known_flight():
+    """From 100-Hz samples and held inputs only, the window integrals ∫ξξᵀ, ∫uξᵀ, ∫vξᵀ, ∫ξᵀQξ match
+    those of the true continuous trajectory (integrated at 10 kHz with the true v) to ~1e-5."""
+    from controller.learner import LearnerConfig, OnlineLearner
+
+    game = GAMES["attitude"]
+    h, sub = 0.01, 100
+    rng = np.random.default_rng(11)
+    fv, pv = rng.uniform(0.5, 6.0, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3))
+
+    def v_of(t):
+        return 0.4 * np.sin(fv * t + pv).sum(1)
+
+    Kb = 1.5 * solve_gare(game).K
+    x = np.array([0.3, -0.2, 0.1, 0.0, 0.5, -0.4])
+    lr = OnlineLearner(game, B, Kb, LearnerConfig(window_ticks=10))
+    Q = game.costs.Q
+    exact = {"Maa": np.zeros((6, 6)), "Mua": np.zeros((3, 6)), "Mvd": np.zeros((3, 6)), "q": 0.0}
+    dtau = h / sub
+    nodes = np.zeros((3, 3, 3))
+    for k in range(11):
+        t = k * h
+        u = -Kb @ x + 0.3 * np.sin(np.array([3.0, 5.0, 7.0]) * t)
+        lr.ingest_tick(t, x[:3], x[3:], u, np.zeros((2, 3)), nodes)
+        if k == 10:
+            break
+        for j in range(sub):  # the truth: RK4 at 10 kHz, trapezoid on the fine grid
+            tau = t + j * dtau
+
+            def f(tt, xx):
+                return game.F @ xx + game.G @ (u + v_of(tt))
+
+            k1 = f(tau, x)
+            k2 = f(tau + dtau / 2, x + dtau / 2 * k1)
+            k3 = f(tau + dtau / 2, x + dtau / 2 * k2)
+            k4 = f(tau + dtau, x + dtau * k3)
+            x_new = x + dtau / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            for a, b, w in ((x, tau, 0.5 * dtau), (x_new, tau + dtau, 0.5 * dtau)):
+                exact["Maa"] += w * np.outer(a, a)
+                exact["Mua"] += w * np.outer(u, a)
+                exact["Mvd"] += w * np.outer(v_of(b), a)
+                exact["q"] += w * a @ Q @ a
+            x = x_new
+    got = lr._parts[0]
+    for key, mine in (("Maa", got.Maa[0]), ("Mua", got.Mua[0]), ("Mvd", got.Mvd[0]), ("q", got.q_int[0])):
+        scale = np.max(np.abs(exact[key]))
+        assert np.max(np.abs(mine - exact[key])) < 1e-4 * scale, key
