@@ -283,6 +283,11 @@ class Companion:
         for name, bit in self.dialect.setup_params():
             value = float(int(self.params.get(name, 0)) | int(bit))
             self.link.send(mavlink2.MAVLink_param_set_message(sys_, comp, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32))
+        if not self.torque_path and getattr(self.ctrl, "learners", ()):
+            # the attitude game's torque is not what flies: its data would not be its own
+            from controller.learner import LearnerStatus
+
+            self.ctrl.learners[1].status = LearnerStatus.DISABLED
         self.say(f"dialect {self.dialect.name}; hover thrust {self.cfg.hover_thrust}; "
                  f"{'torque path (companion closes the attitude loop)' if self.torque_path else 'attitude setpoints (autopilot closes the attitude loop)'}")
 

@@ -32,6 +32,7 @@ class LearnerStatus(Enum):
     LEARNED = "learned policy validated and in use"
     NOT_CONVERGED = "did not converge: behaviour policy kept"
     REJECTED = "learned weights rejected: behaviour policy kept"
+    DISABLED = "not learned: the autopilot closes this loop"
 
 
 @dataclass(frozen=True)
@@ -221,7 +222,8 @@ class OnlineLearner:
     # ------------------------------------------------------------------ iterations
     @property
     def done(self) -> bool:
-        return self.status in (LearnerStatus.LEARNED, LearnerStatus.NOT_CONVERGED, LearnerStatus.REJECTED)
+        return self.status in (LearnerStatus.LEARNED, LearnerStatus.NOT_CONVERGED, LearnerStatus.REJECTED,
+                               LearnerStatus.DISABLED)
 
     def work(self) -> Iteration | None:
         """Advance policy iteration by at most ``rows_per_tick`` rows; returns a finished iteration."""

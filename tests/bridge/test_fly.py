@@ -1,0 +1,99 @@
+"""The companion over MAVLink: uav-sitl and uav-ctl as two processes (uav-fly), lockstep."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as m2
+
+from bridge.link import UdpLink
+from controller.factory import make_controller
+from controller.games import NominalModel
+from sitl_sim.vehicle import load_vehicle
+from tools.harness import fly
+
+BIN = Path(sys.executable).parent
+
+
+def _fly(tmp_path, *args: str, timeout: float = 180.0) -> dict:
+    out = tmp_path / "fly.json"
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--json", str(out), *args], capture_output=True, text=True,
+                         timeout=timeout)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return json.loads(out.read_text())
+
+
+def test_lockstep_flight_over_mavlink_equals_the_in_process_harness_and_learns(tmp_path):
+    d = _fly(tmp_path, "--duration", "25")
+    v = load_vehicle()
+    ctrl = make_controller("r3f2-irl", NominalModel.from_vehicle(v), thrust_max=v.thrust_max,
+                           torque_max=tuple(v.torque_max))
+    ref = fly(ctrl, duration=25.0, vehicle=v).metrics
+    assert d["ticks"] >= 2500 and d["telemetry_dropped"] == 0 and d["link"]["bad_crc"] == 0
+    assert d["J1"] == pytest.approx(ref.J1, rel=0.02) and d["J2"] == pytest.approx(ref.J2, rel=0.02)
+    for game in ("position", "attitude"):
+        g = d[game]
+        assert g["status"] == "learned" and g["iterations"] <= 10
+        assert g["error_vs_gare"]["P"] < 0.02 and g["error_vs_gare"]["K"] < 0.02
+    assert 20.0 < d["switched_at_s"][0] < 25.0 and 20.0 < d["switched_at_s"][1] < 25.0  # mid-flight
+    assert d["torque_path"] and d["dialect"] == "uav-sitl"
+
+
+def test_rigid_body_model_flies_the_figure_eight(tmp_path):
+    d = _fly(tmp_path, "--model", "rigid", "--duration", "30")
+    assert d["rms_pos_after_10s"] < 1.2 and d["max_pos_after_10s"] < 2.5
+    assert d["position"]["status"] == "learned"
+
+
+def test_against_an_attitude_only_autopilot_the_position_game_flies(tmp_path):
+    d = _fly(tmp_path, "--attitude-loop", "autopilot", "--duration", "30")
+    assert not d["torque_path"]
+    assert d["rms_pos_after_10s"] < 1.2 and d["max_pos_after_10s"] < 2.5
+    assert d["position"]["status"] == "learned" and d["attitude"]["status"] == "disabled"
+
+
+def test_no_vehicle_is_one_clear_error(tmp_path):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "1",
+                          "--quiet"], capture_output=True, text=True, timeout=30)
+    assert res.returncode == 1
+    assert "no autopilot heartbeat within 1 s" in res.stderr
+
+
+def test_the_link_follows_only_the_vehicle_it_locked_onto():
+    link = UdpLink(("127.0.0.1", 0), None, 245, 191)
+    port = link.sock.getsockname()[1]
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        vehicle, intruder = socks
+        mav_v, mav_i = m2.MAVLink(None, 1, 1), m2.MAVLink(None, 1, 1)  # the intruder even spoofs sysid 1
+        hb = m2.MAVLink_heartbeat_message(m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)
+        vehicle.sendto(hb.pack(mav_v), ("127.0.0.1", port))
+        assert any(m.get_type() == "HEARTBEAT" for m in link.recv(1.0))
+        assert link.vehicle.address == vehicle.getsockname()
+        intruder.sendto(b"\xfd\x09garbage" + hb.pack(mav_i), ("127.0.0.1", port))
+        intruder.sendto(hb.pack(mav_i), ("127.0.0.1", port))
+        assert link.recv(0.5) == []
+        assert link.stats.foreign == 2 and link.stats.garbage_bytes > 0
+        link.send(m2.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5))
+        vehicle.settimeout(1.0)
+        data, src = vehicle.recvfrom(1000)
+        assert src[1] == port and m2.MAVLink(None).parse_buffer(data)[0].get_type() == "SET_ATTITUDE_TARGET"
+        intruder.settimeout(0.2)
+        with pytest.raises(socket.timeout):
+            intruder.recvfrom(1000)
+    finally:
+        link.close()
+        for s in socks:
+            s.close()
+
+
