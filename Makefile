@@ -19,13 +19,15 @@ $(VENV)/.installed-test: pyproject.toml | $(PY)
 	@touch $@ $(VENV)/.installed
 
 demo: $(VENV)/.installed
-	$(VENV)/bin/uav-demo
+	$(VENV)/bin/uav-fly --scenario paper --plots out/plots
 
 test: $(VENV)/.installed-test
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed
-	$(VENV)/bin/uav-bench sitl
+	$(VENV)/bin/uav-bench sitl --json out/bench_sitl.json
+	$(VENV)/bin/uav-bench learner --json out/bench_learner.json
+	$(VENV)/bin/uav-bench loop --json out/bench_loop.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -250,6 +250,34 @@ def bench_learner(repeat: int) -> dict:
     }
 
 
+def bench_loop(duration: float, repeat: int) -> dict:
+    """uav-fly (two processes, lockstep): wall from launch to summary, and the companion's
+    telemetry-to-setpoint latency over loopback."""
+    runs = []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "fly.json"
+            exe = Path(sys.executable).parent / "uav-fly"
+            cmd = ([str(exe)] if exe.exists() else [sys.executable, "-m", "tools.fly_cli"]) + [
+                "--quiet", "--duration", f"{duration:g}", "--json", str(out)]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
+            wall = time.perf_counter() - t0
+            d = json.loads(out.read_text())
+        runs.append({"wall_s_launch_to_summary": wall, "realtime_factor_user_view": duration / wall,
+                     "controller_realtime_factor": d["realtime_factor"], "ticks": d["ticks"],
+                     "latency_median_ms": d["tick_latency_ms"]["median"], "latency_p99_ms": d["tick_latency_ms"]["p99"],
+                     "J1": d["J1"], "J2": d["J2"]})
+        print(f"  {duration:g}-s flight: {wall:.1f} s wall, latency median {runs[-1]['latency_median_ms']:.3f} ms, "
+              f"p99 {runs[-1]['latency_p99_ms']:.3f} ms", file=sys.stderr)
+    runs.sort(key=lambda r: r["wall_s_launch_to_summary"])
+    med = dict(runs[len(runs) // 2], all_runs_wall_s=[r["wall_s_launch_to_summary"] for r in runs])
+    return {"benchmark": "loop", "duration_s": duration, "repeat": repeat, "lockstep": med,
+            "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
+            "targets": {"latency_p99_ms_max": 2.0, "wall_s_max_150s_flight": 15.0,
+                        "met": med["latency_p99_ms"] <= 2.0 and (duration != 150.0 or med["wall_s_launch_to_summary"] <= 15.0)}}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-bench", description="Benchmarks (JSON on stdout or --json FILE).")
     sub = p.add_subparsers(dest="what", required=True)
@@ -261,8 +289,14 @@ def main(argv: list[str] | None = None) -> int:
     lp = sub.add_parser("learner", help="R3F2 vs LS as data grow, the control tick, a 150-s in-process flight")
     lp.add_argument("--repeat", type=int, default=3, help="flights per variant; the median is reported (default 3)")
     lp.add_argument("--json", metavar="FILE", help="write the result here as well")
+    lo = sub.add_parser("loop", help="uav-fly lockstep: wall from launch to summary, tick latency")
+    lo.add_argument("--duration", type=float, default=150.0, help="scenario seconds (default 150)")
+    lo.add_argument("--repeat", type=int, default=1)
+    lo.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
-    if args.what == "learner":
+    if args.what == "loop":
+        result = bench_loop(args.duration, max(1, args.repeat))
+    elif args.what == "learner":
         if args.repeat < 1:
             p.error("--repeat must be >= 1")
         result = bench_learner(args.repeat)

@@ -39,9 +39,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=150.0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto")
     p.add_argument("--json", metavar="FILE", help="write the controller's summary here")
-    p.add_argument("--plots", metavar="DIR", help="also write uav-plot's figures here (in-process flights)")
+    p.add_argument("--plots", metavar="DIR",
+                   help="also write the paper's figures here (from an in-process flight of the same controller; "
+                        "figures from the MAVLink flight's own log come with the MCAP logs)")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
+    Path("out").mkdir(exist_ok=True) if args.plots and args.plots.startswith("out") else None
     vport, cport = _free_port(), _free_port()
     wall0 = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
@@ -49,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         sitl_json = Path(tmp) / "sitl.json"
         sitl = _exe("uav-sitl") + ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                                    "--model", args.model, "--scenario", args.scenario,
-                                   "--duration", f"{args.duration + 0.5:g}", "--summary-json", str(sitl_json), "--quiet"]
+                                   "--duration", f"{args.duration + 10:g}", "--summary-json", str(sitl_json), "--quiet"]
         if not args.realtime:
             sitl.append("--lockstep")
         ctl = _exe("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",

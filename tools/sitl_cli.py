@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-rate", type=float, default=1000.0, help="RK4 rate [Hz] (default 1000, minimum 1000)")
     p.add_argument("--summary-json", metavar="FILE", help="write the exit summary as JSON")
     p.add_argument("--print-vehicle", action="store_true", help="print the default vehicle file and exit")
-    p.add_argument("--quiet", action="store_true", help="no start-up line")
+    p.add_argument("--quiet", action="store_true", help="no start-up and exit lines (see --summary-json)")
     return p
 
 
@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         summary = server.run()
     finally:
         server.close()
-    print("uav-sitl: " + json.dumps(summary.__dict__), file=sys.stderr, flush=True)
+    if not args.quiet:
+        print("uav-sitl: " + json.dumps(summary.__dict__), file=sys.stderr, flush=True)
     return 0
 
 
