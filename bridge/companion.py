@@ -56,7 +56,7 @@ class CompanionConfig:
     heartbeat_timeout: float = 10.0  # [s] wall, to find the vehicle
     telemetry_timeout: float = 0.5  # [s] wall without attitude/position: safe command, stop learning
     vehicle_lost_timeout: float = 3.0  # [s] wall without anything from the vehicle: give up
-    param_timeout: float = 2.0  # [s] wall
+    param_timeout: float = 5.0  # [s] wall
     stream_before_offboard: float = 1.2  # [s] of telemetry time (PX4 wants > 2 Hz for 1 s)
     hover_thrust: float | None = None  # normalised; None: read it from the vehicle
     mass: float = 2.33  # nominal [kg] for thrust normalisation when the vehicle has no UAV_THR_MAX

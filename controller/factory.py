@@ -29,8 +29,10 @@ def make_controller(
     seed: int = 0,
     learn: bool = True,
     explore_scale: float = 1.0,
+    gains: tuple | None = None,
 ):  # noqa: ANN201 - GameTheoreticController | CascadedPID
-    """The controller called ``name`` (see :data:`CONTROLLERS`)."""
+    """The controller called ``name`` (see :data:`CONTROLLERS`); ``gains`` (K₁, K₂) replace the
+    behaviour gains (e.g. weights learned in an earlier flight)."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
     trajectory = trajectory or FigureEight()
@@ -46,4 +48,23 @@ def make_controller(
         probe = GameTheoreticController(model, trajectory, cfg)
         return GameTheoreticController(model, trajectory, cfg, gains=tuple(solve_gare(g).K for g in probe.games))
     cfg = replace(cfg, learn=learn, learner=LearnerConfig(solver=_SOLVER[base]))
-    return GameTheoreticController(model, trajectory, cfg)
+    return GameTheoreticController(model, trajectory, cfg, gains=gains)
+
+
+def load_gains(path: str) -> tuple:
+    """(K₁, K₂) from a JSON file in the per-game layout of uav-learn / uav-ctl --weights-out."""
+    import json
+
+    import numpy as np
+
+    try:
+        data = json.loads(open(path).read())
+        gains = tuple(np.array(data[g]["K"], dtype=float) for g in ("position", "attitude"))
+    except OSError as exc:
+        raise ValueError(f"cannot read weights file {path}: {exc.strerror}") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: expected {{'position': {{'K': 3x6}}, 'attitude': {{'K': 3x6}}}} ({exc})") from None
+    for g, K in zip(("position", "attitude"), gains):
+        if K.shape != (3, 6) or not np.all(np.isfinite(K)):
+            raise ValueError(f"{path}: {g} K must be 3x6 finite numbers, got shape {K.shape}")
+    return gains

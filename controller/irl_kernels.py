@@ -72,3 +72,13 @@ def accumulate_interval(h, y0, yd0, y1, yd1, u, refn, Fl, Gl_inv, Q, wrap, nodes
             for a in range(n):
                 Mua[i, a] += w * u[i] * xi[a]
                 Mvd[i, a] += w * v[i] * xi[a]
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the kernel now, not at the first learning tick of a flight."""
+    d = 3
+    z = np.zeros(d)
+    accumulate_interval(0.01, z, z, z, z, z, np.zeros((3, 3, d)), np.zeros((d, 2 * d)), np.eye(d),
+                        np.eye(2 * d), np.zeros(d, dtype=np.int64), np.array([0.1, 0.5, 0.9]),
+                        np.array([0.3, 0.4, 0.3]), np.zeros((2 * d, 2 * d)), np.zeros((d, 2 * d)),
+                        np.zeros((d, 2 * d)), np.zeros(1))

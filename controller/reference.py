@@ -90,4 +90,74 @@ class Circle:
         )
 
 
-TRAJECTORIES = {"paper": FigureEight, "figure8": FigureEight, "hover": Hover, "circle": Circle}
+
+
+@dataclass(frozen=True)
+class Step:
+    """Hover at ``start``, then step to ``end`` at time ``at`` [s] (a step response test)."""
+
+    start: tuple[float, float, float] = (0.0, 0.0, 2.0)
+    end: tuple[float, float, float] = (2.0, 1.0, 3.0)
+    at: float = 5.0
+    yaw: float = 0.0
+
+    def sample(self, t: float) -> ReferenceSample:
+        z = np.zeros(3)
+        p = self.end if t >= self.at else self.start
+        return ReferenceSample(np.array(p, dtype=float), z, z.copy(), self.yaw, 0.0, 0.0)
+
+
+class ReferenceFileError(ValueError):
+    """A trajectory file that cannot be used; the message says where and why."""
+
+
+class Waypoints:
+    """A trajectory from a CSV file ``t,x,y,z[,yaw]`` (s, m ENU, rad): a C² cubic spline through the
+    points (velocity and acceleration from its derivatives), held at the last point afterwards."""
+
+    def __init__(self, path: str) -> None:
+        from scipy.interpolate import CubicSpline
+
+        try:
+            rows = [ln for ln in open(path).read().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+        except OSError as exc:
+            raise ReferenceFileError(f"cannot read trajectory file {path}: {exc.strerror}") from None
+        header = [h.strip() for h in rows[0].split(",")] if rows else []
+        if header[:4] != ["t", "x", "y", "z"] or len(header) > 5 or (len(header) == 5 and header[4] != "yaw"):
+            raise ReferenceFileError(f"{path}: the header must be t,x,y,z or t,x,y,z,yaw; got {header}")
+        try:
+            data = np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
+        except ValueError:
+            raise ReferenceFileError(f"{path}: every row must be {len(header)} numbers") from None
+        if data.ndim != 2 or data.shape[1] != len(header) or len(data) < 2:
+            raise ReferenceFileError(f"{path}: needs at least two rows of {len(header)} numbers")
+        if not np.all(np.isfinite(data)) or np.any(np.diff(data[:, 0]) <= 0):
+            raise ReferenceFileError(f"{path}: values must be finite and t strictly increasing")
+        self.t_end = float(data[-1, 0])
+        self._pos = CubicSpline(data[:, 0], data[:, 1:4], bc_type="clamped")
+        yaw = np.unwrap(data[:, 4]) if data.shape[1] == 5 else np.zeros(len(data))
+        self._yaw = CubicSpline(data[:, 0], yaw, bc_type="clamped")
+        self._t0 = float(data[0, 0])
+
+    def sample(self, t: float) -> ReferenceSample:
+        tt = min(max(t, self._t0), self.t_end)
+        hold = t >= self.t_end or t <= self._t0
+        z = np.zeros(3)
+        return ReferenceSample(
+            pos=np.asarray(self._pos(tt)),
+            vel=z if hold else np.asarray(self._pos(tt, 1)),
+            acc=z.copy() if hold else np.asarray(self._pos(tt, 2)),
+            yaw=float(self._yaw(tt)),
+            yaw_rate=0.0 if hold else float(self._yaw(tt, 1)),
+            yaw_acc=0.0 if hold else float(self._yaw(tt, 2)),
+        )
+
+
+def make_trajectory(spec: str) -> Trajectory:
+    """'paper' (the figure eight), 'hover', 'circle', 'step', or a CSV file path."""
+    named = {"paper": FigureEight, "figure8": FigureEight, "hover": Hover, "circle": Circle, "step": Step}
+    if spec in named:
+        return named[spec]()
+    if spec.endswith(".csv"):
+        return Waypoints(spec)
+    raise ValueError(f"unknown reference {spec!r}; use paper, hover, circle, step or a .csv file (t,x,y,z[,yaw])")

@@ -115,6 +115,10 @@ class GameTheoreticController:
         self.K = [np.array(k, dtype=float) for k in self.K_behaviour]
         lc = self.cfg.learner
         self.learners = tuple(OnlineLearner(g, self.bases, k, lc) for g, k in zip(self.games, self.K_behaviour))
+        if self.cfg.learn:
+            from controller.irl_kernels import warm_up
+
+            warm_up()  # compile now, not at the first learning tick of a flight
         c = self.cfg
         explore = c.learn
         self.exploration = (

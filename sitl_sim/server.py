@@ -21,6 +21,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from sitl_sim import kernels
 from sitl_sim import mavlink_vehicle as mv
 from sitl_sim.autopilot import (
     FORCE_MAGIC,
@@ -112,6 +113,7 @@ class SitlServer:
         self.cfg = cfg
         self.vehicle = vehicle or load_vehicle(cfg.vehicle_file)
         self.scenario = make_scenario(cfg.scenario, self.vehicle, cfg.disturbance_file)
+        kernels.warm_up()  # compile before the vehicle answers anyone: no multi-second stall mid-flight
         self.plant = make_plant(cfg.model, self.vehicle, ground=self.scenario.ground, physics_rate_hz=cfg.physics_rate)
         self.plant.reset(self.scenario.initial)
         self.params = ParamTable.for_vehicle(self.vehicle, cfg.control_period)

@@ -10,7 +10,8 @@ from pathlib import Path
 from bridge.companion import Companion, CompanionConfig, CompanionError
 from bridge.framing import SigningKeyError, load_signing_key
 from bridge.link import LinkError, open_link
-from controller.factory import CONTROLLERS, make_controller
+from controller.factory import CONTROLLERS, load_gains, make_controller
+from controller.reference import ReferenceFileError, make_trajectory
 from controller.games import NominalModel
 from sitl_sim.vehicle import VehicleFileError, load_vehicle
 
@@ -19,7 +20,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uav-ctl", description=__doc__.splitlines()[0])
     p.add_argument("--connect", default="udpin:0.0.0.0:14540",
                    help="pymavlink connection string (default udpin:0.0.0.0:14540; udpout:, tcp:, serial)")
-    p.add_argument("--scenario", choices=("paper",), default="paper", help="reference, costs and learning of the paper")
+    p.add_argument("--scenario", choices=("paper",), default="paper", help="costs and learning settings of the paper")
+    p.add_argument("--reference", default="paper",
+                   help="paper (figure eight), hover, circle, step, or a CSV file t,x,y,z[,yaw] (default paper)")
+    p.add_argument("--weights-in", metavar="FILE", help="start from these gains (JSON, per-game K, e.g. from --weights-out)")
+    p.add_argument("--weights-out", metavar="FILE", help="save the learned weights at the end (JSON, per game)")
     p.add_argument("--duration", type=float, default=150.0, help="scenario seconds to fly, then hold (default 150)")
     p.add_argument("--controller", choices=CONTROLLERS, default="r3f2-irl")
     p.add_argument("--no-learn", action="store_true", help="fly the behaviour policy only")
@@ -42,13 +47,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         vehicle = load_vehicle(args.vehicle)
         key = load_signing_key(args.signing_key) if args.signing_key else None
+        trajectory = make_trajectory(args.reference)
+        gains = load_gains(args.weights_in) if args.weights_in else None
         link = open_link(args.connect, sysid=args.sysid, signing_key=key, want_sysid=args.target_sysid)
-    except (VehicleFileError, SigningKeyError, LinkError, ValueError) as exc:
+    except (VehicleFileError, SigningKeyError, LinkError, ReferenceFileError, ValueError) as exc:
         print(f"uav-ctl: error: {exc}", file=sys.stderr)
         return 2
     model = NominalModel.from_vehicle(vehicle)
-    ctrl = make_controller(args.controller, model, thrust_max=vehicle.thrust_max, torque_max=tuple(vehicle.torque_max),
-                           seed=args.seed, learn=not args.no_learn, explore_scale=args.explore_scale)
+    ctrl = make_controller(args.controller, model, trajectory, thrust_max=vehicle.thrust_max,
+                           torque_max=tuple(vehicle.torque_max), seed=args.seed, learn=not args.no_learn,
+                           explore_scale=args.explore_scale, gains=gains)
     say = None if args.quiet else (lambda text: print(f"uav-ctl: {text}", file=sys.stderr, flush=True))
     cfg = CompanionConfig(duration=args.duration, attitude_loop=args.attitude_loop,
                           heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
@@ -67,6 +75,10 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1))
+    if args.weights_out and "position" in summary:
+        keep = ("P", "K", "L", "status", "iterations", "error_vs_gare")
+        Path(args.weights_out).write_text(json.dumps(
+            {g: {k: summary[g][k] for k in keep if k in summary[g]} for g in ("position", "attitude")}, indent=1))
     if not args.quiet and "J1" in summary:
         print(f"uav-ctl: {summary['ticks']} ticks, J1 = {summary['J1']:.3f}, J2 = {summary['J2']:.4f}, "
               f"RMS position error after 10 s {summary['rms_pos_after_10s']:.3f} m, "

@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
     p.add_argument("--duration", type=float, default=150.0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto")
+    p.add_argument("--reference", default="paper", help="paper, hover, circle, step or a CSV file (see uav-ctl)")
     p.add_argument("--json", metavar="FILE", help="write the controller's summary here")
     p.add_argument("--plots", metavar="DIR",
                    help="also write the paper's figures here (from an in-process flight of the same controller; "
@@ -57,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             sitl.append("--lockstep")
         ctl = _exe("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
                                  "--controller", args.controller, "--attitude-loop", args.attitude_loop,
+                                 "--reference", args.reference,
                                  "--json", str(ctl_json)] + (["--quiet"] if args.quiet else [])
         procs = [subprocess.Popen(sitl), subprocess.Popen(ctl)]
         code = 0

@@ -97,3 +97,42 @@ def test_the_link_follows_only_the_vehicle_it_locked_onto():
             s.close()
 
 
+
+
+def test_weights_out_then_in_and_a_named_reference(tmp_path):
+    """uav-ctl against uav-sitl directly: learn and save the weights, then fly them (no learning) on
+    the hover reference."""
+    from controller.factory import load_gains
+    from controller.games import position_game
+    from controller.gare import relative_error, solve_gare
+
+    def free():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    def flight(*ctl_args, duration):
+        vport, cport = free(), free()
+        sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote",
+                                 f"127.0.0.1:{cport}", "--lockstep", "--duration", f"{duration + 10:g}", "--quiet"])
+        try:
+            res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration",
+                                  f"{duration:g}", "--quiet", *ctl_args], capture_output=True, text=True, timeout=120)
+        finally:
+            sitl.terminate()
+            sitl.wait(timeout=10)
+        assert res.returncode == 0, res.stderr
+        return res
+
+    weights = tmp_path / "w.json"
+    flight("--weights-out", str(weights), duration=25)
+    K1, K2 = load_gains(str(weights))
+    assert relative_error(K1, solve_gare(position_game(NominalModel())).K) < 0.02
+    summary = tmp_path / "s.json"
+    flight("--weights-in", str(weights), "--no-learn", "--reference", "hover", "--json", str(summary), duration=12)
+    d = json.loads(summary.read_text())
+    assert d["ticks"] >= 1200 and d["max_pos_after_10s"] < 0.5  # settled on the hover point
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"position": {"K": [[1, 2]]}}')
+    res = subprocess.run([str(BIN / "uav-ctl"), "--weights-in", str(bad)], capture_output=True, text=True, timeout=30)
+    assert res.returncode == 2 and "bad.json" in res.stderr

@@ -118,3 +118,25 @@ def test_attitude_lumped_disturbance_from_telemetry_matches_the_physics():
         sizes.append(np.abs(truth).max())
     assert len(errs) > 1000
     assert max(errs) < 1e-4 * max(sizes)
+
+
+def test_waypoint_files_and_named_references(tmp_path):
+    from controller.reference import ReferenceFileError, Step, Waypoints, make_trajectory
+
+    f = tmp_path / "w.csv"
+    f.write_text("# a climb and a turn\nt,x,y,z,yaw\n0,0,0,0,0\n5,2,0,3,1.5\n10,2,4,3,3.0\n")
+    w = make_trajectory(str(f))
+    assert isinstance(w, Waypoints)
+    for t, p in ((0.0, [0, 0, 0]), (5.0, [2, 0, 3]), (10.0, [2, 4, 3]), (20.0, [2, 4, 3])):
+        assert w.sample(t).pos == pytest.approx(p, abs=1e-9)
+    h = 1e-5
+    s0, s1 = w.sample(3.0 - h), w.sample(3.0 + h)
+    assert (s1.pos - s0.pos) / (2 * h) == pytest.approx(w.sample(3.0).vel, abs=1e-5)
+    assert w.sample(20.0).vel == pytest.approx([0, 0, 0])
+    assert make_trajectory("step").sample(6.0).pos == pytest.approx(Step().end)
+    for bad in ("t,x,y\n0,0,0\n1,1,1\n", "t,x,y,z\n0,0,0,0\n0,1,1,1\n", "t,x,y,z\n0,0,0\n1,1,1,1\n"):
+        f.write_text(bad)
+        with pytest.raises(ReferenceFileError, match="w.csv"):
+            make_trajectory(str(f))
+    with pytest.raises(ValueError, match="hover, circle, step"):
+        make_trajectory("spiral")
