@@ -256,6 +256,7 @@ class Companion:
         sys_, comp = self._target()
         end = time.monotonic() + self.cfg.param_timeout
         asked = 0.0
+        first = 0.0
         while time.monotonic() < end:
             if time.monotonic() - asked > 0.3:
                 asked = time.monotonic()
@@ -266,9 +267,12 @@ class Companion:
                 self._handle(msg)
                 if self._att is not None and self._pos is not None and self._att.time_boot_ms > self._last_tick_ms:
                     self._stream_tick()  # keep lockstep vehicles moving while parameters arrive
-            if all(n in self.params for n in names[:1]) and (names[0] != "MPC_THR_HOVER" or "UAV_THR_MAX" in self.params
-                                                              or time.monotonic() > end - self.cfg.param_timeout / 2):
+            if all(n in self.params for n in names):
                 break
+            if names[0] in self.params:
+                first = first or time.monotonic()
+                if time.monotonic() - first > 1.0:  # the rest are ours (UAV_*): a real PX4 has none of them
+                    break
         self.dialect = detect(self.hb, self.params)
         hover_name = self.dialect.hover_param
         if self.cfg.hover_thrust is None and hover_name in self.params:
