@@ -64,6 +64,7 @@ class CompanionConfig:
     thrust_max: float | None = None  # [N] at 1.0; None: from UAV_THR_MAX or hover thrust
     torque_max: tuple[float, float, float] | None = None  # [N m] at ±1.0
     progress: object = None  # callable(str) for status lines, or None
+    log: object = None  # a bridge.mcap_log.FlightLog, or None
 
 
 @dataclass
@@ -105,6 +106,9 @@ class Companion:
         self.exit_reason = ""
         self.wall_start = time.monotonic()
         self.hb = None
+        self._logged_iterations = [0, 0]
+        if cfg.log is not None:
+            link.tap = cfg.log.frame
 
     # ------------------------------------------------------------------ helpers
     def say(self, text: str) -> None:
@@ -365,6 +369,13 @@ class Companion:
         torque = out.torque if self.torque_path else None
         self._setpoints(stamp, self._thrust_norm(out.thrust), out.attitude_ref, torque)
         self.record.latency_s.append(time.monotonic() - now)
+        log = self.cfg.log
+        if log is not None:
+            log.tick(out, stamp, tel.position, frames.euler_to_quaternion(tel.euler))
+            for i, lr in enumerate(getattr(self.ctrl, "learners", ())):
+                while self._logged_iterations[i] < len(lr.history):
+                    log.iteration(lr.game.name, lr.history[self._logged_iterations[i]], self.ctrl.bases)
+                    self._logged_iterations[i] += 1
         r = self.record
         r.t.append(t)
         r.xi1.append(out.xi1)

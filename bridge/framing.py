@@ -91,15 +91,20 @@ def make_mav(sysid: int, compid: int, signing_key: bytes | None = None) -> Verif
     return mav
 
 
-def pack(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> bytes:
-    """Frames of ``msgs`` back to back (one datagram), sequence numbers advanced, signed if set up."""
+def pack_frames(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> list[bytes]:
+    """One frame per message, sequence numbers advanced, signed if set up."""
     if mav.signing.sign_outgoing:  # pymavlink adds 1 per frame; keep the signing clock at wall time
         mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
     parts = []
     for msg in msgs:
         parts.append(msg.pack(mav))
         mav.seq = (mav.seq + 1) & 0xFF
-    return b"".join(parts)
+    return parts
+
+
+def pack(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> bytes:
+    """Frames of ``msgs`` back to back (one datagram)."""
+    return b"".join(pack_frames(mav, *msgs))
 
 
 def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVLink_message]:  # noqa: ANN001

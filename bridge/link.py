@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.framing import make_mav, pack, parse_datagram
+from bridge.framing import make_mav, pack_frames, parse_datagram
 
 ONBOARD_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -74,6 +74,7 @@ class MavLink:
         self.mav = make_mav(sysid, compid, signing_key)
         self.vehicle: Vehicle | None = None
         self.want_sysid = want_sysid
+        self.tap = None  # callable(direction, msg, raw_frame) for logs: every frame kept and sent
 
     def _filter(self, msg: mavlink2.MAVLink_message, addr: object) -> bool:
         """Keep only the locked vehicle's frames; lock on the first autopilot heartbeat."""
@@ -144,18 +145,24 @@ class UdpLink(MavLink):
                     continue
                 if self._filter(msg, addr):
                     out.append(msg)
+                    if self.tap is not None:
+                        self.tap("in", msg, msg.get_msgbuf())
         return out
 
     def send(self, *msgs: mavlink2.MAVLink_message) -> None:
         dest = self.vehicle.address if self.vehicle is not None else self.remote
         if dest is None:
             return  # udpin before the vehicle is known: nowhere to send yet
-        buf = pack(self.mav, *msgs)
+        parts = pack_frames(self.mav, *msgs)
         try:
-            self.sock.sendto(buf, dest)
+            self.sock.sendto(b"".join(parts), dest)
             self.stats.frames_sent += len(msgs)
         except OSError:
             self.stats.send_errors += 1
+            return
+        if self.tap is not None:
+            for msg, raw in zip(msgs, parts):
+                self.tap("out", msg, raw)
 
     def close(self) -> None:
         self.sock.close()
@@ -194,16 +201,23 @@ class MavutilLink(MavLink):
             self.stats.frames += 1
             if self._filter(msg, None):
                 out.append(msg)
+                if self.tap is not None:
+                    self.tap("in", msg, msg.get_msgbuf())
             if time.monotonic() >= end and out:
                 break
         return out
 
     def send(self, *msgs: mavlink2.MAVLink_message) -> None:
+        parts = pack_frames(self.mav, *msgs)
         try:
-            self.conn.write(pack(self.mav, *msgs))
+            self.conn.write(b"".join(parts))
             self.stats.frames_sent += len(msgs)
         except OSError:
             self.stats.send_errors += 1
+            return
+        if self.tap is not None:
+            for msg, raw in zip(msgs, parts):
+                self.tap("out", msg, raw)
 
     def close(self) -> None:
         self.conn.close()

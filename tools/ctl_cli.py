@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
     p.add_argument("--heartbeat-timeout", type=float, default=10.0)
     p.add_argument("--json", metavar="FILE", help="write the flight summary here")
+    p.add_argument("--log", metavar="FILE.mcap", help="log every frame and the controller's internals (MCAP)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -58,11 +59,29 @@ def main(argv: list[str] | None = None) -> int:
                            torque_max=tuple(vehicle.torque_max), seed=args.seed, learn=not args.no_learn,
                            explore_scale=args.explore_scale, gains=gains)
     say = None if args.quiet else (lambda text: print(f"uav-ctl: {text}", file=sys.stderr, flush=True))
+    log = None
+    if args.log:
+        import platform
+
+        import pymavlink
+
+        from bridge.mcap_log import FlightLog
+
+        meta = {"connect": args.connect, "controller": args.controller, "reference": args.reference,
+                "seed": args.seed, "learn": not args.no_learn, "vehicle": vehicle.source,
+                "python": platform.python_version(), "pymavlink": getattr(pymavlink, "__version__", "?"),
+                "argv": " ".join(sys.argv[1:] if argv is None else argv)}
+        try:
+            log = FlightLog(args.log, meta, {"vehicle.toml": vehicle.to_toml().encode()})
+        except OSError as exc:
+            print(f"uav-ctl: error: cannot write log {args.log}: {exc.strerror}", file=sys.stderr)
+            return 2
     cfg = CompanionConfig(duration=args.duration, attitude_loop=args.attitude_loop,
                           heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
-                          gravity=vehicle.body.gravity, progress=say)
+                          gravity=vehicle.body.gravity, progress=say, log=log)
     comp = Companion(link, ctrl, cfg)
     code = 0
+    summary: dict = {}
     try:
         summary = comp.run()
     except CompanionError as exc:
@@ -73,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         summary, code = comp.summary(), 130
     finally:
         link.close()
+        if log is not None:
+            log.close(summary or comp.summary())
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1))
     if args.weights_out and "position" in summary:

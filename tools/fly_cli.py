@@ -43,9 +43,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plots", metavar="DIR",
                    help="also write the paper's figures here (from an in-process flight of the same controller; "
                         "figures from the MAVLink flight's own log come with the MCAP logs)")
+    p.add_argument("--log", metavar="FILE.mcap",
+                   help="the flight's MCAP log (default out/logs/flight-<time>.mcap; --no-log for none)")
+    p.add_argument("--no-log", action="store_true")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
-    Path("out").mkdir(exist_ok=True) if args.plots and args.plots.startswith("out") else None
+    log_path = None if args.no_log else (args.log or time.strftime("out/logs/flight-%Y%m%d-%H%M%S.mcap"))
     vport, cport = _free_port(), _free_port()
     wall0 = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
@@ -58,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             sitl.append("--lockstep")
         ctl = _exe("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
                                  "--controller", args.controller, "--attitude-loop", args.attitude_loop,
-                                 "--reference", args.reference,
+                                 "--reference", args.reference, *(["--log", log_path] if log_path else []),
                                  "--json", str(ctl_json)] + (["--quiet"] if args.quiet else [])
         procs = [subprocess.Popen(sitl), subprocess.Popen(ctl)]
         code = 0
@@ -96,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             if g in summary:
                 err = summary[g].get("error_vs_gare", {})
                 print(f"  {summary[g]['status_text']}; P {err.get('P', float('nan')):.3%} from the GARE solution")
+        if log_path:
+            print(f"  log: {log_path} (open it in Foxglove; uav-replay info {log_path})")
     if args.plots:
         from tools.plot_cli import main as plot_main
 
