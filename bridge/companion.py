@@ -17,6 +17,7 @@ SET_ATTITUDE_TARGET (q_r, normalised thrust), one datagram.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from enum import Enum
@@ -107,6 +108,10 @@ class Companion:
         self.wall_start = time.monotonic()
         self.hb = None
         self._logged_iterations = [0, 0]
+        self._att_wall = self._pos_wall = 0.0
+        self._locked_at = time.monotonic()
+        self._left_offboard = False
+        self.hold_result = "not needed"
         if cfg.log is not None:
             link.tap = cfg.log.frame
 
@@ -165,27 +170,52 @@ class Companion:
         self._setpoints(stamp_ms, hover, euler_enu, None)
 
     # ------------------------------------------------------------------ input
+    def _fresh(self, last, msg, fields: tuple[str, ...]) -> bool:  # noqa: ANN001
+        """A telemetry sample is used only if finite and not older than the last one (counted)."""
+        if not all(math.isfinite(getattr(msg, f)) for f in fields):
+            self.telemetry_dropped += 1
+            return False
+        if last is not None and msg.time_boot_ms < last.time_boot_ms:
+            if last.time_boot_ms - msg.time_boot_ms > 1000 and self.phase is Phase.FLY:
+                raise CompanionError("the vehicle's clock went back by more than 1 s: it rebooted; "
+                                     "the flight cannot go on")
+            self.telemetry_dropped += 1
+            return False
+        return True
+
     def _handle(self, msg) -> None:  # noqa: ANN001
         mid = msg.get_msgId()
+        v = self.link.vehicle
+        if v is not None and msg.get_srcComponent() != v.compid:
+            return  # a camera, gimbal or companion of the same system: not the autopilot
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             self.hb = msg
+            self._check_mode(msg)
         elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-            if self._att is not None and msg.time_boot_ms < self._att.time_boot_ms:
-                self.telemetry_dropped += 1
-            else:
+            if self._fresh(self._att, msg, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")):
                 self._att = msg
+                self._att_wall = time.monotonic()
         elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            if self._pos is not None and msg.time_boot_ms < self._pos.time_boot_ms:
-                self.telemetry_dropped += 1
-            else:
+            if self._fresh(self._pos, msg, ("x", "y", "z", "vx", "vy", "vz")):
                 self._pos = msg
+                self._pos_wall = time.monotonic()
         elif mid == mavlink2.MAVLINK_MSG_ID_PARAM_VALUE:
             self.params[msg.param_id] = float(msg.param_value)
         elif mid == mavlink2.MAVLINK_MSG_ID_STATUSTEXT:
             self.statustext.append(msg.text)
             self.say(f"vehicle: {msg.text}")
         elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK and self._pending and msg.command == self._pending[0]:
-            self._on_ack(msg.command, msg.result)
+            mine = getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem)
+            if mine:
+                self._on_ack(msg.command, msg.result)
+
+    def _check_mode(self, hb) -> None:  # noqa: ANN001
+        """(3) While flying, the vehicle must stay armed and in offboard; otherwise the flight ends."""
+        if self.phase is not Phase.FLY or self.dialect is None:
+            return
+        armed = bool(hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        if not armed or not self.dialect.in_offboard(hb):
+            self._left_offboard = True
 
     def _on_ack(self, command: int, result: int) -> None:
         self._pending = None
@@ -210,7 +240,8 @@ class Companion:
 
     # ------------------------------------------------------------------ the run
     def run(self) -> dict:
-        """Fly to the end (or raise :class:`CompanionError`); returns the summary."""
+        """Fly to the end (or raise :class:`CompanionError`); returns the summary. Whatever ends the
+        flight (the end, Ctrl-C, an error), the vehicle is asked to hold if offboard was requested."""
         try:
             self._connect()
             self._read_params()
@@ -227,15 +258,26 @@ class Companion:
                                          "it stopped or the link is down")
                 for msg in msgs:
                     self._handle(msg)
+                if self._left_offboard:
+                    raise CompanionError("the vehicle left offboard control or disarmed during the flight "
+                                         "(failsafe, RC or a ground station): learning stopped")
+                if self._att is None or self._pos is None:
+                    if now - self._locked_at > self.cfg.param_timeout + 5.0:
+                        missing = [n for n, m in (("ATTITUDE", self._att), ("LOCAL_POSITION_NED", self._pos)) if m is None]
+                        raise CompanionError(f"the vehicle sends no {' and no '.join(missing)}: without attitude and "
+                                             "a local position estimate there is nothing to control")
                 self._heartbeat()
                 self._maybe_tick(now)
                 if self._pending and now > self._pending[1]:
                     self._on_ack(self._pending[0], mavlink2.MAV_RESULT_FAILED)
         except KeyboardInterrupt:
             self.exit_reason = "interrupted"
-            self._leave_safe()
             raise
-        self._leave_safe()
+        except CompanionError as exc:
+            self.exit_reason = str(exc)
+            raise
+        finally:
+            self._leave_safe()
         return self.summary()
 
     def _connect(self) -> None:
@@ -250,6 +292,7 @@ class Companion:
                 self._handle(msg)
             self._heartbeat()
         v = self.link.vehicle
+        self._locked_at = time.monotonic()
         self.say(f"locked onto system {v.sysid} component {v.compid} (autopilot {v.autopilot})")
 
     def _read_params(self) -> None:
@@ -281,6 +324,9 @@ class Companion:
         hover_name = self.dialect.hover_param
         if self.cfg.hover_thrust is None and hover_name in self.params:
             self.cfg.hover_thrust = self.params[hover_name]
+        if self.cfg.hover_thrust is None and self.cfg.thrust_max is None and "UAV_THR_MAX" not in self.params:
+            raise CompanionError(f"the vehicle did not answer {hover_name}: thrust cannot be normalised; "
+                                 "pass --hover-thrust (0..1)")
         if self.cfg.thrust_max is None and "UAV_THR_MAX" in self.params:
             self.cfg.thrust_max = self.params["UAV_THR_MAX"]
         if self.cfg.torque_max is None and all(f"UAV_TRQ_MAX_{a}" in self.params for a in "RPY"):
@@ -289,7 +335,10 @@ class Companion:
             raise CompanionError("the torque path needs the vehicle's torque scale (UAV_TRQ_MAX_R/P/Y); use "
                                  "--attitude-loop autopilot for an attitude-only autopilot")
         for name, bit in self.dialect.setup_params():
-            value = float(int(self.params.get(name, 0)) | int(bit))
+            current = self.params.get(name)
+            if current is None or not math.isfinite(current):
+                raise CompanionError(f"the vehicle did not answer {name}; it is needed to fly {self.dialect.name}")
+            value = float(int(current) | int(bit))
             self.link.send(mavlink2.MAVLink_param_set_message(sys_, comp, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32))
         if not self.torque_path and getattr(self.ctrl, "learners", ()):
             # the attitude game's torque is not what flies: its data would not be its own
@@ -312,8 +361,9 @@ class Companion:
         if att is None or pos is None:
             return
         stamp = max(att.time_boot_ms, pos.time_boot_ms)
-        if stamp <= self._last_tick_ms:
-            if now - self._last_tel > self.cfg.telemetry_timeout and not self._safe:
+        stale = now - min(self._att_wall, self._pos_wall) > self.cfg.telemetry_timeout
+        if stamp <= self._last_tick_ms or stale:
+            if (stale or now - self._last_tel > self.cfg.telemetry_timeout) and not self._safe:
                 self._safe = True
                 self.telemetry_timeouts += 1
                 self.say(f"no telemetry for {self.cfg.telemetry_timeout:g} s: holding a safe command, learning paused")
@@ -389,12 +439,26 @@ class Companion:
     def _leave_safe(self) -> None:
         if self.link.vehicle is None or self.dialect is None:
             return
-        try:
-            self.link.send(mavlink2.MAVLink_command_long_message(
-                *self._target(), mavlink2.MAV_CMD_DO_SET_MODE, 0, *self.dialect.hold_custom(), 0, 0, 0, 0))
-            self.say("left the vehicle holding position (HOLD)")
-        except (OSError, LinkError):
-            pass
+        if self.phase in (Phase.CONNECT, Phase.PARAMS, Phase.STREAM):
+            return  # offboard was never asked for: nothing to undo
+        hold = self.dialect.hold_custom()
+        for _ in range(3):  # ask, and wait for the answer: a pilot must know what state it is left in
+            try:
+                self.link.send(mavlink2.MAVLink_command_long_message(
+                    *self._target(), mavlink2.MAV_CMD_DO_SET_MODE, 0, *hold, 0, 0, 0, 0))
+                end = time.monotonic() + 0.5
+                while time.monotonic() < end:
+                    for msg in self.link.recv(0.05):
+                        if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK and msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
+                            ok = msg.result == mavlink2.MAV_RESULT_ACCEPTED
+                            self.hold_result = "accepted" if ok else f"refused ({msg.result})"
+                            self.say("the vehicle holds position (HOLD accepted)" if ok else
+                                     f"the vehicle REFUSED to hold (result {msg.result}): take over")
+                            return
+            except (OSError, LinkError):
+                break
+        self.hold_result = "no answer"
+        self.say("asked the vehicle to hold position, but it did not answer: check it")
 
     def summary(self) -> dict:
         from controller.report import game_report
@@ -406,7 +470,7 @@ class Companion:
                      "scenario_s": r.t[-1] if r.t else 0.0,
                      "realtime_factor": (r.t[-1] / wall) if r.t and wall > 0 else 0.0,
                      "dialect": self.dialect.name if self.dialect else None, "torque_path": self.torque_path,
-                     "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason}
+                     "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason, "hold": self.hold_result}
         if r.t:
             dt = float(np.median(np.diff(r.t))) if len(r.t) > 1 else 0.01
             t = np.array(r.t)

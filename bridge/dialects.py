@@ -6,7 +6,8 @@ accepts. One small class per autopilot; the control loop only calls these member
 - :class:`UavSim` — our SITL: PX4's rules plus the torque path (SET_ACTUATOR_CONTROL_TARGET) and the
   airframe in parameters (UAV_THR_MAX, UAV_TRQ_MAX_R/P/Y).
 - :class:`ArduPilot` — Copter GUIDED_NOGPS (20) with GUID_OPTIONS bit 3 so SET_ATTITUDE_TARGET
-  thrust means thrust; hover thrust from MOT_THST_HOVER; BRAKE/LOITER to hold, LAND to land.
+  thrust means thrust; hover thrust from MOT_THST_HOVER; on exit LAND (BRAKE and LOITER need a
+  position estimate that a GUIDED_NOGPS flight may not have).
 """
 
 from __future__ import annotations
@@ -57,7 +58,6 @@ class UavSim(Dialect):
 
 
 COPTER_GUIDED_NOGPS = 20
-COPTER_BRAKE = 17
 COPTER_LAND = 9
 
 
@@ -71,7 +71,8 @@ class ArduPilot(Dialect):
         return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED_NOGPS, 0)
 
     def hold_custom(self) -> tuple[int, int, int]:
-        return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_BRAKE, 0)
+        # BRAKE and LOITER need a position estimate, which a GUIDED_NOGPS flight may not have: land
+        return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_LAND, 0)
 
     def land_custom(self) -> tuple[int, int, int]:
         return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_LAND, 0)

@@ -37,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target-sysid", type=int, help="lock onto this vehicle system id (default: the first autopilot)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
     p.add_argument("--heartbeat-timeout", type=float, default=10.0)
+    p.add_argument("--hover-thrust", type=float, help="normalised hover thrust, if the vehicle has no parameter for it")
     p.add_argument("--json", metavar="FILE", help="write the flight summary here")
     p.add_argument("--log", metavar="FILE.mcap", help="log every frame and the controller's internals (MCAP)")
     p.add_argument("--quiet", action="store_true")
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     cfg = CompanionConfig(duration=args.duration, attitude_loop=args.attitude_loop,
                           heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
-                          gravity=vehicle.body.gravity, progress=say, log=log)
+                          gravity=vehicle.body.gravity, progress=say, log=log, hover_thrust=args.hover_thrust)
     comp = Companion(link, ctrl, cfg)
     code = 0
     summary: dict = {}
@@ -88,8 +89,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uav-ctl: error: {exc}", file=sys.stderr)
         summary, code = comp.summary(), 1
     except KeyboardInterrupt:
-        print("uav-ctl: interrupted; the vehicle was asked to hold position", file=sys.stderr)
+        print(f"uav-ctl: interrupted; hold: {comp.hold_result}", file=sys.stderr)
         summary, code = comp.summary(), 130
+    except Exception as exc:  # noqa: BLE001 - a controller bug must still leave a summary and a message
+        print(f"uav-ctl: error: {type(exc).__name__}: {exc}; hold: {comp.hold_result}", file=sys.stderr)
+        summary, code = comp.summary(), 1
     finally:
         link.close()
         if log is not None:

@@ -41,7 +41,7 @@ def recover(src: str, dst: str) -> dict:
         w.start(profile="", library="uav-games recover")
         reader = NonSeekingReader(fin, validate_crcs=True)
         try:
-            for schema, channel, message in reader.iter_messages():
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
                 if schema is not None and schema.id not in schemas:
                     schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
                 if channel.id not in channels:

@@ -1,0 +1,116 @@
+"""Flight logs: every frame, readable by other MCAP code, validated by an independent
+implementation (pymcap-cli doctor), recoverable after SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import common as m2
+
+BIN = Path(sys.executable).parent
+
+
+def _free() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def logged_flight(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("log")
+    log, summary = tmp / "flight.mcap", tmp / "s.json"
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--duration", "6", "--log", str(log), "--json", str(summary)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    return log, json.loads(summary.read_text())
+
+
+def test_the_log_has_every_frame_and_reads_back_in_log_time_order(logged_flight):
+    log, summary = logged_flight
+    raw = {"in": 0, "out": 0}
+    decoded = {"in": 0, "out": 0}
+    ticks, last_t = 0, 0
+    parser = m2.MAVLink(None)
+    parser.robust_parsing = True
+    with open(log, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages(log_time_order=True):
+            assert message.log_time >= last_t
+            last_t = message.log_time
+            parts = channel.topic.split("/")
+            if channel.topic.startswith("/mavlink/raw/"):
+                assert channel.message_encoding == "mavlink" and channel.schema_id == 0
+                msgs = parser.parse_buffer(message.data)  # each record is one whole frame
+                assert len(msgs) == 1 and not isinstance(msgs[0], m2.MAVLink_bad_data)
+                raw[parts[3]] += 1
+            elif channel.topic.startswith("/mavlink/"):
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                json.loads(message.data)
+                decoded[parts[2]] += 1
+            elif channel.topic == "/controller/tick":
+                ticks += 1
+            elif channel.topic == "/tf":
+                assert schema.name == "foxglove.FrameTransform"
+                tf = json.loads(message.data)
+                assert tf["parent_frame_id"] == "world" and set(tf["rotation"]) == set("xyzw")
+    link = summary["link"]
+    assert raw["out"] == decoded["out"] == link["frames_sent"]
+    assert raw["in"] == decoded["in"] > 0
+    assert ticks == summary["ticks"]
+
+
+def test_the_log_passes_an_independent_validator(logged_flight):
+    log, _ = logged_flight
+    res = subprocess.run([str(BIN / "pymcap-cli"), "doctor", str(log)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "passed" in (res.stdout + res.stderr)
+
+
+def test_uav_replay_info_and_a_foreign_file(logged_flight, tmp_path):
+    log, summary = logged_flight
+    res = subprocess.run([str(BIN / "uav-replay"), "info", str(log), "--json"], capture_output=True, text=True, timeout=60)
+    d = json.loads(res.stdout)
+    assert d["channels"]["/controller/tick"] == summary["ticks"]
+    assert "flight" in d["metadata"] and float(d["metadata"]["summary"]["J1"]) == pytest.approx(summary["J1"])
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    res = subprocess.run([str(BIN / "uav-replay"), "info", str(junk)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1 and "junk.mcap" in res.stderr
+
+
+def test_a_sigkilled_flight_is_recovered(tmp_path):
+    vport, cport = _free(), _free()
+    log = tmp_path / "killed.mcap"
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--speed", "4", "--quiet"])
+    ctl = subprocess.Popen([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "60",
+                            "--log", str(log), "--quiet"])
+    try:
+        time.sleep(6.0)  # connect, stream, arm, then fly a while (at 4x real time)
+        os.kill(ctl.pid, signal.SIGKILL)
+        ctl.wait(timeout=10)
+    finally:
+        for p in (ctl, sitl):
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+    size = log.stat().st_size
+    assert size > 10_000
+    out = tmp_path / "recovered.mcap"
+    res = subprocess.run([str(BIN / "uav-replay"), "--recover", str(log), str(out)], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    with open(out, "rb") as fh:
+        reader = make_reader(fh)
+        stats = reader.get_summary().statistics
+        ticks = sum(1 for _ in reader.iter_messages(topics=["/controller/tick"]))
+    assert stats.message_count > 1000 and ticks > 100  # all but the last (≤ 1 s) chunk
