@@ -66,6 +66,7 @@ class CompanionConfig:
     torque_max: tuple[float, float, float] | None = None  # [N m] at ±1.0
     progress: object = None  # callable(str) for status lines, or None
     log: object = None  # a bridge.mcap_log.FlightLog, or None
+    zenoh: object = None  # a bridge.zenoh_telemetry.ZenohTelemetry, or None
 
 
 @dataclass
@@ -112,6 +113,8 @@ class Companion:
         self._locked_at = time.monotonic()
         self._left_offboard = False
         self.hold_result = "not needed"
+        self._jsum = [0.0, 0.0]
+        self._published_iterations = [0, 0]
         if cfg.log is not None:
             link.tap = cfg.log.frame
 
@@ -419,6 +422,13 @@ class Companion:
         torque = out.torque if self.torque_path else None
         self._setpoints(stamp, self._thrust_norm(out.thrust), out.attitude_ref, torque)
         self.record.latency_s.append(time.monotonic() - now)
+        c = getattr(self.ctrl, "games", None)
+        if c is not None:
+            for i, (game, xi, u) in enumerate(zip(c, (out.xi1, out.xi2), (out.u1, out.u2))):
+                self._jsum[i] += float(xi @ game.costs.Q @ xi + u @ game.costs.R @ u)
+        z = self.cfg.zenoh
+        if z is not None:
+            self._publish(z, t, out)
         log = self.cfg.log
         if log is not None:
             log.tick(out, stamp, tel.position, frames.euler_to_quaternion(tel.euler))
@@ -434,6 +444,26 @@ class Companion:
         r.u2.append(out.u2)
         r.learned.append(out.learned)
         self.ticks += 1
+
+    def _publish(self, z, t: float, out) -> None:  # noqa: ANN001
+        """Zenoh: tracking at 10 Hz, costs, status and weights at 1 Hz and at every new iteration."""
+        n = self.ticks
+        if n % 10 == 0:
+            z.tracking(t, out.xi1, out.xi2)
+        learners = getattr(self.ctrl, "learners", ())
+        new_iteration = False
+        for i, lr in enumerate(learners):
+            if len(lr.history) != self._published_iterations[i]:
+                self._published_iterations[i] = len(lr.history)
+                z.weights(t, lr, self.ctrl.bases)
+                new_iteration = True
+        if n % 100 == 0:
+            k = max(n, 1)
+            z.cost(t, self._jsum[0] / k, self._jsum[1] / k)
+            z.status(t, self.phase.name.lower(), [lr.describe() for lr in learners], self.hold_result)
+            if not new_iteration:
+                for lr in learners:
+                    z.weights(t, lr, self.ctrl.bases)
 
     # ------------------------------------------------------------------ exit
     def _leave_safe(self) -> None:

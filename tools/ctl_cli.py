@@ -40,6 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hover-thrust", type=float, help="normalised hover thrust, if the vehicle has no parameter for it")
     p.add_argument("--json", metavar="FILE", help="write the flight summary here")
     p.add_argument("--log", metavar="FILE.mcap", help="log every frame and the controller's internals (MCAP)")
+    z = p.add_argument_group("Zenoh telemetry (an embedded peer; multicast scouting off unless asked)")
+    z.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                   help="listen here (default tcp/127.0.0.1:7447; if taken, connect to it instead)")
+    z.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="connect to a peer or zenohd router")
+    z.add_argument("--zenoh-config", metavar="FILE", help="a zenoh json5 configuration (overrides the above)")
+    z.add_argument("--zenoh-scouting", action="store_true", help="turn multicast scouting on (other machines)")
+    z.add_argument("--no-zenoh", action="store_true", help="publish nothing")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -77,9 +84,22 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             print(f"uav-ctl: error: cannot write log {args.log}: {exc.strerror}", file=sys.stderr)
             return 2
+    zt = None
+    if not args.no_zenoh:
+        from bridge.zenoh_telemetry import DEFAULT_ENDPOINT, ZenohSettings, ZenohTelemetry
+
+        try:
+            zt = ZenohTelemetry(link.vehicle.sysid if link.vehicle else 1, ZenohSettings(
+                listen=args.zenoh_listen or [DEFAULT_ENDPOINT], connect=args.zenoh_connect or [],
+                config_file=args.zenoh_config, scouting=args.zenoh_scouting))
+        except (RuntimeError, OSError) as exc:
+            print(f"uav-ctl: error: {exc}", file=sys.stderr)
+            link.close()
+            return 2
     cfg = CompanionConfig(duration=args.duration, attitude_loop=args.attitude_loop,
                           heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
-                          gravity=vehicle.body.gravity, progress=say, log=log, hover_thrust=args.hover_thrust)
+                          gravity=vehicle.body.gravity, progress=say, log=log, hover_thrust=args.hover_thrust,
+                          zenoh=zt)
     comp = Companion(link, ctrl, cfg)
     code = 0
     summary: dict = {}
@@ -98,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
         if log is not None:
             log.close(summary or comp.summary())
+        if zt is not None:
+            zt.close()
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1))
     if args.weights_out and "position" in summary:

@@ -46,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--log", metavar="FILE.mcap",
                    help="the flight's MCAP log (default out/logs/flight-<time>.mcap; --no-log for none)")
     p.add_argument("--no-log", action="store_true")
+    p.add_argument("--zenoh-listen", metavar="ENDPOINT", help="uav-ctl's Zenoh endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--no-zenoh", action="store_true", help="no Zenoh telemetry")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     log_path = None if args.no_log else (args.log or time.strftime("out/logs/flight-%Y%m%d-%H%M%S.mcap"))
@@ -62,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         ctl = _exe("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
                                  "--controller", args.controller, "--attitude-loop", args.attitude_loop,
                                  "--reference", args.reference, *(["--log", log_path] if log_path else []),
+                                 *(["--no-zenoh"] if args.no_zenoh else []),
+                                 *(["--zenoh-listen", args.zenoh_listen] if args.zenoh_listen else []),
                                  "--json", str(ctl_json)] + (["--quiet"] if args.quiet else [])
         procs = [subprocess.Popen(sitl), subprocess.Popen(ctl)]
         code = 0

@@ -22,7 +22,7 @@ BIN = Path(sys.executable).parent
 
 def _fly(tmp_path, *args: str, timeout: float = 180.0) -> dict:
     out = tmp_path / "fly.json"
-    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--json", str(out), *args], capture_output=True, text=True,
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--json", str(out), *args], capture_output=True, text=True,
                          timeout=timeout)
     assert res.returncode == 0, res.stdout + res.stderr
     return json.loads(out.read_text())
@@ -62,7 +62,7 @@ def test_no_vehicle_is_one_clear_error(tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "1",
-                          "--quiet"], capture_output=True, text=True, timeout=30)
+                          "--quiet", "--no-zenoh"], capture_output=True, text=True, timeout=30)
     assert res.returncode == 1
     assert "no autopilot heartbeat within 1 s" in res.stderr
 
@@ -117,7 +117,7 @@ def test_weights_out_then_in_and_a_named_reference(tmp_path):
                                  f"127.0.0.1:{cport}", "--lockstep", "--duration", f"{duration + 10:g}", "--quiet"])
         try:
             res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration",
-                                  f"{duration:g}", "--quiet", *ctl_args], capture_output=True, text=True, timeout=120)
+                                  f"{duration:g}", "--quiet", "--no-zenoh", *ctl_args], capture_output=True, text=True, timeout=120)
         finally:
             sitl.terminate()
             sitl.wait(timeout=10)
@@ -134,5 +134,5 @@ def test_weights_out_then_in_and_a_named_reference(tmp_path):
     assert d["ticks"] >= 1200 and d["max_pos_after_10s"] < 0.5  # settled on the hover point
     bad = tmp_path / "bad.json"
     bad.write_text('{"position": {"K": [[1, 2]]}}')
-    res = subprocess.run([str(BIN / "uav-ctl"), "--weights-in", str(bad)], capture_output=True, text=True, timeout=30)
+    res = subprocess.run([str(BIN / "uav-ctl"), "--no-zenoh", "--weights-in", str(bad)], capture_output=True, text=True, timeout=30)
     assert res.returncode == 2 and "bad.json" in res.stderr

@@ -29,7 +29,7 @@ def _free() -> int:
 def logged_flight(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("log")
     log, summary = tmp / "flight.mcap", tmp / "s.json"
-    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--duration", "6", "--log", str(log), "--json", str(summary)],
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--duration", "6", "--log", str(log), "--json", str(summary)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     return log, json.loads(summary.read_text())
@@ -93,7 +93,7 @@ def test_a_sigkilled_flight_is_recovered(tmp_path):
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--speed", "4", "--quiet"])
     ctl = subprocess.Popen([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "60",
-                            "--log", str(log), "--quiet"])
+                            "--log", str(log), "--quiet", "--no-zenoh"])
     try:
         time.sleep(6.0)  # connect, stream, arm, then fly a while (at 4x real time)
         os.kill(ctl.pid, signal.SIGKILL)

@@ -1,0 +1,49 @@
+"""Live telemetry: a second process subscribes over Zenoh during a flight (free ports, no scouting)."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from controller.games import NominalModel, attitude_game, position_game
+from controller.gare import relative_error, solve_gare
+
+BIN = Path(sys.executable).parent
+
+
+def _free_tcp() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_second_process_watches_the_weights_converge(tmp_path):
+    zport = _free_tcp()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    # the watcher listens first; uav-ctl then finds its default port taken and connects to it (a mesh)
+    watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "9"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)
+    try:
+        fly = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-log", "--duration", "25", "--zenoh-listen", endpoint,
+                              "--json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
+    finally:
+        out, err = watch.communicate(timeout=60)
+    assert fly.returncode == 0, fly.stderr
+    msgs = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    keys = {m["key"] for m in msgs}
+    assert {"uav/1/cost", "uav/1/tracking", "uav/1/status"} <= keys
+    for game, g in (("position", position_game(NominalModel())), ("attitude", attitude_game(NominalModel()))):
+        w = [m for m in msgs if m["key"] == f"uav/1/learner/{game}/weights" and "K" in m]
+        assert w, f"no {game} weights"
+        iterations = sorted({m["iteration"] for m in w})
+        assert len(iterations) >= 2
+        errs = [relative_error(np.array(m["K"]), solve_gare(g).K) for m in w]
+        assert errs[-1] < 0.02 and errs[-1] < errs[0]  # converging while the second process watches
+        assert all(m["schema"] == "uav.learner.weights/1" for m in w)

@@ -1,0 +1,87 @@
+"""``uav-watch``: a live terminal view of one or more vehicles' learners, costs and errors (Zenoh)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+
+from bridge.zenoh_telemetry import DEFAULT_ENDPOINT, ZenohSettings, open_session
+
+
+def _render(latest: dict) -> str:
+    lines = [f"uav-watch  {time.strftime('%H:%M:%S')}  ({len(latest)} keys)"]
+    vehicles = sorted({k.split("/")[1] for k in latest})
+    for v in vehicles:
+        st = latest.get(f"uav/{v}/status", {})
+        cost = latest.get(f"uav/{v}/cost", {})
+        tr = latest.get(f"uav/{v}/tracking", {})
+        lines.append(f"vehicle {v}: {st.get('phase', '?')}  t = {tr.get('t', 0):7.2f} s  "
+                     f"J1 = {cost.get('J1', float('nan')):.3f}  J2 = {cost.get('J2', float('nan')):.4f}  "
+                     f"|e_pos| = {tr.get('position_error_norm', float('nan')):.3f} m  e_yaw = {tr.get('yaw_error', float('nan')):+.3f} rad")
+        for game in ("position", "attitude"):
+            w = latest.get(f"uav/{v}/learner/{game}/weights")
+            if not w:
+                continue
+            K = w.get("K")
+            kdiag = " ".join(f"{K[i][i]:.4f}/{K[i][i + 3]:.4f}" for i in range(3)) if K else "-"
+            lines.append(f"  {game:8s} it {w.get('iteration', 0):2d}  res {w.get('residual') or 0:.1e}  "
+                         f"K(pos/rate per axis) {kdiag}  — {w.get('status_text', '')}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="uav-watch", description=__doc__.splitlines()[0])
+    p.add_argument("--sysid", default="*", help="vehicle system id (default: all)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", help=f"peer to connect to (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="listen instead (start before uav-ctl: it finds the port taken and connects here)")
+    p.add_argument("--zenoh-config", metavar="FILE")
+    p.add_argument("--scouting", action="store_true")
+    p.add_argument("--duration", type=float, help="exit after S seconds")
+    p.add_argument("--json-lines", action="store_true", help="print every message as a JSON line instead of the view")
+    args = p.parse_args(argv)
+    connect = args.connect or ([] if args.listen else [DEFAULT_ENDPOINT])
+    settings = ZenohSettings(listen=args.listen or [], connect=connect, config_file=args.zenoh_config,
+                             scouting=args.scouting)
+    try:
+        session = open_session(settings)
+    except RuntimeError as exc:
+        print(f"uav-watch: error: {exc}", file=sys.stderr)
+        return 2
+    latest: dict[str, dict] = {}
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:  # noqa: ANN001
+        key = str(sample.key_expr)
+        try:
+            obj = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            return
+        with lock:
+            latest[key] = obj
+        if args.json_lines:
+            print(json.dumps({"key": key, **obj}), flush=True)
+
+    sub = session.declare_subscriber(f"uav/{args.sysid}/**", on_sample)
+    end = time.monotonic() + args.duration if args.duration else None
+    try:
+        while end is None or time.monotonic() < end:
+            time.sleep(0.5)
+            if not args.json_lines:
+                with lock:
+                    view = _render(latest)
+                sys.stdout.write("\x1b[2J\x1b[H" + view + "\n" if sys.stdout.isatty() else view + "\n")
+                sys.stdout.flush()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
