@@ -432,6 +432,9 @@ class Companion:
         log = self.cfg.log
         if log is not None:
             log.tick(out, stamp, tel.position, frames.euler_to_quaternion(tel.euler))
+            names = ("position", "attitude")
+            for i, args, worked in getattr(self.ctrl, "learner_inputs", ()):
+                log.learner_input(names[i], args, worked)
             for i, lr in enumerate(getattr(self.ctrl, "learners", ())):
                 while self._logged_iterations[i] < len(lr.history):
                     log.iteration(lr.game.name, lr.history[self._logged_iterations[i]], self.ctrl.bases)

@@ -61,6 +61,15 @@ _ITERATION = {
 }
 
 
+_INPUT = {"title": "uav.learner.Input", "type": "object",
+          "properties": {k: {"type": "array"} for k in ("y", "yd", "u", "ref", "ref_nodes", "wrap")}
+          | {"t": {"type": "number"}, "work": {"type": "boolean"}}}
+
+
+def _list(a) -> list:  # noqa: ANN001
+    return np.asarray(a, dtype=float).tolist()
+
+
 def _jsonable(v):  # noqa: ANN001, ANN202
     if isinstance(v, (bytes, bytearray)):
         return v.decode("ascii", "replace").rstrip("\x00")
@@ -177,6 +186,15 @@ class FlightLog:
         d = it.as_dict(bases)
         d["game"] = game
         self._json(f"/learner/{game}/iteration", ("uav.learner.Iteration", _ITERATION), d)
+
+    def learner_input(self, game: str, args: tuple, worked: bool) -> None:
+        """What one learner ingested this tick (exactly: JSON floats round-trip), for ``uav-replay relearn``."""
+        if self.closed:
+            return
+        t, y, yd, u, ref, ref_nodes, wrap = args
+        self._json(f"/learner/{game}/input", ("uav.learner.Input", _INPUT), {
+            "t": t, "y": _list(y), "yd": _list(yd), "u": _list(u), "ref": _list(ref), "ref_nodes": _list(ref_nodes),
+            "wrap": list(wrap), "work": worked})
 
     def close(self, summary: dict | None = None) -> None:
         if self.closed:

@@ -131,6 +131,7 @@ class GameTheoreticController:
         self._torque_max = np.array(c.torque_max, dtype=float)
         self.observers = tuple(DisturbanceObserver(g, c.compensation_tau) for g in self.games)
         self._prev: dict | None = None  # last tick's reference and commands (for the observers)
+        self.learner_inputs: list = []
         self._Kz = np.array(model.drag_translational) / model.mass
         self._Kt = np.array(model.drag_rotational)
         self._J = np.array(model.inertia)
@@ -179,6 +180,7 @@ class GameTheoreticController:
         if c.compensate:
             self._observe(tel, ref, att_ref, att_rate_ref, xi1, xi2, vc, u2)
         # ---- learning (integrals inside each tick: the reference is ours and known exactly there)
+        self.learner_inputs = []  # this tick's (game, ingest_tick arguments, worked): for logs and replay
         if c.learn and not all(lr.done for lr in self.learners):
             offsets = c.dt * GAUSS_NODES
             nodes = [self.trajectory.sample(tel.t + o) for o in offsets]
@@ -189,13 +191,17 @@ class GameTheoreticController:
                 if i == 0:
                     ref_t = np.stack([ref.pos, ref.vel])
                     ref_n = np.array([[r.pos, r.vel, r.acc] for r in nodes])
-                    lr.ingest_tick(tel.t, tel.position, tel.velocity, vc.u1_applied - extra1, ref_t, ref_n)
+                    args = (tel.t, tel.position, tel.velocity, vc.u1_applied - extra1, ref_t, ref_n, ())
+                    lr.ingest_tick(*args)
+                    self.learner_inputs.append((0, args, (self._ticks + 0) % (2 * c.work_every) == 0))
                 else:
                     inside = self.filter.inside(offsets)  # (G, 3, 2): roll/pitch, their rates and accelerations
                     yaw_n = np.array([[r.yaw, r.yaw_rate, r.yaw_acc] for r in nodes])  # (G, 3)
                     ref_n = np.concatenate([inside, yaw_n[:, :, None]], axis=2)
                     ref_t = np.stack([att_ref, att_rate_ref])
-                    lr.ingest_tick(tel.t, tel.euler, euler_rates, u2 - extra2, ref_t, ref_n, wrap=(2,))
+                    args = (tel.t, tel.euler, euler_rates, u2 - extra2, ref_t, ref_n, (2,))
+                    lr.ingest_tick(*args)
+                    self.learner_inputs.append((1, args, (self._ticks + 1) % (2 * c.work_every) == 0))
                 if (self._ticks + i) % (2 * c.work_every) == 0:  # the two games take turns
                     lr.work()
                     if lr.status is LearnerStatus.LEARNED and lr.gain is not None:

@@ -75,7 +75,12 @@ def main(argv: list[str] | None = None) -> int:
 
         from bridge.mcap_log import FlightLog
 
-        meta = {"connect": args.connect, "controller": args.controller, "reference": args.reference,
+        import dataclasses
+
+        learners = getattr(ctrl, "learners", ())
+        meta_learn = {"behaviour_gains": json.dumps([k.tolist() for k in ctrl.K_behaviour]) if learners else "",
+                      "learner_config": json.dumps(dataclasses.asdict(learners[0].cfg)) if learners else ""}
+        meta = {**meta_learn, "connect": args.connect, "controller": args.controller, "reference": args.reference,
                 "seed": args.seed, "learn": not args.no_learn, "vehicle": vehicle.source,
                 "python": platform.python_version(), "pymavlink": getattr(pymavlink, "__version__", "?"),
                 "argv": " ".join(sys.argv[1:] if argv is None else argv)}

@@ -1,5 +1,6 @@
-"""``uav-replay``: flight logs (MCAP) — ``info`` (duration, channels, counts, summary costs) and
-``--recover IN OUT`` (a log cut short by a killed process: everything up to its last chunk)."""
+"""``uav-replay``: flight logs (MCAP) — ``info`` (duration, channels, counts, summary costs),
+``relearn`` (feed the logged learner inputs to fresh learners: the flight's weights, bit for bit),
+and ``--recover IN OUT`` (a log cut short by a killed process: everything up to its last chunk)."""
 
 from __future__ import annotations
 
@@ -59,6 +60,71 @@ def recover(src: str, dst: str) -> dict:
     return {"recovered_messages": n, "end": reason, "out": dst}
 
 
+def relearn(path: str, solver: str | None = None) -> dict:
+    """Re-run the learners of a flight on exactly what they ingested; compare with the flight."""
+    import dataclasses
+    import tomllib
+    from types import SimpleNamespace
+
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from controller.bases import linear_basis, quadratic_basis
+    from controller.games import NominalModel, attitude_game, position_game
+    from controller.irl import Bases
+    from controller.learner import LearnerConfig, OnlineLearner
+    from controller.report import game_report
+    from sitl_sim.vehicle import vehicle_from_dict
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        flight = meta.get("flight", {})
+        if not flight.get("learner_config"):
+            raise ValueError(f"{path} has no learner settings (flown without learning?)")
+        vehicle = None
+        for att in reader.iter_attachments():
+            if att.name == "vehicle.toml":
+                vehicle = vehicle_from_dict(tomllib.loads(att.data.decode()), source=f"{path}:vehicle.toml")
+        if vehicle is None:
+            raise ValueError(f"{path} carries no vehicle file attachment")
+        cfg = LearnerConfig(**json.loads(flight["learner_config"]))
+        if solver:
+            cfg = dataclasses.replace(cfg, solver=solver)
+        model = NominalModel.from_vehicle(vehicle)
+        bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
+        K0 = [np.array(k) for k in json.loads(flight["behaviour_gains"])]
+        games = (position_game(model), attitude_game(model))
+        learners = [OnlineLearner(g, bases, k, cfg) for g, k in zip(games, K0)]
+        index = {"position": 0, "attitude": 1}
+        flown: dict[str, list] = {"position": [], "attitude": []}
+        inputs = 0
+        for _, channel, message in reader.iter_messages(log_time_order=False):  # the order they were written
+            parts = channel.topic.split("/")
+            if len(parts) == 4 and parts[1] == "learner" and parts[3] == "input":
+                d = json.loads(message.data)
+                lr = learners[index[parts[2]]]
+                if lr.done:
+                    continue
+                lr.ingest_tick(d["t"], np.array(d["y"]), np.array(d["yd"]), np.array(d["u"]), np.array(d["ref"]),
+                               np.array(d["ref_nodes"]), tuple(d["wrap"]))
+                inputs += 1
+                if d["work"]:
+                    lr.work()
+            elif len(parts) == 4 and parts[1] == "learner" and parts[3] == "iteration":
+                flown[parts[2]].append(json.loads(message.data))
+    ctrl = SimpleNamespace(learners=learners, bases=bases)
+    out: dict = {"log": path, "solver": cfg.solver, "inputs": inputs}
+    for name, i in index.items():
+        rep = game_report(ctrl, i)
+        hist = [it.as_dict(bases) for it in learners[i].history]
+        same = solver is None or solver == json.loads(flight["learner_config"]).get("solver")
+        rep["identical_to_flight"] = len(hist) == len(flown[name]) and all(
+            a["P"] == b["P"] and a["K"] == b["K"] and a["Wc"] == b["Wc"] for a, b in zip(hist, flown[name])) if same else None
+        out[name] = rep
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-replay", description=__doc__.splitlines()[0])
     p.add_argument("--recover", nargs=2, metavar=("IN", "OUT"), help="recover a truncated log into OUT")
@@ -66,11 +132,26 @@ def main(argv: list[str] | None = None) -> int:
     i = sub.add_parser("info", help="duration, channels, message counts, summary")
     i.add_argument("log")
     i.add_argument("--json", action="store_true")
+    r = sub.add_parser("relearn", help="re-run the flight's learners offline on the logged data")
+    r.add_argument("log")
+    r.add_argument("--solver", choices=("r3f2", "ls", "gd"), help="another solver on the same data")
+    r.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
     try:
         if args.recover:
             res = recover(*args.recover)
             print(f"uav-replay: recovered {res['recovered_messages']} messages into {res['out']} ({res['end']})")
+            return 0
+        if args.cmd == "relearn":
+            d = relearn(args.log, args.solver)
+            for g in ("position", "attitude"):
+                rep = d[g]
+                err = rep.get("error_vs_gare", {})
+                same = {True: "identical to the flight, bit for bit", False: "DIFFERENT from the flight",
+                        None: "(another solver)"}[rep["identical_to_flight"]]
+                print(f"{rep['status_text']}; P {err.get('P', float('nan')):.3%} from the GARE solution; {same}")
+            if args.json:
+                Path(args.json).write_text(json.dumps(d, indent=1))
             return 0
         if args.cmd == "info":
             d = info(args.log)
@@ -88,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uav-replay: error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - a foreign or damaged file: one clear line
-        print(f"uav-replay: error: {args.log if args.cmd else args.recover[0]} is not a readable MCAP file "
+        print(f"uav-replay: error: {getattr(args, 'log', None) or args.recover[0]} is not a readable MCAP file "
               f"({type(exc).__name__}: {exc}); try uav-replay --recover", file=sys.stderr)
         return 2
     p.print_help()

@@ -114,3 +114,21 @@ def test_a_sigkilled_flight_is_recovered(tmp_path):
         stats = reader.get_summary().statistics
         ticks = sum(1 for _ in reader.iter_messages(topics=["/controller/tick"]))
     assert stats.message_count > 1000 and ticks > 100  # all but the last (≤ 1 s) chunk
+
+
+def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(tmp_path):
+    log = tmp_path / "learn.mcap"
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--duration", "25", "--log", str(log)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = tmp_path / "relearn.json"
+    res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(out)], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    d = json.loads(out.read_text())
+    for game in ("position", "attitude"):
+        assert d[game]["iterations"] >= 2 and d[game]["identical_to_flight"] is True
+        assert d[game]["error_vs_gare"]["P"] < 0.02
+    res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--solver", "ls", "--json", str(out)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and json.loads(out.read_text())["solver"] == "ls"
