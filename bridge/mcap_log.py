@@ -143,11 +143,11 @@ class FlightLog:
         self._write(self._channel(topic, schema), json.dumps(obj, separators=(",", ":")).encode(), t_ns)
 
     # ------------------------------------------------------------------ records
-    def frame(self, direction: str, msg, raw: bytes) -> None:  # noqa: ANN001 - a pymavlink message
-        """One MAVLink frame ('in' or 'out'): raw and decoded."""
+    def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
+        """One MAVLink frame ('in' or 'out'): raw and decoded (``t_ns``: log time, default now)."""
         if self.closed:
             return
-        now = time.time_ns()
+        now = time.time_ns() if t_ns is None else t_ns
         self._write(self._raw[direction], bytes(raw), now)
         self.counts[f"raw_{direction}"] += 1
         kind = msg.get_type()

@@ -125,6 +125,78 @@ def relearn(path: str, solver: str | None = None) -> dict:
     return out
 
 
+def to_tlog(src: str, dst: str) -> int:
+    """MCAP -> .tlog (MAVProxy/QGroundControl/Mission Planner): each raw frame, in and out, after an
+    8-byte big-endian µs timestamp, in log-time order."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    n = 0
+    with open(src, "rb") as fh, open(dst, "wb") as out:
+        for _, _, message in make_reader(fh).iter_messages(topics=["/mavlink/raw/in", "/mavlink/raw/out"]):
+            out.write(struct.pack(">Q", message.log_time // 1000) + message.data)
+            n += 1
+    return n
+
+
+def from_tlog(src: str, dst: str) -> int:
+    """.tlog -> MCAP: every frame raw (``/mavlink/raw/in``, the tlog does not say who sent it) and decoded."""
+    import struct
+
+    from pymavlink.dialects.v20 import common as m2
+
+    from bridge.mcap_log import FlightLog
+
+    data = Path(src).read_bytes()
+    parser = m2.MAVLink(None)
+    parser.robust_parsing = True
+    log = FlightLog(dst, {"source": f"tlog {src}"})
+    n, i = 0, 0
+    try:
+        while i + 8 < len(data):
+            t_us = struct.unpack(">Q", data[i:i + 8])[0]
+            j = i + 8
+            if data[j] == 0xFD:
+                length = 12 + data[j + 1] + (13 if data[j + 2] & 1 else 0)
+            elif data[j] == 0xFE:
+                length = 8 + data[j + 1]
+            else:
+                raise ValueError(f"{src}: no MAVLink frame at byte {j}: not a tlog")
+            frame = data[j:j + length]
+            msgs = parser.parse_buffer(frame) or []
+            if msgs and not isinstance(msgs[0], m2.MAVLink_bad_data):
+                log.frame("in", msgs[0], frame, t_ns=t_us * 1000)
+                n += 1
+            i = j + length
+    finally:
+        log.close()
+    return n
+
+
+def send(src: str, to: str, speed: float = 1.0) -> int:
+    """Re-send the vehicle's logged stream (raw frames in) to ``to`` (HOST:PORT, UDP) at recorded timing."""
+    import socket
+    import time
+
+    from mcap.reader import make_reader
+
+    host, _, port = to.removeprefix("udpout:").rpartition(":")
+    dest = (host or "127.0.0.1", int(port))
+    n = 0
+    with open(src, "rb") as fh, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        t0_log = t0 = None
+        for _, _, message in make_reader(fh).iter_messages(topics=["/mavlink/raw/in"]):
+            if t0_log is None:
+                t0_log, t0 = message.log_time, time.monotonic()
+            wait = (message.log_time - t0_log) / 1e9 / speed - (time.monotonic() - t0)
+            if wait > 0:
+                time.sleep(wait)
+            sock.sendto(message.data, dest)
+            n += 1
+    return n
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-replay", description=__doc__.splitlines()[0])
     p.add_argument("--recover", nargs=2, metavar=("IN", "OUT"), help="recover a truncated log into OUT")
@@ -136,8 +208,29 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("log")
     r.add_argument("--solver", choices=("r3f2", "ls", "gd"), help="another solver on the same data")
     r.add_argument("--json", metavar="FILE")
+    tl = sub.add_parser("to-tlog", help="MCAP -> .tlog")
+    tl.add_argument("log")
+    tl.add_argument("out")
+    ft = sub.add_parser("from-tlog", help=".tlog -> MCAP")
+    ft.add_argument("tlog")
+    ft.add_argument("out")
+    se = sub.add_parser("send", help="re-send the vehicle's logged MAVLink stream at recorded timing")
+    se.add_argument("log")
+    se.add_argument("--to", required=True, metavar="HOST:PORT")
+    se.add_argument("--speed", type=float, default=1.0)
     args = p.parse_args(argv)
     try:
+        if args.cmd == "to-tlog":
+            print(f"uav-replay: wrote {to_tlog(args.log, args.out)} frames to {args.out}")
+            return 0
+        if args.cmd == "from-tlog":
+            print(f"uav-replay: wrote {from_tlog(args.tlog, args.out)} frames to {args.out}")
+            return 0
+        if args.cmd == "send":
+            if not args.speed > 0:
+                p.error("--speed must be > 0")
+            print(f"uav-replay: sent {send(args.log, args.to, args.speed)} frames to {args.to}")
+            return 0
         if args.recover:
             res = recover(*args.recover)
             print(f"uav-replay: recovered {res['recovered_messages']} messages into {res['out']} ({res['end']})")
@@ -169,7 +262,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uav-replay: error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - a foreign or damaged file: one clear line
-        print(f"uav-replay: error: {getattr(args, 'log', None) or args.recover[0]} is not a readable MCAP file "
+        print(f"uav-replay: error: {getattr(args, 'log', None) or getattr(args, 'tlog', None) or args.recover[0]} "
+              "is not a readable MCAP file "
               f"({type(exc).__name__}: {exc}); try uav-replay --recover", file=sys.stderr)
         return 2
     p.print_help()

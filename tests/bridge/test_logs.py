@@ -132,3 +132,49 @@ def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(tmp_path)
     res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--solver", "ls", "--json", str(out)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and json.loads(out.read_text())["solver"] == "ls"
+
+
+def test_tlog_round_trip_and_pymavlinks_own_tlog_reader(logged_flight, tmp_path):
+    log, _ = logged_flight
+    tlog, back = tmp_path / "f.tlog", tmp_path / "back.mcap"
+    for cmd in (["to-tlog", str(log), str(tlog)], ["from-tlog", str(tlog), str(back)]):
+        res = subprocess.run([str(BIN / "uav-replay"), *cmd], capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+
+    def frames(path, topics):
+        with open(path, "rb") as fh:
+            return [m.data for _, _, m in make_reader(fh).iter_messages(topics=topics)]
+
+    original = frames(log, ["/mavlink/raw/in", "/mavlink/raw/out"])
+    assert frames(back, ["/mavlink/raw/in"]) == original  # every frame, byte for byte, in log-time order
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    reader = mavutil.mavlink_connection(str(tlog))  # what MAVProxy uses to read a .tlog
+    n = 0
+    while reader.recv_match() is not None:
+        n += 1
+    assert n == len(original)
+
+
+def test_send_replays_the_vehicle_stream(logged_flight):
+    log, _ = logged_flight
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(5.0)
+        port = rx.getsockname()[1]
+        proc = subprocess.Popen([str(BIN / "uav-replay"), "send", str(log), "--to", f"127.0.0.1:{port}", "--speed", "20"],
+                                stdout=subprocess.PIPE, text=True)
+        got = 0
+        try:
+            while True:
+                rx.recvfrom(65535)
+                got += 1
+                rx.settimeout(1.0)
+        except socket.timeout:
+            pass
+        out, _ = proc.communicate(timeout=60)
+    sent = int(out.split()[2])
+    with open(log, "rb") as fh:
+        expected = sum(1 for _ in make_reader(fh).iter_messages(topics=["/mavlink/raw/in"]))
+    assert sent == expected and got >= 0.98 * expected  # loopback UDP may drop a few under load
