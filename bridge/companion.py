@@ -431,7 +431,7 @@ class Companion:
             self._publish(z, t, out)
         log = self.cfg.log
         if log is not None:
-            log.tick(out, stamp, tel.position, frames.euler_to_quaternion(tel.euler))
+            log.tick(out, stamp, tel.position, frames.euler_to_quaternion(tel.euler), tel.euler)
             names = ("position", "attitude")
             for i, args, worked in getattr(self.ctrl, "learner_inputs", ()):
                 log.learner_input(names[i], args, worked)

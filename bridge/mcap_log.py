@@ -49,7 +49,7 @@ _POSE_IN_FRAME = {
 _TICK = {
     "title": "uav.controller.Tick", "type": "object",
     "properties": {k: {"type": "array", "items": {"type": "number"}} for k in
-                   ("ref_pos", "ref_vel", "xi1", "xi2", "u1", "u2", "attitude_ref")}
+                   ("ref_pos", "ref_vel", "xi1", "xi2", "u1", "u2", "attitude_ref", "position", "euler")}
     | {"t": {"type": "number"}, "thrust": {"type": "number"}, "learned": {"type": "array"},
        "time_boot_ms": {"type": "integer"}},
 }
@@ -157,7 +157,8 @@ class FlightLog:
                   "properties": {k: {} for k in d}}
         self._json(f"/mavlink/{direction}/{kind}", (f"mavlink.{kind}", schema), d, now)
 
-    def tick(self, out, time_boot_ms: int, position: np.ndarray, quaternion_enu: np.ndarray) -> None:  # noqa: ANN001
+    def tick(self, out, time_boot_ms: int, position: np.ndarray, quaternion_enu: np.ndarray,  # noqa: ANN001
+             euler: np.ndarray | None = None) -> None:
         """Controller internals of one tick, and the frames for Foxglove's 3-D panel."""
         if self.closed:
             return
@@ -166,7 +167,8 @@ class FlightLog:
         self._json("/controller/tick", ("uav.controller.Tick", _TICK), {
             "t": out.t, "time_boot_ms": int(time_boot_ms), "ref_pos": r.pos.tolist(), "ref_vel": r.vel.tolist(),
             "xi1": out.xi1.tolist(), "xi2": out.xi2.tolist(), "u1": out.u1.tolist(), "u2": out.u2.tolist(),
-            "thrust": out.thrust, "attitude_ref": out.attitude_ref.tolist(), "learned": list(out.learned)}, now)
+            "thrust": out.thrust, "attitude_ref": out.attitude_ref.tolist(), "learned": list(out.learned),
+            "position": _list(position), "euler": _list(euler) if euler is not None else None}, now)
         w, x, y, z = (float(v) for v in quaternion_enu)
         ts = _stamp(now)
         self._json("/tf", ("foxglove.FrameTransform", _FRAME_TRANSFORM), {

@@ -1,6 +1,6 @@
-"""``uav-plot``: fly the paper scenario in process with a few controllers and write the paper's
-figures as PNG files (xy figure eight, 3-D path, states vs references, weight convergence,
-tracking-error comparison)."""
+"""``uav-plot``: the paper's figures as PNG files (xy figure eight, 3-D path, states vs references,
+weight convergence, tracking errors) — from flight logs (``uav-plot LOG.mcap ...``) or from
+in-process flights of a few controllers."""
 
 from __future__ import annotations
 
@@ -22,13 +22,87 @@ def _fly(name: str, duration: float, seed: int):  # noqa: ANN202
     return name, fly(ctrl, duration=duration, vehicle=v), ctrl
 
 
+def log_flight(path: str):  # noqa: ANN201 - (FlightLog-like, controller-like)
+    """A flight log as the arrays the plots take, and its learners' histories."""
+    import json
+    import tomllib
+    from types import SimpleNamespace
+
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from controller.bases import linear_basis, quadratic_basis
+    from controller.games import NominalModel, attitude_game, position_game
+    from controller.irl import Bases
+    from controller.policy_iteration import Iteration
+    from sitl_sim.vehicle import vehicle_from_dict
+
+    ticks, iters = [], {"position": [], "attitude": []}
+    vehicle = None
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for att in reader.iter_attachments():
+            if att.name == "vehicle.toml":
+                vehicle = vehicle_from_dict(tomllib.loads(att.data.decode()), source=path)
+        for _, channel, message in reader.iter_messages(topics=["/controller/tick", "/learner/position/iteration",
+                                                                 "/learner/attitude/iteration"]):
+            d = json.loads(message.data)
+            if channel.topic == "/controller/tick":
+                ticks.append(d)
+            else:
+                iters[d["game"]].append(d)
+    if not ticks:
+        raise ValueError(f"{path} has no /controller/tick messages (not a uav-ctl flight log?)")
+    arr = lambda k: np.array([t[k] for t in ticks], dtype=float)  # noqa: E731
+    xi1, xi2 = arr("xi1"), arr("xi2")
+    ref_pos = arr("ref_pos")
+    pos = arr("position") if ticks[0].get("position") is not None else ref_pos + xi1[:, :3]
+    eul = arr("euler") if ticks[0].get("euler") is not None else arr("attitude_ref") + xi2[:, :3]
+    log = SimpleNamespace(t=arr("t"), position=pos, ref_position=ref_pos, euler=eul, ref_euler=eul - xi2[:, :3],
+                          xi1=xi1, xi2=xi2, truth_disturbance=np.zeros((len(ticks), 6)))
+    model = NominalModel.from_vehicle(vehicle) if vehicle is not None else NominalModel()
+    bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
+    learners = []
+    for game, g in (("position", position_game(model)), ("attitude", attitude_game(model))):
+        hist = [Iteration(d["iteration"], np.array(d["Wc"]), -np.array(d["K"]).T, np.array(d["L"]).T, d["step"],
+                          d["residual"], d["windows"]) for d in iters[game]]
+        learners.append(SimpleNamespace(game=g, history=hist, describe=lambda game=game: f"{game}: no iterations"))
+    return log, SimpleNamespace(learners=learners, bases=bases)
+
+
+def plot_logs(paths: list[str], out: Path) -> list[Path]:
+    from tools import plots
+
+    flights = {Path(p).stem: log_flight(p) for p in paths}
+    logs = {name: f[0] for name, f in flights.items()}
+    written = [plots.plot_xy(logs, out / "xy.png"), plots.plot_3d(logs, out / "path3d.png"),
+               plots.plot_errors(logs, out / "errors.png")]
+    for name, (log, ctrl) in flights.items():
+        written.append(plots.plot_states(log, name, out / f"states_{name}.png"))
+        if any(lr.history for lr in ctrl.learners):
+            written.append(plots.plot_convergence(ctrl, name, out / f"convergence_{name}.png"))
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-plot", description=__doc__.splitlines()[0])
+    p.add_argument("logs", nargs="*", metavar="LOG.mcap", help="flight logs to plot (default: fly in process)")
     p.add_argument("--out", default="out/plots", help="directory for the PNG files (default out/plots)")
     p.add_argument("--controllers", default="r3f2-irl,gd-rl,gare-hinf,pid,r3f2-irl-ff")
     p.add_argument("--duration", type=float, default=150.0)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    if args.logs:
+        try:
+            for w in plot_logs(args.logs, Path(args.out)):
+                print(f"uav-plot: wrote {w}", file=sys.stderr)
+        except (OSError, ValueError) as exc:
+            print(f"uav-plot: error: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # noqa: BLE001 - a foreign or damaged file: one clear line
+            print(f"uav-plot: error: cannot read {args.logs}: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 2
+        return 0
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     bad = [n for n in names if n not in CONTROLLERS]
     if bad or not names:

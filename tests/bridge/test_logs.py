@@ -132,6 +132,12 @@ def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(tmp_path)
     res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--solver", "ls", "--json", str(out)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and json.loads(out.read_text())["solver"] == "ls"
+    # the paper's figures straight from the log
+    res = subprocess.run([str(BIN / "uav-plot"), str(log), "--out", str(tmp_path / "plots")], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    for name in ("xy.png", "path3d.png", "errors.png", "states_learn.png", "convergence_learn.png"):
+        assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
 
 
 def test_tlog_round_trip_and_pymavlinks_own_tlog_reader(logged_flight, tmp_path):
