@@ -28,6 +28,7 @@ bench: $(VENV)/.installed
 	$(VENV)/bin/uav-bench sitl --json out/bench_sitl.json
 	$(VENV)/bin/uav-bench learner --json out/bench_learner.json
 	$(VENV)/bin/uav-bench loop --json out/bench_loop.json
+	$(VENV)/bin/uav-bench telemetry --json out/bench_telemetry.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info

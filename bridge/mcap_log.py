@@ -18,6 +18,9 @@ A metadata record carries the dialect, versions and settings; an attachment carr
 from __future__ import annotations
 
 import json
+import queue
+from types import SimpleNamespace
+import threading
 import time
 from pathlib import Path
 
@@ -71,6 +74,10 @@ def _list(a) -> list:  # noqa: ANN001
 
 
 def _jsonable(v):  # noqa: ANN001, ANN202
+    if type(v) is int:
+        return v
+    if type(v) is float:
+        return v if v == v and v not in (float("inf"), float("-inf")) else None
     if isinstance(v, (bytes, bytearray)):
         return v.decode("ascii", "replace").rstrip("\x00")
     if isinstance(v, np.ndarray):
@@ -87,10 +94,14 @@ def _stamp(ns: int) -> dict:
 
 
 class FlightLog:
-    """An MCAP file being written; call :meth:`close` (also on errors) to write its summary."""
+    """An MCAP file being written; call :meth:`close` (also on errors) to write its summary.
+
+    With ``threaded`` (the default) the records are serialised and written by a background thread:
+    the control tick only queues them (about a µs each) and never waits for JSON or the disk.
+    """
 
     def __init__(self, path: str | Path, metadata: dict[str, str], attachments: dict[str, bytes] | None = None,
-                 flush_every: float = 1.0) -> None:
+                 flush_every: float = 1.0, threaded: bool = True) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
@@ -111,6 +122,31 @@ class FlightLog:
                                       {"dialect": metadata.get("dialect", "common"), "direction": d})
                      for d in ("in", "out")}
         self.closed = False
+        self._queue: queue.SimpleQueue | None = None
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        if threaded:
+            self._queue = queue.SimpleQueue()
+            self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+            self._thread.start()
+
+    def _drain(self) -> None:
+        assert self._queue is not None
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            fn, args = item
+            try:
+                fn(*args)
+            except BaseException as exc:  # noqa: BLE001 - keep the first error; the flight goes on
+                self.error = self.error or exc
+
+    def _submit(self, fn, *args) -> None:  # noqa: ANN001
+        if self._queue is not None:
+            self._queue.put((fn, args))
+        else:
+            fn(*args)
 
     # ------------------------------------------------------------------ channels
     def _schema(self, name: str, schema: dict) -> int:
@@ -145,30 +181,36 @@ class FlightLog:
     # ------------------------------------------------------------------ records
     def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
         """One MAVLink frame ('in' or 'out'): raw and decoded (``t_ns``: log time, default now)."""
-        if self.closed:
-            return
-        now = time.time_ns() if t_ns is None else t_ns
+        if not self.closed:
+            self._submit(self._frame, direction, msg, bytes(raw), time.time_ns() if t_ns is None else t_ns)
+
+    def _frame(self, direction: str, msg, raw: bytes, now: int) -> None:  # noqa: ANN001
         self._write(self._raw[direction], bytes(raw), now)
         self.counts[f"raw_{direction}"] += 1
         kind = msg.get_type()
         d = {k: _jsonable(getattr(msg, k)) for k in msg.get_fieldnames()}
         d["_sys"], d["_comp"] = msg.get_srcSystem(), msg.get_srcComponent()
-        schema = {"title": f"mavlink.{kind}", "type": "object",
-                  "properties": {k: {} for k in d}}
-        self._json(f"/mavlink/{direction}/{kind}", (f"mavlink.{kind}", schema), d, now)
+        topic = f"/mavlink/{direction}/{kind}"
+        cid = self._channels.get(topic)
+        if cid is None:
+            schema = {"title": f"mavlink.{kind}", "type": "object", "properties": {k: {} for k in d}}
+            cid = self._channel(topic, (f"mavlink.{kind}", schema))
+        self._write(cid, json.dumps(d, separators=(",", ":")).encode(), now)
 
     def tick(self, out, time_boot_ms: int, position: np.ndarray, quaternion_enu: np.ndarray,  # noqa: ANN001
              euler: np.ndarray | None = None) -> None:
         """Controller internals of one tick, and the frames for Foxglove's 3-D panel."""
-        if self.closed:
-            return
-        now = time.time_ns()
+        if not self.closed:
+            self._submit(self._tick, out, time_boot_ms, position, quaternion_enu, euler, time.time_ns())
+
+    def _tick(self, out, time_boot_ms, position, quaternion_enu, euler, now) -> None:  # noqa: ANN001
         r = out.reference
         self._json("/controller/tick", ("uav.controller.Tick", _TICK), {
             "t": out.t, "time_boot_ms": int(time_boot_ms), "ref_pos": r.pos.tolist(), "ref_vel": r.vel.tolist(),
             "xi1": out.xi1.tolist(), "xi2": out.xi2.tolist(), "u1": out.u1.tolist(), "u2": out.u2.tolist(),
             "thrust": out.thrust, "attitude_ref": out.attitude_ref.tolist(), "learned": list(out.learned),
-            "position": _list(position), "euler": _list(euler) if euler is not None else None}, now)
+            "position": _list(position),
+            "euler": _list(euler) if euler is not None and np.all(np.isfinite(euler)) else None}, now)
         w, x, y, z = (float(v) for v in quaternion_enu)
         ts = _stamp(now)
         self._json("/tf", ("foxglove.FrameTransform", _FRAME_TRANSFORM), {
@@ -183,28 +225,140 @@ class FlightLog:
                                                           "orientation": dict(zip("wxyz", map(float, qr)))}}, now)
 
     def iteration(self, game: str, it, bases) -> None:  # noqa: ANN001
-        if self.closed:
-            return
+        if not self.closed:
+            self._submit(self._iteration, game, it, bases)
+
+    def _iteration(self, game: str, it, bases) -> None:  # noqa: ANN001
         d = it.as_dict(bases)
         d["game"] = game
         self._json(f"/learner/{game}/iteration", ("uav.learner.Iteration", _ITERATION), d)
 
     def learner_input(self, game: str, args: tuple, worked: bool) -> None:
         """What one learner ingested this tick (exactly: JSON floats round-trip), for ``uav-replay relearn``."""
-        if self.closed:
-            return
+        if not self.closed:
+            self._submit(self._learner_input, game, args, worked, time.time_ns())
+
+    def _learner_input(self, game: str, args: tuple, worked: bool, now: int) -> None:
         t, y, yd, u, ref, ref_nodes, wrap = args
         self._json(f"/learner/{game}/input", ("uav.learner.Input", _INPUT), {
             "t": t, "y": _list(y), "yd": _list(yd), "u": _list(u), "ref": _list(ref), "ref_nodes": _list(ref_nodes),
-            "wrap": list(wrap), "work": worked})
+            "wrap": list(wrap), "work": worked}, now)
 
     def close(self, summary: dict | None = None) -> None:
         if self.closed:
             return
+        self.closed = True
+        if self._queue is not None and self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
         if summary is not None:
             flat = {k: json.dumps(v) if not isinstance(v, str) else v for k, v in summary.items()
                     if k not in ("position", "attitude")}
             self._w.add_metadata("summary", flat)
         self._w.finish()
         self._fh.close()
+
+
+def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_every: float, q) -> None:  # noqa: ANN001
+    """The writer process: decodes, serialises and writes what the companion queues."""
+    import signal as _signal
+
+    from pymavlink.dialects.v20 import common as m2
+
+    _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # Ctrl-C is the companion's to handle; it closes us
+    log = FlightLog(path, metadata, attachments, flush_every, threaded=False)
+    parser = m2.MAVLink(None)
+    parser.robust_parsing = True
+    summary = None
+    try:
+        while True:
+            try:
+                item = q.get()
+            except (EOFError, OSError):
+                break  # the companion died: finish the file with what arrived
+            kind = item[0]
+            if kind == "close":
+                summary = item[1]
+                break
+            if kind == "frame":
+                _, direction, raw, t_ns = item
+                msgs = parser.parse_buffer(raw) or []
+                if msgs and not isinstance(msgs[0], m2.MAVLink_bad_data):
+                    log._frame(direction, msgs[0], raw, t_ns)
+            elif kind == "tick":
+                v = np.frombuffer(item[1], dtype=np.float64)
+                ref = SimpleNamespace(pos=v[3:6], vel=v[6:9])
+                out = SimpleNamespace(t=float(v[0]), thrust=float(v[2]), reference=ref, xi1=v[9:15], xi2=v[15:21],
+                                      u1=v[21:24], u2=v[24:27], attitude_ref=v[27:30],
+                                      learned=(bool(v[30]), bool(v[31])))
+                log._tick(out, int(v[1]), v[32:35], v[35:39], v[39:42], item[2])
+            elif kind == "input_packed":
+                v = np.frombuffer(item[2], dtype=np.float64)
+                wrap = tuple(int(i) for i in np.flatnonzero(v[43:46]))
+                args = (float(v[0]), v[1:4], v[4:7], v[7:10], v[10:16].reshape(2, 3), v[16:43].reshape(3, 3, 3), wrap)
+                log._learner_input(item[1], args, bool(v[46]), item[3])
+            elif kind == "iteration":
+                log._iteration(*item[1:])
+            elif kind == "input":
+                log._learner_input(*item[1:])
+    finally:
+        log.close(summary)
+
+
+class ProcessFlightLog:
+    """:class:`FlightLog` written by a separate process: the control loop only queues bytes and small
+    tuples (a few µs), and the JSON, the MCAP bookkeeping and the disk never take its interpreter.
+    If the companion is killed, the writer finishes the file with everything it received."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, str], attachments: dict[str, bytes] | None = None,
+                 flush_every: float = 1.0) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "ab"):
+            pass  # fail here, in the companion, if the file cannot be written
+        self._q = ctx.Queue(maxsize=200_000)
+        self._proc = ctx.Process(target=_writer_main, args=(str(path), metadata, attachments, flush_every, self._q),
+                                 name="uav-ctl-mcap", daemon=False)
+        self._proc.start()
+        self.closed = False
+        self.dropped = 0
+
+    def _put(self, item: tuple) -> None:
+        if self.closed:
+            return
+        try:
+            self._q.put_nowait(item)
+        except Exception:  # noqa: BLE001 - a full queue drops the record, never blocks the tick
+            self.dropped += 1
+
+    def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
+        self._put(("frame", direction, bytes(raw), time.time_ns() if t_ns is None else t_ns))
+
+    def tick(self, out, time_boot_ms: int, position, quaternion_enu, euler=None) -> None:  # noqa: ANN001
+        r = out.reference
+        packed = np.concatenate([[out.t, time_boot_ms, out.thrust], r.pos, r.vel, out.xi1, out.xi2, out.u1, out.u2,
+                                 out.attitude_ref, [float(out.learned[0]), float(out.learned[1])], position,
+                                 quaternion_enu, euler if euler is not None else np.full(3, np.nan)])
+        self._put(("tick", packed.tobytes(), time.time_ns()))
+
+    def iteration(self, game: str, it, bases) -> None:  # noqa: ANN001
+        self._put(("iteration", game, it, bases))
+
+    def learner_input(self, game: str, args: tuple, worked: bool) -> None:
+        t, y, yd, u, ref, ref_nodes, wrap = args
+        flags = np.zeros(3)
+        flags[list(wrap)] = 1.0
+        packed = np.concatenate([[t], y, yd, u, np.ravel(ref), np.ravel(ref_nodes), flags, [float(worked)]])
+        self._put(("input_packed", game, packed.tobytes(), time.time_ns()))
+
+    def close(self, summary: dict | None = None) -> None:
+        if self.closed:
+            return
+        self._q.put(("close", summary))
         self.closed = True
+        self._q.close()
+        self._q.join_thread()
+        self._proc.join(timeout=60)

@@ -278,6 +278,75 @@ def bench_loop(duration: float, repeat: int) -> dict:
                         "met": med["latency_p99_ms"] <= 2.0 and (duration != 150.0 or med["wall_s_launch_to_summary"] <= 15.0)}}
 
 
+def bench_telemetry(duration: float) -> dict:
+    """The per-tick cost of MCAP logging and Zenoh publishing, with and without, in one run: the same
+    in-process flight four times, the companion's telemetry calls timed around each controller tick."""
+    import socket as so
+
+    from bridge.mcap_log import FlightLog
+    from bridge.zenoh_telemetry import ZenohSettings, ZenohTelemetry
+    from controller import frames
+    from controller.factory import make_controller
+    from controller.games import NominalModel
+    from sitl_sim.vehicle import load_vehicle
+    from tools.harness import fly
+
+    v = load_vehicle()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for variant in ("none", "mcap", "zenoh", "mcap+zenoh"):
+            ctrl = make_controller("r3f2-irl", NominalModel.from_vehicle(v), thrust_max=v.thrust_max,
+                                   torque_max=tuple(v.torque_max))
+            log = FlightLog(Path(tmp) / f"{variant}.mcap", {"bench": variant}) if "mcap" in variant else None
+            zt = None
+            if "zenoh" in variant:
+                with so.socket() as s:
+                    s.bind(("127.0.0.1", 0))
+                    port = s.getsockname()[1]
+                zt = ZenohTelemetry(1, ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"]))
+            extra: list[float] = []
+            inner = ctrl.tick
+            n = [0]
+
+            def tick(tel, inner=inner, log=log, zt=zt, extra=extra, n=n):  # noqa: ANN001, ANN202
+                out = inner(tel)
+                t0 = time.perf_counter()
+                if log is not None:
+                    log.tick(out, int(tel.t * 1000), tel.position, frames.euler_to_quaternion(tel.euler), tel.euler)
+                    for i, args, worked in ctrl.learner_inputs:
+                        log.learner_input(("position", "attitude")[i], args, worked)
+                if zt is not None:
+                    if n[0] % 10 == 0:
+                        zt.tracking(tel.t, out.xi1, out.xi2)
+                    if n[0] % 100 == 0:
+                        zt.cost(tel.t, 0.0, 0.0)
+                        for lr in ctrl.learners:
+                            zt.weights(tel.t, lr, ctrl.bases)
+                n[0] += 1
+                extra.append(time.perf_counter() - t0)
+                return out
+
+            ctrl.tick = tick
+            flight = fly(ctrl, duration=duration, vehicle=v)
+            if log is not None:
+                log.close()
+            if zt is not None:
+                zt.close()
+            ex = np.array(extra) * 1e6
+            total = flight.tick_s * 1e6
+            rows.append({"variant": variant, "telemetry_median_us": float(np.median(ex)),
+                         "telemetry_p99_us": float(np.percentile(ex, 99)), "tick_median_us": float(np.median(total)),
+                         "tick_p99_us": float(np.percentile(total, 99)), "flight_wall_s": flight.wall_s})
+            print(f"  {variant:10s}: telemetry {rows[-1]['telemetry_median_us']:6.1f} µs median, "
+                  f"{rows[-1]['telemetry_p99_us']:6.1f} µs p99; whole tick {rows[-1]['tick_median_us']:6.1f} µs median",
+                  file=sys.stderr)
+    base = rows[0]["tick_median_us"]
+    for r in rows:
+        r["tick_median_ratio_vs_none"] = r["tick_median_us"] / base
+    return {"benchmark": "telemetry", "duration_s": duration, "variants": rows,
+            "machine": {"python": platform.python_version(), "cpus": os.cpu_count()}}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-bench", description="Benchmarks (JSON on stdout or --json FILE).")
     sub = p.add_subparsers(dest="what", required=True)
@@ -293,8 +362,13 @@ def main(argv: list[str] | None = None) -> int:
     lo.add_argument("--duration", type=float, default=150.0, help="scenario seconds (default 150)")
     lo.add_argument("--repeat", type=int, default=1)
     lo.add_argument("--json", metavar="FILE", help="write the result here as well")
+    te = sub.add_parser("telemetry", help="per-tick cost of MCAP logging and Zenoh publishing, with and without")
+    te.add_argument("--duration", type=float, default=150.0)
+    te.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
-    if args.what == "loop":
+    if args.what == "telemetry":
+        result = bench_telemetry(args.duration)
+    elif args.what == "loop":
         result = bench_loop(args.duration, max(1, args.repeat))
     elif args.what == "learner":
         if args.repeat < 1:

@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
 
         import pymavlink
 
-        from bridge.mcap_log import FlightLog
+        from bridge.mcap_log import ProcessFlightLog
 
         import dataclasses
 
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                 "python": platform.python_version(), "pymavlink": getattr(pymavlink, "__version__", "?"),
                 "argv": " ".join(sys.argv[1:] if argv is None else argv)}
         try:
-            log = FlightLog(args.log, meta, {"vehicle.toml": vehicle.to_toml().encode()})
+            log = ProcessFlightLog(args.log, meta, {"vehicle.toml": vehicle.to_toml().encode()})
         except OSError as exc:
             print(f"uav-ctl: error: cannot write log {args.log}: {exc.strerror}", file=sys.stderr)
             return 2
