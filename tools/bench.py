@@ -252,14 +252,27 @@ def bench_learner(repeat: int) -> dict:
 
 def bench_loop(duration: float, repeat: int) -> dict:
     """uav-fly (two processes, lockstep): wall from launch to summary, and the companion's
-    telemetry-to-setpoint latency over loopback."""
+    telemetry-to-setpoint latency over loopback — without logs and Zenoh, and with both (the default)."""
+    out = {}
+    for variant, extra in (("bare", ["--no-log", "--no-zenoh"]), ("mcap+zenoh", [])):
+        out[variant] = _loop_runs(duration, repeat, extra)
+    med = out["bare"]
+    return {"benchmark": "loop", "duration_s": duration, "repeat": repeat, "lockstep": med, "variants": out,
+            "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
+            "targets": {"latency_p99_ms_max": 2.0, "wall_s_max_150s_flight": 15.0,
+                        "met": med["latency_p99_ms"] <= 2.0 and (duration != 150.0 or med["wall_s_launch_to_summary"] <= 15.0)}}
+
+
+def _loop_runs(duration: float, repeat: int, extra: list[str]) -> dict:
     runs = []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "fly.json"
             exe = Path(sys.executable).parent / "uav-fly"
             cmd = ([str(exe)] if exe.exists() else [sys.executable, "-m", "tools.fly_cli"]) + [
-                "--quiet", "--duration", f"{duration:g}", "--json", str(out)]
+                "--quiet", "--duration", f"{duration:g}", "--json", str(out), *extra]
+            if not extra:
+                cmd += ["--log", str(Path(tmp) / "flight.mcap")]
             t0 = time.perf_counter()
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
             wall = time.perf_counter() - t0
@@ -268,14 +281,10 @@ def bench_loop(duration: float, repeat: int) -> dict:
                      "controller_realtime_factor": d["realtime_factor"], "ticks": d["ticks"],
                      "latency_median_ms": d["tick_latency_ms"]["median"], "latency_p99_ms": d["tick_latency_ms"]["p99"],
                      "J1": d["J1"], "J2": d["J2"]})
-        print(f"  {duration:g}-s flight: {wall:.1f} s wall, latency median {runs[-1]['latency_median_ms']:.3f} ms, "
-              f"p99 {runs[-1]['latency_p99_ms']:.3f} ms", file=sys.stderr)
+        print(f"  {duration:g}-s flight {' '.join(extra) or '(log + zenoh)'}: {wall:.1f} s wall, latency median "
+              f"{runs[-1]['latency_median_ms']:.3f} ms, p99 {runs[-1]['latency_p99_ms']:.3f} ms", file=sys.stderr)
     runs.sort(key=lambda r: r["wall_s_launch_to_summary"])
-    med = dict(runs[len(runs) // 2], all_runs_wall_s=[r["wall_s_launch_to_summary"] for r in runs])
-    return {"benchmark": "loop", "duration_s": duration, "repeat": repeat, "lockstep": med,
-            "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
-            "targets": {"latency_p99_ms_max": 2.0, "wall_s_max_150s_flight": 15.0,
-                        "met": med["latency_p99_ms"] <= 2.0 and (duration != 150.0 or med["wall_s_launch_to_summary"] <= 15.0)}}
+    return dict(runs[len(runs) // 2], all_runs_wall_s=[r["wall_s_launch_to_summary"] for r in runs])
 
 
 def bench_telemetry(duration: float) -> dict:
@@ -283,7 +292,7 @@ def bench_telemetry(duration: float) -> dict:
     in-process flight four times, the companion's telemetry calls timed around each controller tick."""
     import socket as so
 
-    from bridge.mcap_log import FlightLog
+    from bridge.mcap_log import ProcessFlightLog
     from bridge.zenoh_telemetry import ZenohSettings, ZenohTelemetry
     from controller import frames
     from controller.factory import make_controller
@@ -297,7 +306,7 @@ def bench_telemetry(duration: float) -> dict:
         for variant in ("none", "mcap", "zenoh", "mcap+zenoh"):
             ctrl = make_controller("r3f2-irl", NominalModel.from_vehicle(v), thrust_max=v.thrust_max,
                                    torque_max=tuple(v.torque_max))
-            log = FlightLog(Path(tmp) / f"{variant}.mcap", {"bench": variant}) if "mcap" in variant else None
+            log = ProcessFlightLog(Path(tmp) / f"{variant}.mcap", {"bench": variant}) if "mcap" in variant else None
             zt = None
             if "zenoh" in variant:
                 with so.socket() as s:
