@@ -41,8 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference", default="paper", help="paper, hover, circle, step or a CSV file (see uav-ctl)")
     p.add_argument("--json", metavar="FILE", help="write the controller's summary here")
     p.add_argument("--plots", metavar="DIR",
-                   help="also write the paper's figures here (from an in-process flight of the same controller; "
-                        "figures from the MAVLink flight's own log come with the MCAP logs)")
+                   help="also write the paper's figures here (from the flight's MCAP log; with --no-log, from an "
+                        "in-process flight of the same controller)")
     p.add_argument("--log", metavar="FILE.mcap",
                    help="the flight's MCAP log (default out/logs/flight-<time>.mcap; --no-log for none)")
     p.add_argument("--no-log", action="store_true")
@@ -108,7 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.plots:
         from tools.plot_cli import main as plot_main
 
-        plot_main(["--out", args.plots, "--controllers", args.controller, "--duration", f"{args.duration:g}"])
+        if log_path and Path(log_path).exists():
+            plot_main([log_path, "--out", args.plots])  # the figures of this very flight, from its log
+        else:
+            plot_main(["--out", args.plots, "--controllers", args.controller, "--duration", f"{args.duration:g}"])
     return code
 
 
