@@ -244,6 +244,15 @@ class FlightLog:
             "t": t, "y": _list(y), "yd": _list(yd), "u": _list(u), "ref": _list(ref), "ref_nodes": _list(ref_nodes),
             "wrap": list(wrap), "work": worked}, now)
 
+    def record(self, topic: str, schema_title: str, fields: dict[str, np.ndarray | float], t_ns: int | None = None) -> None:
+        """Any JSON record (e.g. the SITL's ground truth); arrays are converted in the writer thread."""
+        if not self.closed:
+            self._submit(self._record, topic, schema_title, fields, time.time_ns() if t_ns is None else t_ns)
+
+    def _record(self, topic: str, title: str, fields: dict, now: int) -> None:
+        obj = {k: (_list(v) if isinstance(v, np.ndarray) else v) for k, v in fields.items()}
+        self._json(topic, (title, {"title": title, "type": "object", "properties": {k: {} for k in obj}}), obj, now)
+
     def close(self, summary: dict | None = None) -> None:
         if self.closed:
             return

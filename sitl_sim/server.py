@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import math
 import select
+
+import numpy as np
 import signal
 import time
 from dataclasses import dataclass, field
@@ -63,6 +65,7 @@ class SitlConfig:
     lockstep_spin: float = 0.0003  # [s] busy-poll this long before sleeping in select (latency vs CPU)
     allow_sysids: tuple[int, ...] | None = None
     summary_json: str | None = None
+    truth_log: str | None = None  # MCAP file of the ground truth (evaluation only; never sent)
     gcs_decimation: int = 10  # telemetry to the GCS link every n-th step
 
     def validate(self) -> None:
@@ -141,6 +144,13 @@ class SitlServer:
         self._busy = 0.0
         self.profile = {"physics_s": 0.0, "telemetry_s": 0.0, "input_s": 0.0}
         self._hb_key: tuple | None = None
+        self.truth_log = None
+        if cfg.truth_log:
+            from bridge.mcap_log import FlightLog
+
+            self.truth_log = FlightLog(cfg.truth_log, {"model": cfg.model, "scenario": cfg.scenario,
+                                                       "vehicle": self.vehicle.source},
+                                       {"vehicle.toml": self.vehicle.to_toml().encode()})
         self._last_reject_text = -math.inf
 
     # ------------------------------------------------------------------ public
@@ -164,6 +174,9 @@ class SitlServer:
     def close(self) -> None:
         for link in self.links:
             link.close()
+        if self.truth_log is not None:
+            self.truth_log.close(self.summary().__dict__)
+            self.truth_log = None
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> SitlSummary:
@@ -270,6 +283,17 @@ class SitlServer:
         self._state = self.plant.state()
         self._send_telemetry()
         self.profile["telemetry_s"] += time.perf_counter() - t2
+        if self.truth_log is not None:
+            st = self._state
+            d = (self.scenario.disturbance.sample(np.array([self.scenario_time]))[0] if started
+                 else np.zeros(6))
+            self.truth_log.record("/truth/state", "uav.sitl.Truth", {
+                "t": self.t, "scenario_t": self.scenario_time if started else None, "time_boot_ms": self.t_ms,
+                "position": st.position, "velocity": st.velocity, "quaternion": st.quaternion, "euler": st.euler,
+                "body_rates": st.body_rates, "euler_rates": st.euler_rates, "acceleration": st.acceleration,
+                "thrust": st.thrust, "on_ground": st.on_ground, "d_force": d[:3], "d_torque": d[3:],
+                "command_mode": int(command.mode), "command_thrust": command.thrust,
+                "command_torque": command.torque if command.torque is not None else np.zeros(3)})
         if self.t - self._last_hb_sim >= 1.0 - 1e-9 or time.monotonic() - self._last_hb_wall >= 1.0:
             self._send_heartbeat()
         if cmd_was_started and self.cfg.duration is not None and self.scenario_time >= self.cfg.duration - 1e-9:

@@ -184,3 +184,34 @@ def test_send_replays_the_vehicle_stream(logged_flight):
     with open(log, "rb") as fh:
         expected = sum(1 for _ in make_reader(fh).iter_messages(topics=["/mavlink/raw/in"]))
     assert sent == expected and got >= 0.98 * expected  # loopback UDP may drop a few under load
+
+
+def test_the_sitl_logs_its_ground_truth_and_the_companion_sees_the_same_vehicle(tmp_path):
+    vport, cport = _free(), _free()
+    truth, flight = tmp_path / "truth.mcap", tmp_path / "flight.mcap"
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--lockstep", "--duration", "30", "--log", str(truth), "--quiet"])
+    try:
+        res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "5",
+                              "--log", str(flight), "--quiet", "--no-zenoh"], capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(timeout=20)
+    with open(truth, "rb") as fh:
+        states = {json.loads(m.data)["time_boot_ms"]: json.loads(m.data)
+                  for _, _, m in make_reader(fh).iter_messages(topics=["/truth/state"])}
+    with open(flight, "rb") as fh:
+        ticks = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/controller/tick"])]
+    assert len(ticks) >= 500
+    matched = 0
+    for tk in ticks[::50]:
+        st = states.get(tk["time_boot_ms"])
+        if st is None:
+            continue
+        matched += 1
+        # what the controller measured (float32 over MAVLink, NED -> ENU) is the truth of that step
+        assert tk["position"] == pytest.approx(st["position"], abs=1e-5)
+        assert tk["euler"] == pytest.approx(st["euler"], abs=1e-5)
+    assert matched >= 8
+    assert any(s["d_force"] != [0.0, 0.0, 0.0] for s in states.values()) is False  # no disturbance before 18.75 s
