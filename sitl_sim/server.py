@@ -66,6 +66,7 @@ class SitlConfig:
     allow_sysids: tuple[int, ...] | None = None
     summary_json: str | None = None
     truth_log: str | None = None  # MCAP file of the ground truth (evaluation only; never sent)
+    zenoh_connect: tuple[str, ...] = ()  # publish uav/<sysid>/sitl/status to these Zenoh peers (opt-in)
     gcs_decimation: int = 10  # telemetry to the GCS link every n-th step
 
     def validate(self) -> None:
@@ -144,6 +145,12 @@ class SitlServer:
         self._busy = 0.0
         self.profile = {"physics_s": 0.0, "telemetry_s": 0.0, "input_s": 0.0}
         self._hb_key: tuple | None = None
+        self.zenoh = None
+        if cfg.zenoh_connect:
+            from bridge.zenoh_telemetry import ZenohSettings, open_session
+
+            self.zenoh = open_session(ZenohSettings(listen=[], connect=list(cfg.zenoh_connect)))
+            self._zpub = self.zenoh.declare_publisher(f"uav/{cfg.sysid}/sitl/status")
         self.truth_log = None
         if cfg.truth_log:
             from bridge.mcap_log import FlightLog
@@ -177,6 +184,10 @@ class SitlServer:
         if self.truth_log is not None:
             self.truth_log.close(self.summary().__dict__)
             self.truth_log = None
+        if self.zenoh is not None:
+            self._zpub.undeclare()
+            self.zenoh.close()
+            self.zenoh = None
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> SitlSummary:
@@ -313,6 +324,12 @@ class SitlServer:
                 link.send(*msgs)
 
     def _send_heartbeat(self) -> None:
+        if self.zenoh is not None:
+            c = self.commander
+            self._zpub.put(json.dumps({
+                "schema": "uav.sitl.status/1", "t": self.t, "scenario_t": self.scenario_time, "mode": c.mode.label,
+                "armed": c.armed, "failsafe": c.failsafe.value if c.failsafe else None, "landed": self._state.on_ground,
+                "lockstep_timeouts": self.lockstep_timeouts}).encode())
         self._last_hb_sim = self.t
         self._last_hb_wall = time.monotonic()
         errors = sum(l.stats.bad_crc + l.stats.bad_frames + l.stats.bad_signature for l in self.links)

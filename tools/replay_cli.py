@@ -26,8 +26,15 @@ def info(path: str) -> dict:
                 counts[channels.get(cid, str(cid))] = n
             t_min, t_max = st.message_start_time, st.message_end_time
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        # dropouts: gaps in the vehicle's clock between consecutive controller ticks (> 1.5 periods)
+        stamps = [json.loads(m.data)["time_boot_ms"] for _, _, m in reader.iter_messages(topics=["/controller/tick"])]
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    period = sorted(gaps)[len(gaps) // 2] if gaps else 0
+    dropouts = [g for g in gaps if period and g > 1.5 * period]
     return {"file": path, "duration_s": (t_max - t_min) / 1e9 if t_min is not None else None,
-            "messages": sum(counts.values()), "channels": dict(sorted(counts.items())), "metadata": meta}
+            "messages": sum(counts.values()), "channels": dict(sorted(counts.items())), "metadata": meta,
+            "ticks": len(stamps), "tick_period_ms": period, "dropouts": len(dropouts),
+            "longest_dropout_ms": max(dropouts) if dropouts else 0}
 
 
 def recover(src: str, dst: str) -> dict:
@@ -251,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.json:
                 print(json.dumps(d, indent=1))
             else:
-                print(f"{d['file']}: {d['duration_s']:.1f} s, {d['messages']} messages")
+                print(f"{d['file']}: {d['duration_s']:.1f} s, {d['messages']} messages, {d['ticks']} controller ticks "
+                      f"every {d['tick_period_ms']} ms, {d['dropouts']} dropouts (longest {d['longest_dropout_ms']} ms)")
                 for topic, n in d["channels"].items():
                     print(f"  {n:8d}  {topic}")
                 s = d["metadata"].get("summary", {})

@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-rate", type=float, default=1000.0, help="RK4 rate [Hz] (default 1000, minimum 1000)")
     p.add_argument("--summary-json", metavar="FILE", help="write the exit summary as JSON")
     p.add_argument("--log", metavar="FILE.mcap", help="log the ground truth (state, d, commands) for evaluation")
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                   help="publish uav/<sysid>/sitl/status (mode, armed, failsafe) to this Zenoh peer, e.g. uav-ctl's")
     p.add_argument("--print-vehicle", action="store_true", help="print the default vehicle file and exit")
     p.add_argument("--quiet", action="store_true", help="no start-up and exit lines (see --summary-json)")
     return p
@@ -71,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
             allow_sysids=tuple(args.allow_sysid) if args.allow_sysid else None,
             summary_json=args.summary_json,
             truth_log=args.log,
+            zenoh_connect=tuple(args.zenoh_connect or ()),
         )
         vehicle = load_vehicle(cfg.vehicle_file)
         server = SitlServer(cfg, vehicle)

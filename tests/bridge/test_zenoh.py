@@ -47,3 +47,24 @@ def test_a_second_process_watches_the_weights_converge(tmp_path):
         errs = [relative_error(np.array(m["K"]), solve_gare(g).K) for m in w]
         assert errs[-1] < 0.02 and errs[-1] < errs[0]  # converging while the second process watches
         assert all(m["schema"] == "uav.learner.weights/1" for m in w)
+
+
+def test_the_sitl_publishes_its_status_when_asked(tmp_path):
+    zport = _free_tcp()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "4"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", "127.0.0.1:0", "--remote", f"127.0.0.1:{port}",
+                             "--scenario", "hover", "--speed", "2", "--zenoh-connect", endpoint, "--quiet"])
+    try:
+        out, _ = watch.communicate(timeout=30)
+    finally:
+        sitl.terminate()
+        sitl.wait(timeout=10)
+    msgs = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    status = [m for m in msgs if m["key"] == "uav/1/sitl/status"]
+    assert status and status[-1]["schema"] == "uav.sitl.status/1" and status[-1]["mode"] == "HOLD"
