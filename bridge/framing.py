@@ -16,12 +16,30 @@ from __future__ import annotations
 import hashlib
 import struct
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
+
+
+@dataclass
+class FrameStats:
+    """What :func:`parse_datagram` saw (both processes' link counters extend this)."""
+
+    datagrams: int = 0
+    bytes: int = 0
+    frames: int = 0
+    garbage_bytes: int = 0
+    bad_crc: int = 0
+    bad_signature: int = 0
+    bad_frames: int = 0
+    unknown_messages: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
 
 
 class SigningKeyError(ValueError):

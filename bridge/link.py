@@ -17,11 +17,11 @@ import os
 import select
 import socket
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.framing import make_mav, pack_frames, parse_datagram
+from bridge.framing import FrameStats, make_mav, pack_frames, parse_datagram
 
 ONBOARD_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -31,23 +31,12 @@ class LinkError(OSError):
 
 
 @dataclass
-class ConnStats:
+class ConnStats(FrameStats):
     """Counters of the companion's link."""
 
-    datagrams: int = 0
-    bytes: int = 0
-    frames: int = 0
-    garbage_bytes: int = 0
-    bad_crc: int = 0
-    bad_signature: int = 0
-    bad_frames: int = 0
-    unknown_messages: int = 0
     foreign: int = 0  # valid frames from anyone but the locked vehicle
     frames_sent: int = 0
     send_errors: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -90,6 +79,11 @@ class MavLink:
             self.stats.foreign += 1
             return False
         return True
+
+    def _tap_out(self, msgs, parts) -> None:  # noqa: ANN001
+        if self.tap is not None:
+            for msg, raw in zip(msgs, parts):
+                self.tap("out", msg, raw)
 
     def close(self) -> None: ...
 
@@ -160,9 +154,7 @@ class UdpLink(MavLink):
         except OSError:
             self.stats.send_errors += 1
             return
-        if self.tap is not None:
-            for msg, raw in zip(msgs, parts):
-                self.tap("out", msg, raw)
+        self._tap_out(msgs, parts)
 
     def close(self) -> None:
         self.sock.close()
@@ -215,9 +207,7 @@ class MavutilLink(MavLink):
         except OSError:
             self.stats.send_errors += 1
             return
-        if self.tap is not None:
-            for msg, raw in zip(msgs, parts):
-                self.tap("out", msg, raw)
+        self._tap_out(msgs, parts)
 
     def close(self) -> None:
         self.conn.close()

@@ -7,11 +7,11 @@ This is the only module of ``sitl_sim`` with sockets.
 from __future__ import annotations
 
 import socket
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.framing import SigningKeyError, load_signing_key, make_mav, pack, parse_datagram
+from bridge.framing import FrameStats, SigningKeyError, load_signing_key, make_mav, pack, parse_datagram
 
 __all__ = ["LinkStats", "UdpEndpoint", "SigningKeyError", "load_signing_key", "parse_hostport", "free_udp_port"]
 
@@ -31,26 +31,15 @@ def parse_hostport(text: str, what: str) -> tuple[str, int]:
 
 
 @dataclass
-class LinkStats:
+class LinkStats(FrameStats):
     """What arrived and what was done with it (all counts since start)."""
 
-    datagrams: int = 0
-    bytes: int = 0
-    frames: int = 0
-    garbage_bytes: int = 0
-    bad_crc: int = 0
-    bad_signature: int = 0
-    bad_frames: int = 0
-    unknown_messages: int = 0
     rejected_fields: int = 0
     not_for_us: int = 0
     disallowed_sender: int = 0
     unsupported: int = 0
     frames_sent: int = 0
     frames_dropped: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return asdict(self)
 
 
 class UdpEndpoint:
