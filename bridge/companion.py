@@ -429,6 +429,11 @@ class Companion:
         z = self.cfg.zenoh
         if z is not None:
             self._publish(z, t, out)
+        if self.cfg.log is not None and self.ticks % 100 == 0 and hasattr(self.cfg.log, "cost"):
+            k = max(self.ticks, 1)
+            self.cfg.log.cost({"t": t, "J1": self._jsum[0] / k, "J2": self._jsum[1] / k})
+            self.cfg.log.status({"t": t, "phase": self.phase.name.lower(), "hold": self.hold_result,
+                                 "learners": [lr.describe() for lr in getattr(self.ctrl, "learners", ())]})
         log = self.cfg.log
         if log is not None:
             log.tick(out, stamp, tel.position, frames.euler_to_quaternion(tel.euler), tel.euler)

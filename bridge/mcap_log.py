@@ -7,7 +7,10 @@ Channels (log time = wall clock, ns):
   to it, raw bytes, schemaless, message encoding ``mavlink`` (channel metadata: dialect, direction).
 - ``/mavlink/in/<MESSAGE>``, ``/mavlink/out/<MESSAGE>`` — the same frames decoded, JSON with a
   ``jsonschema`` schema per message type.
-- ``/controller/tick`` — t, reference, ξ₁, ξ₂, u₁, u₂, thrust, attitude reference, learned flags.
+- ``/controller/tick`` — t, reference, ξ₁, ξ₂, u₁, u₂, thrust, attitude reference, learned flags,
+  measured position and attitude; ``/controller/v_estimate`` — each period's lumped disturbances
+  v̄₁, v̄₂ from the telemetry increments (nominal model); ``/controller/cost`` (1 Hz, running J̄₁, J̄₂)
+  and ``/controller/status`` (1 Hz: phase, learners, hold).
 - ``/learner/<game>/iteration`` — weights and fit of every policy iteration, with the windows used.
 - ``/tf`` (``foxglove.FrameTransform``: world ENU -> base_link FLU) and ``/pose/vehicle``,
   ``/pose/reference`` (``foxglove.PoseInFrame``) for Foxglove's 3-D panel.
@@ -279,6 +282,18 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
     parser = m2.MAVLink(None)
     parser.robust_parsing = True
     summary = None
+    games = None
+    if attachments and "vehicle.toml" in attachments:  # the nominal model, for the v estimate
+        import tomllib
+
+        from controller.games import NominalModel, attitude_game, position_game
+        from sitl_sim.vehicle import vehicle_from_dict
+
+        model = NominalModel.from_vehicle(vehicle_from_dict(tomllib.loads(attachments["vehicle.toml"].decode())))
+        games = (position_game(model), attitude_game(model))
+    prev = None
+    t0_wall = time.monotonic()
+    last_status = -1.0
     try:
         while True:
             try:
@@ -301,6 +316,19 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
                                       u1=v[21:24], u2=v[24:27], attitude_ref=v[27:30],
                                       learned=(bool(v[30]), bool(v[31])))
                 log._tick(out, int(v[1]), v[32:35], v[35:39], v[39:42], item[2])
+                if games is not None and prev is not None and v[0] > prev[0]:
+                    from controller.irl import lumped_disturbance
+
+                    ts = np.array([prev[0], v[0]])
+                    est = [lumped_disturbance(ts, np.array([prev[1 + i], xi]), prev[3 + i][None], g)[0]
+                           for i, (g, xi) in enumerate(zip(games, (out.xi1, out.xi2)))]
+                    log._record("/controller/v_estimate", "uav.controller.VEstimate",
+                                {"t0": prev[0], "t1": float(v[0]), "v1": est[0], "v2": est[1]}, item[2])
+                prev = (float(v[0]), out.xi1.copy(), out.xi2.copy(), out.u1.copy(), out.u2.copy())
+            elif kind == "status":
+                log._record("/controller/status", "uav.controller.Status", item[1], item[2])
+            elif kind == "cost":
+                log._record("/controller/cost", "uav.controller.Cost", item[1], item[2])
             elif kind == "input_packed":
                 v = np.frombuffer(item[2], dtype=np.float64)
                 wrap = tuple(int(i) for i in np.flatnonzero(v[43:46]))
@@ -355,6 +383,12 @@ class ProcessFlightLog:
 
     def iteration(self, game: str, it, bases) -> None:  # noqa: ANN001
         self._put(("iteration", game, it, bases))
+
+    def status(self, fields: dict) -> None:
+        self._put(("status", fields, time.time_ns()))
+
+    def cost(self, fields: dict) -> None:
+        self._put(("cost", fields, time.time_ns()))
 
     def learner_input(self, game: str, args: tuple, worked: bool) -> None:
         t, y, yd, u, ref, ref_nodes, wrap = args

@@ -39,7 +39,7 @@ def test_the_log_has_every_frame_and_reads_back_in_log_time_order(logged_flight)
     log, summary = logged_flight
     raw = {"in": 0, "out": 0}
     decoded = {"in": 0, "out": 0}
-    ticks, last_t = 0, 0
+    ticks, last_t, v_est = 0, 0, 0
     parser = m2.MAVLink(None)
     parser.robust_parsing = True
     with open(log, "rb") as fh:
@@ -58,6 +58,9 @@ def test_the_log_has_every_frame_and_reads_back_in_log_time_order(logged_flight)
                 decoded[parts[2]] += 1
             elif channel.topic == "/controller/tick":
                 ticks += 1
+            elif channel.topic == "/controller/v_estimate":
+                v_est += 1
+                assert len(json.loads(message.data)["v2"]) == 3
             elif channel.topic == "/tf":
                 assert schema.name == "foxglove.FrameTransform"
                 tf = json.loads(message.data)
@@ -65,7 +68,7 @@ def test_the_log_has_every_frame_and_reads_back_in_log_time_order(logged_flight)
     link = summary["link"]
     assert raw["out"] == decoded["out"] == link["frames_sent"]
     assert raw["in"] == decoded["in"] > 0
-    assert ticks == summary["ticks"]
+    assert ticks == summary["ticks"] and v_est == ticks - 1
 
 
 def test_the_log_passes_an_independent_validator(logged_flight):
