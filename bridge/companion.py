@@ -56,7 +56,7 @@ class CompanionConfig:
     attitude_loop: str = "auto"  # 'companion' (send torque), 'autopilot' (attitude only), 'auto'
     heartbeat_timeout: float = 10.0  # [s] wall, to find the vehicle
     telemetry_timeout: float = 0.5  # [s] wall without attitude/position: safe command, stop learning
-    vehicle_lost_timeout: float = 3.0  # [s] wall without anything from the vehicle: give up
+    vehicle_lost_timeout: float = 1.0  # [s] wall without anything from the vehicle: report it and stop
     param_timeout: float = 5.0  # [s] wall
     stream_before_offboard: float = 1.2  # [s] of telemetry time (PX4 wants > 2 Hz for 1 s)
     hover_thrust: float | None = None  # normalised; None: read it from the vehicle
@@ -112,6 +112,7 @@ class Companion:
         self._att_wall = self._pos_wall = 0.0
         self._locked_at = time.monotonic()
         self._left_offboard = False
+        self._vehicle_lost = False
         self.hold_result = "not needed"
         self._jsum = [0.0, 0.0]
         self._published_iterations = [0, 0]
@@ -257,6 +258,7 @@ class Companion:
                 if msgs:
                     self._last_rx = now
                 elif now - self._last_rx > self.cfg.vehicle_lost_timeout:
+                    self._vehicle_lost = True  # nobody to ask for a hold: report at once
                     raise CompanionError(f"nothing from the vehicle for {self.cfg.vehicle_lost_timeout:g} s: "
                                          "it stopped or the link is down")
                 for msg in msgs:
@@ -479,6 +481,9 @@ class Companion:
             return
         if self.phase in (Phase.CONNECT, Phase.PARAMS, Phase.STREAM):
             return  # offboard was never asked for: nothing to undo
+        if self._vehicle_lost:
+            self.hold_result = "vehicle lost: not asked"
+            return
         hold = self.dialect.hold_custom()
         for _ in range(3):  # ask, and wait for the answer: a pilot must know what state it is left in
             try:

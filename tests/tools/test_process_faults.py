@@ -1,0 +1,94 @@
+"""Process faults: SIGKILL the companion (the vehicle fails safe and lands gently) or the vehicle
+(the companion reports it within about a second, closes its log and exits non-zero)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import common as m2
+
+BIN = Path(sys.executable).parent
+
+
+def _free() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_killing_the_companion_makes_the_vehicle_fail_safe_and_land(tmp_path):
+    vport, cport = _free(), _free()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.1)
+    summary = tmp_path / "sitl.json"
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--model", "rigid", "--scenario", "hover", "--gcs", f"127.0.0.1:{gcs.getsockname()[1]}",
+                             "--summary-json", str(summary), "--quiet"])
+    ctl = subprocess.Popen([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--reference", "hover",
+                            "--controller", "gare-hinf", "--duration", "60", "--quiet", "--no-zenoh"])
+    mav = m2.MAVLink(None)
+    mav.robust_parsing = True
+    try:
+        time.sleep(7.0)  # connect, arm, climb towards the 2-m hover point
+        os.kill(ctl.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        ctl.wait(timeout=10)
+        failsafe_at = disarmed = None
+        end = time.monotonic() + 20
+        while time.monotonic() < end and disarmed is None:
+            try:
+                data, _ = gcs.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for msg in mav.parse_buffer(data) or []:
+                if msg.get_type() == "STATUSTEXT":
+                    if "Failsafe: offboard lost" in msg.text and failsafe_at is None:
+                        failsafe_at = time.monotonic()
+                    if "Disarmed after landing" in msg.text:
+                        disarmed = time.monotonic()
+        assert failsafe_at is not None and disarmed is not None
+        assert failsafe_at - killed <= 1.0 + 0.2 + 0.1  # COM_OF_LOSS_T + 0.2 s (+ this reader's poll)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(timeout=10)
+        if ctl.poll() is None:
+            ctl.kill()
+        gcs.close()
+    s = json.loads(summary.read_text())
+    assert s["failsafes"] == 1 and 0.0 < s["touchdown_speed_max"] < 1.0
+
+
+def test_killing_the_vehicle_is_reported_within_a_second(tmp_path):
+    vport, cport = _free(), _free()
+    log = tmp_path / "flight.mcap"
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--quiet"])
+    ctl = subprocess.Popen([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "60", "--log",
+                            str(log), "--no-zenoh", "--quiet"], stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(5.0)
+        os.kill(sitl.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        _, err = ctl.communicate(timeout=20)
+        took = time.monotonic() - killed
+    finally:
+        for p in (sitl, ctl):
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+    assert ctl.returncode == 1
+    assert "nothing from the vehicle for 1 s" in err
+    assert took < 1.0 + 1.5  # reported after 1 s of silence; the rest is closing the log
+    with open(log, "rb") as fh:  # the log was closed cleanly: a summary, readable
+        reader = make_reader(fh)
+        assert reader.get_summary() is not None
+        assert any(m.name == "summary" for m in reader.iter_metadata())
