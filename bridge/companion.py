@@ -56,7 +56,8 @@ class CompanionConfig:
     attitude_loop: str = "auto"  # 'companion' (send torque), 'autopilot' (attitude only), 'auto'
     heartbeat_timeout: float = 10.0  # [s] wall, to find the vehicle
     telemetry_timeout: float = 0.5  # [s] wall without attitude/position: safe command, stop learning
-    vehicle_lost_timeout: float = 1.0  # [s] wall without anything from the vehicle: report it and stop
+    vehicle_silent_report: float = 1.0  # [s] wall without anything from the vehicle: say so, pause learning
+    vehicle_lost_timeout: float = 5.0  # [s] wall of silence after which the flight ends (inf: wait for it)
     param_timeout: float = 5.0  # [s] wall
     stream_before_offboard: float = 1.2  # [s] of telemetry time (PX4 wants > 2 Hz for 1 s)
     hover_thrust: float | None = None  # normalised; None: read it from the vehicle
@@ -67,6 +68,7 @@ class CompanionConfig:
     progress: object = None  # callable(str) for status lines, or None
     log: object = None  # a bridge.mcap_log.FlightLog, or None
     zenoh: object = None  # a bridge.zenoh_telemetry.ZenohTelemetry, or None
+    resume: bool = True  # after a failsafe took offboard control away: ask for it again
 
 
 @dataclass
@@ -113,6 +115,8 @@ class Companion:
         self._locked_at = time.monotonic()
         self._left_offboard = False
         self._vehicle_lost = False
+        self._silent_reported = False
+        self.resumed = 0
         self.hold_result = "not needed"
         self._jsum = [0.0, 0.0]
         self._published_iterations = [0, 0]
@@ -256,16 +260,33 @@ class Companion:
                 msgs = self.link.recv(0.05)
                 now = time.monotonic()
                 if msgs:
+                    if self._silent_reported:
+                        self._silent_reported = False
+                        self.say("the vehicle is back")
                     self._last_rx = now
-                elif now - self._last_rx > self.cfg.vehicle_lost_timeout:
+                elif now - self._last_rx > self.cfg.vehicle_silent_report and not self._silent_reported:
+                    self._silent_reported = True
+                    self.say(f"nothing from the vehicle for {self.cfg.vehicle_silent_report:g} s: learning paused, "
+                             f"waiting up to {self.cfg.vehicle_lost_timeout:g} s")
+                if not msgs and now - self._last_rx > self.cfg.vehicle_lost_timeout:
                     self._vehicle_lost = True  # nobody to ask for a hold: report at once
                     raise CompanionError(f"nothing from the vehicle for {self.cfg.vehicle_lost_timeout:g} s: "
                                          "it stopped or the link is down")
                 for msg in msgs:
                     self._handle(msg)
                 if self._left_offboard:
-                    raise CompanionError("the vehicle left offboard control or disarmed during the flight "
-                                         "(failsafe, RC or a ground station): learning stopped")
+                    self._left_offboard = False
+                    if not self.cfg.resume:
+                        raise CompanionError("the vehicle left offboard control or disarmed during the flight "
+                                             "(failsafe, RC or a ground station): learning stopped")
+                    # a failsafe (e.g. a link blackout): stream again and ask for offboard control again;
+                    # the scenario clock goes on, the learner's windows across the gap are dropped
+                    self.resumed += 1
+                    self.phase = Phase.STREAM
+                    self._stream_start_ms = None
+                    self._pending = None
+                    self._deferred = None
+                    self.say("the vehicle left offboard control (failsafe?): streaming and asking for it again")
                 if self._att is None or self._pos is None:
                     if now - self._locked_at > self.cfg.param_timeout + 5.0:
                         missing = [n for n, m in (("ATTITUDE", self._att), ("LOCAL_POSITION_NED", self._pos)) if m is None]
@@ -407,6 +428,11 @@ class Companion:
     def _start_flight(self) -> None:
         stamp, _ = self._deferred if self._deferred is not None else (self._last_tick_ms, None)
         self._deferred = None
+        if self._t0_ms is not None:  # resuming after a failsafe: the scenario clock keeps running
+            self.phase = Phase.FLY
+            self.say("offboard control resumed")
+            self._fly_tick(stamp, self._att, self._pos, time.monotonic())
+            return
         self._t0_ms = stamp
         self.phase = Phase.FLY
         self.say("armed in offboard: scenario clock started, the controller flies")
@@ -513,7 +539,8 @@ class Companion:
                      "scenario_s": r.t[-1] if r.t else 0.0,
                      "realtime_factor": (r.t[-1] / wall) if r.t and wall > 0 else 0.0,
                      "dialect": self.dialect.name if self.dialect else None, "torque_path": self.torque_path,
-                     "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason, "hold": self.hold_result}
+                     "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason, "hold": self.hold_result,
+                     "resumed": self.resumed}
         if r.t:
             dt = float(np.median(np.diff(r.t))) if len(r.t) > 1 else 0.01
             t = np.array(r.t)

@@ -38,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
     p.add_argument("--heartbeat-timeout", type=float, default=10.0)
     p.add_argument("--hover-thrust", type=float, help="normalised hover thrust, if the vehicle has no parameter for it")
+    p.add_argument("--no-resume", action="store_true", help="end the flight if a failsafe takes offboard control away")
+    p.add_argument("--vehicle-timeout", type=float, default=5.0, metavar="S",
+                   help="end the flight after S s without anything from the vehicle (default 5; it is reported after 1 s)")
+    p.add_argument("--wait-for-vehicle", action="store_true", help="never give up on a silent vehicle")
     p.add_argument("--json", metavar="FILE", help="write the flight summary here")
     p.add_argument("--log", metavar="FILE.mcap", help="log every frame and the controller's internals (MCAP)")
     z = p.add_argument_group("Zenoh telemetry (an embedded peer; multicast scouting off unless asked)")
@@ -104,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = CompanionConfig(duration=args.duration, attitude_loop=args.attitude_loop,
                           heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
                           gravity=vehicle.body.gravity, progress=say, log=log, hover_thrust=args.hover_thrust,
-                          zenoh=zt)
+                          zenoh=zt, resume=not args.no_resume,
+                          vehicle_lost_timeout=float("inf") if args.wait_for_vehicle else args.vehicle_timeout)
     comp = Companion(link, ctrl, cfg)
     code = 0
     summary: dict = {}

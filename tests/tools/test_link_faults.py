@@ -55,3 +55,30 @@ def test_lossy_delayed_flooded_link_flight_completes_close_to_the_clean_one(tmp_
     assert faulty["link"]["garbage_bytes"] > 0 or faulty["link"]["bad_frames"] > 0  # the flood arrived, was skipped
     proxy = json.loads((tmp_path / "faulty_proxy.json").read_text())
     assert proxy["up"]["lost"] > 0 and proxy["down"]["lost"] > 0 and proxy["up"]["garbage_sent"] > 0
+
+
+def test_a_two_second_blackout_fails_safe_and_the_flight_resumes(tmp_path):
+    vport, cport, up, down = _free(), _free(), _free(), _free()
+    proxy = subprocess.Popen([str(BIN / "uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle", str(vport),
+                              "--companion", str(cport), "--both-blackout", "9+2"], stderr=subprocess.DEVNULL)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    sitl_summary = tmp_path / "sitl.json"
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{up}",
+                             "--gcs", f"127.0.0.1:{gcs.getsockname()[1]}", "--summary-json", str(sitl_summary), "--quiet"])
+    out = tmp_path / "ctl.json"
+    try:
+        res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "16",
+                              "--controller", "gare-hinf", "--no-zenoh", "--json", str(out)],
+                             capture_output=True, text=True, timeout=90)
+    finally:
+        for p in (sitl, proxy):
+            p.send_signal(signal.SIGTERM)
+            p.wait(timeout=10)
+        gcs.close()
+    assert res.returncode == 0, res.stderr
+    d = json.loads(out.read_text())
+    assert d["resumed"] >= 1 and d["telemetry_timeouts"] >= 1  # the controller's time-out handling, then resume
+    assert d["exit_reason"] == "duration reached"
+    assert "offboard control resumed" in res.stderr
+    assert json.loads(sitl_summary.read_text())["failsafes"] == 1  # the vehicle's failsafe engaged (its text was lost)

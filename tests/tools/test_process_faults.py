@@ -73,7 +73,7 @@ def test_killing_the_vehicle_is_reported_within_a_second(tmp_path):
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--quiet"])
     ctl = subprocess.Popen([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "60", "--log",
-                            str(log), "--no-zenoh", "--quiet"], stderr=subprocess.PIPE, text=True)
+                            str(log), "--no-zenoh", "--vehicle-timeout", "2"], stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(5.0)
         os.kill(sitl.pid, signal.SIGKILL)
@@ -86,8 +86,9 @@ def test_killing_the_vehicle_is_reported_within_a_second(tmp_path):
                 p.kill()
             p.wait(timeout=10)
     assert ctl.returncode == 1
-    assert "nothing from the vehicle for 1 s" in err
-    assert took < 1.0 + 1.5  # reported after 1 s of silence; the rest is closing the log
+    assert "nothing from the vehicle for 1 s: learning paused" in err  # reported after 1 s of silence
+    assert "error: nothing from the vehicle for 2 s" in err
+    assert took < 2.0 + 1.5  # gave up after --vehicle-timeout; the rest is closing the log
     with open(log, "rb") as fh:  # the log was closed cleanly: a summary, readable
         reader = make_reader(fh)
         assert reader.get_summary() is not None
