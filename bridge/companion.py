@@ -25,7 +25,7 @@ from enum import Enum
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.dialects import Dialect, detect
+from bridge.dialects import ArduPilot, Dialect, UavSim, detect
 from bridge.link import LinkError, MavLink
 from bridge.telemetry import telemetry_from_ned
 from controller import frames
@@ -323,9 +323,9 @@ class Companion:
 
     def _read_params(self) -> None:
         self.phase = Phase.PARAMS
-        names = ("MPC_THR_HOVER", "UAV_THR_MAX", "UAV_TRQ_MAX_R", "UAV_TRQ_MAX_P", "UAV_TRQ_MAX_Y", "UAV_MASS")
-        if self.link.vehicle.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            names = ("MOT_THST_HOVER", "GUID_OPTIONS")
+        # the dialect is known only from the answers, so ask for what either family may have
+        ardupilot = self.link.vehicle.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+        names = ArduPilot().params if ardupilot else UavSim().params
         sys_, comp = self._target()
         end = time.monotonic() + self.cfg.param_timeout
         asked = 0.0

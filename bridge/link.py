@@ -80,7 +80,15 @@ class MavLink:
             return False
         return True
 
-    def _tap_out(self, msgs, parts) -> None:  # noqa: ANN001
+    def _send(self, msgs: tuple, write) -> None:  # noqa: ANN001 - write(bytes) of the transport
+        """Pack (one write for all frames), count, and hand every frame sent to the tap."""
+        parts = pack_frames(self.mav, *msgs)
+        try:
+            write(b"".join(parts))
+            self.stats.frames_sent += len(msgs)
+        except OSError:
+            self.stats.send_errors += 1
+            return
         if self.tap is not None:
             for msg, raw in zip(msgs, parts):
                 self.tap("out", msg, raw)
@@ -147,14 +155,7 @@ class UdpLink(MavLink):
         dest = self.vehicle.address if self.vehicle is not None else self.remote
         if dest is None:
             return  # udpin before the vehicle is known: nowhere to send yet
-        parts = pack_frames(self.mav, *msgs)
-        try:
-            self.sock.sendto(b"".join(parts), dest)
-            self.stats.frames_sent += len(msgs)
-        except OSError:
-            self.stats.send_errors += 1
-            return
-        self._tap_out(msgs, parts)
+        self._send(msgs, lambda buf: self.sock.sendto(buf, dest))
 
     def close(self) -> None:
         self.sock.close()
@@ -200,14 +201,7 @@ class MavutilLink(MavLink):
         return out
 
     def send(self, *msgs: mavlink2.MAVLink_message) -> None:
-        parts = pack_frames(self.mav, *msgs)
-        try:
-            self.conn.write(b"".join(parts))
-            self.stats.frames_sent += len(msgs)
-        except OSError:
-            self.stats.send_errors += 1
-            return
-        self._tap_out(msgs, parts)
+        self._send(msgs, self.conn.write)
 
     def close(self) -> None:
         self.conn.close()

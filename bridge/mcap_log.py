@@ -292,8 +292,6 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
         model = NominalModel.from_vehicle(vehicle_from_dict(tomllib.loads(attachments["vehicle.toml"].decode())))
         games = (position_game(model), attitude_game(model))
     prev = None
-    t0_wall = time.monotonic()
-    last_status = -1.0
     try:
         while True:
             try:

@@ -398,8 +398,6 @@ def ned_telemetry(q, omega, p, v, acc, g, out):
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel now, so the first control period of a flight
     never stalls for seconds while numba compiles."""
-    from sitl_sim import kernels as k  # noqa: PLW0406 - the module's own functions
-
     prm = np.zeros(N_PRM)
     prm[0], prm[1], prm[2:5], prm[13], prm[14], prm[16], prm[17] = 1.0, 9.8, 0.1, 1e-5, 900.0, 0.02, 40.0
     prm[11], prm[12], prm[32:35] = 0.4, 0.05, 1.0
@@ -407,8 +405,8 @@ def warm_up() -> None:
     cmd[0], cmd[1], cmd[2] = MODE_ATTITUDE, 9.8, 1.0
     dist = np.zeros((3, 6))
     integ, aux = np.zeros(3), np.zeros(6)
-    k.paper_advance(np.zeros(PAPER_NX), cmd, integ, dist, prm, 1e-3, 1, aux)
+    paper_advance(np.zeros(PAPER_NX), cmd, integ, dist, prm, 1e-3, 1, aux)
     xr = np.zeros(RIGID_NX)
     xr[6] = 1.0
-    k.rigid_advance(xr, cmd, integ, dist, prm, 1e-3, 1, aux)
-    k.ned_telemetry(np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 9.8, np.zeros(19))
+    rigid_advance(xr, cmd, integ, dist, prm, 1e-3, 1, aux)
+    ned_telemetry(np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 9.8, np.zeros(19))

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl_sim.link import free_udp_port
+
 
 def _physics(model: str, seconds: float) -> dict:
     from sitl_sim.disturbance import PaperDisturbance
@@ -79,18 +81,13 @@ def _numpy_rk4_paper(seconds: float) -> dict:
             "physics_steps_per_s": n / wall, "realtime_factor": seconds / wall}
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 def _lockstep(model: str, steps: int) -> dict:
     """uav-sitl --lockstep (paper scenario, armed in OFFBOARD, attitude setpoints through the vehicle's
     rate loop, the disturbance on) in its own process vs a minimal pymavlink client answering every step."""
     from pymavlink.dialects.v20 import common as m2
 
-    vport, cport = _free_port(), _free_port()
+    vport, cport = free_udp_port(), free_udp_port()
     exe = Path(sys.executable).parent / "uav-sitl"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "tools.sitl_cli"]
     with tempfile.TemporaryDirectory() as tmp:

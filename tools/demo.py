@@ -10,17 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from sitl_sim.link import free_udp_port
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _plot(log, path: Path) -> None:
@@ -62,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    vport, cport = _free_port(), _free_port()
+    vport, cport = free_udp_port(), free_udp_port()
     exe = Path(sys.executable).parent / "uav-sitl"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "tools.sitl_cli"]
     summary_path = out / "demo_sitl_summary.json"

@@ -6,21 +6,17 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from sitl_sim.link import free_udp_port
+
 from controller.factory import CONTROLLERS
 from tools.compare_cli import PAPER_TABLE2
 
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _exe(name: str) -> list[str]:
@@ -51,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     log_path = None if args.no_log else (args.log or time.strftime("out/logs/flight-%Y%m%d-%H%M%S.mcap"))
-    vport, cport = _free_port(), _free_port()
+    vport, cport = free_udp_port(), free_udp_port()
     wall0 = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
         ctl_json = Path(args.json) if args.json else Path(tmp) / "ctl.json"
