@@ -96,6 +96,8 @@ class Companion:
         self.ticks = 0
         self.telemetry_dropped = 0  # stale or out-of-order samples rejected
         self.telemetry_timeouts = 0
+        self.unsafe_outputs = 0  # controller outputs that were not finite: a neutral command went instead
+        self.learner_events: list[tuple[float, str]] = []  # (scenario time, what the learners did)
         self.statustext: list[str] = []
         self._att = self._pos = None
         self._last_tick_ms = -1
@@ -447,6 +449,16 @@ class Companion:
         tel = telemetry_from_ned(t, [pos.x, pos.y, pos.z], [pos.vx, pos.vy, pos.vz], [att.roll, att.pitch, att.yaw],
                                  [att.rollspeed, att.pitchspeed, att.yawspeed])
         out = self.ctrl.tick(tel)
+        for text in getattr(self.ctrl, "events", ()):
+            self._learner_event(t, text)
+        if not (math.isfinite(out.thrust) and np.all(np.isfinite(out.attitude_ref)) and np.all(np.isfinite(out.torque))):
+            # never reaches the actuators: a level, hover-thrust command goes instead (counted, said once a second)
+            self.unsafe_outputs += 1
+            if self.unsafe_outputs == 1 or self.ticks % 100 == 0:
+                self.say(f"controller output not finite at t = {t:.2f} s: neutral command sent instead")
+            self._neutral(stamp, np.array([0.0, 0.0, tel.euler[2]]))
+            self.ticks += 1
+            return
         torque = out.torque if self.torque_path else None
         self._setpoints(stamp, self._thrust_norm(out.thrust), out.attitude_ref, torque)
         self.record.latency_s.append(time.monotonic() - now)
@@ -480,6 +492,17 @@ class Companion:
         r.u2.append(out.u2)
         r.learned.append(out.learned)
         self.ticks += 1
+
+    def _learner_event(self, t: float, text: str) -> None:
+        """A learner switched, gave up or reverted: said, logged and published at once."""
+        self.learner_events.append((t, text))
+        self.say(f"t = {t:.2f} s: {text}")
+        learners = [lr.describe() for lr in getattr(self.ctrl, "learners", ())]
+        if self.cfg.log is not None and hasattr(self.cfg.log, "status"):
+            self.cfg.log.status({"t": t, "phase": self.phase.name.lower(), "hold": self.hold_result,
+                                 "learners": learners, "event": text})
+        if self.cfg.zenoh is not None:
+            self.cfg.zenoh.status(t, self.phase.name.lower(), learners, self.hold_result, event=text)
 
     def _publish(self, z, t: float, out) -> None:  # noqa: ANN001
         """Zenoh: tracking at 10 Hz, costs, status and weights at 1 Hz and at every new iteration."""
@@ -540,7 +563,8 @@ class Companion:
                      "realtime_factor": (r.t[-1] / wall) if r.t and wall > 0 else 0.0,
                      "dialect": self.dialect.name if self.dialect else None, "torque_path": self.torque_path,
                      "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason, "hold": self.hold_result,
-                     "resumed": self.resumed}
+                     "resumed": self.resumed, "unsafe_outputs": self.unsafe_outputs,
+                     "learner_events": [{"t": t, "event": e} for t, e in self.learner_events]}
         if r.t:
             dt = float(np.median(np.diff(r.t))) if len(r.t) > 1 else 0.01
             t = np.array(r.t)

@@ -102,9 +102,12 @@ class ZenohTelemetry:
                                "position_error": _list(xi1[:3]), "position_error_norm": float(np.linalg.norm(xi1[:3])),
                                "yaw_error": float(xi2[2]), "xi1": _list(xi1), "xi2": _list(xi2)})
 
-    def status(self, t: float, phase: str, learners: list[str], hold: str) -> None:
-        self._put("status", {"schema": f"uav.status/{SCHEMA_VERSION}", "t": t, "phase": phase, "learners": learners,
-                             "hold": hold})
+    def status(self, t: float, phase: str, learners: list[str], hold: str, event: str | None = None) -> None:
+        """1 Hz, and at once with ``event`` when a learner switches, gives up or reverts."""
+        obj = {"schema": f"uav.status/{SCHEMA_VERSION}", "t": t, "phase": phase, "learners": learners, "hold": hold}
+        if event is not None:
+            obj["event"] = event
+        self._put("status", obj)
 
     def close(self) -> None:
         try:

@@ -33,6 +33,7 @@ class LearnerStatus(Enum):
     NOT_CONVERGED = "did not converge: behaviour policy kept"
     REJECTED = "learned weights rejected: behaviour policy kept"
     DISABLED = "not learned: the autopilot closes this loop"
+    REVERTED = "learned policy misbehaved in flight: behaviour policy restored"
 
 
 @dataclass(frozen=True)
@@ -131,7 +132,9 @@ class OnlineLearner:
         self.v_last: np.ndarray | None = None  # the newest interval's lumped-disturbance estimate
         self._acc: dict | None = None  # the window being accumulated by ingest_tick
         self._prev_tick: tuple | None = None
-        self.dropped_windows = 0  # windows discarded (irregular sampling, angle error at ±π)
+        self.dropped_windows = 0  # windows discarded (irregular sampling, angle error at ±π, bad samples)
+        self.rejected_samples = 0  # ticks refused because an input was not finite
+        self.revert_reason = ""
         self._pending_rows: tuple[np.ndarray, np.ndarray] | None = None
         self.seconds = 0.0  # wall time spent in policy iteration
         self.excitation = float("nan")  # σ_min/σ_max of the rows when iteration was last considered
@@ -170,6 +173,15 @@ class OnlineLearner:
         y = np.asarray(y, dtype=float)
         yd = np.asarray(yd, dtype=float)
         ref = np.asarray(ref, dtype=float)
+        if not (np.isfinite(t) and np.all(np.isfinite(y)) and np.all(np.isfinite(yd)) and np.all(np.isfinite(u))
+                and np.all(np.isfinite(ref)) and np.all(np.isfinite(ref_nodes))):
+            # a sample that is not finite would poison every moment after it: refuse it, drop the
+            # window it falls in, and start a new one at the next good sample
+            self.rejected_samples += 1
+            if self._acc is not None and self._acc["k"] > 0:
+                self.dropped_windows += 1
+            self._acc = self._prev_tick = None
+            return
         d = len(y)
         xi = np.concatenate([y - ref[0], yd - ref[1]])
         for i in wrap:
@@ -223,7 +235,13 @@ class OnlineLearner:
     @property
     def done(self) -> bool:
         return self.status in (LearnerStatus.LEARNED, LearnerStatus.NOT_CONVERGED, LearnerStatus.REJECTED,
-                               LearnerStatus.DISABLED)
+                               LearnerStatus.DISABLED, LearnerStatus.REVERTED)
+
+    def revert(self, reason: str) -> None:
+        """The learned gain misbehaved on the plant: give it up for good (the caller restores K₀)."""
+        self.gain = None
+        self.status = LearnerStatus.REVERTED
+        self.revert_reason = reason
 
     def work(self) -> Iteration | None:
         """Advance policy iteration by at most ``rows_per_tick`` rows; returns a finished iteration."""
@@ -325,4 +343,6 @@ class OnlineLearner:
             return f"{self.game.name}: {self.status.value} ({self.windows}/{self.cfg.min_windows} windows{why})"
         if self.status is LearnerStatus.REJECTED and self.validations:
             return f"{self.game.name}: {self.status.value} ({self.validations[-1].reason})"
+        if self.status is LearnerStatus.REVERTED:
+            return f"{self.game.name}: {self.status.value} ({self.revert_reason})"
         return f"{self.game.name}: {self.status.value} (iteration {len(self.history)})"

@@ -27,6 +27,7 @@ from controller.attitude_filter import CommandFilter
 from controller.bases import linear_basis, quadratic_basis
 from controller.disturbance_estimate import DisturbanceObserver, coupling_term
 from controller.exploration import Exploration
+from controller.gain_monitor import GainMonitor, MonitorConfig, stage_cost
 from controller.games import Game, NominalModel, attitude_game, position_game
 from controller.irl import GAUSS_NODES, Bases
 from controller.learner import LearnerConfig, LearnerStatus, OnlineLearner
@@ -93,6 +94,7 @@ class ControllerConfig:
     feedforward: bool = False  # add the reference terms of v (ζ̈_r, ζ̇_r, ϑ̇_r, ϑ̈_r)
     compensate: bool = False  # subtract the external disturbance estimated from telemetry
     compensation_tau: float = 0.1  # [s] low-pass of the disturbance estimate
+    monitor: MonitorConfig = field(default_factory=MonitorConfig)  # when a learned gain is given up in flight
 
 
 def behaviour_gain(game: Game) -> np.ndarray:
@@ -132,6 +134,8 @@ class GameTheoreticController:
         self.observers = tuple(DisturbanceObserver(g, c.compensation_tau) for g in self.games)
         self._prev: dict | None = None  # last tick's reference and commands (for the observers)
         self.learner_inputs: list = []
+        self.monitors = tuple(GainMonitor(c.dt, c.monitor) for _ in self.games)
+        self.events: list[str] = []  # what happened to the learners this tick (switches, reverts), for the caller
         self._Kz = np.array(model.drag_translational) / model.mass
         self._Kt = np.array(model.drag_rotational)
         self._J = np.array(model.inertia)
@@ -179,6 +183,16 @@ class GameTheoreticController:
         u2 = np.clip(u2 + extra2, -self._torque_max, self._torque_max)
         if c.compensate:
             self._observe(tel, ref, att_ref, att_rate_ref, xi1, xi2, vc, u2)
+        # ---- the learned gains on the plant: back to the behaviour policy if one misbehaves
+        self.events = []
+        for i, (game, xi, u) in enumerate(zip(self.games, (xi1, xi2), (vc.u1_applied - extra1, u2 - extra2))):
+            lr = self.learners[i]
+            using = lr.status is LearnerStatus.LEARNED and lr.gain is not None and self.K[i] is lr.gain
+            why = self.monitors[i].observe(stage_cost(xi, u, game.costs.Q, game.costs.R), using)
+            if why is not None:
+                lr.revert(why)
+                self.K[i] = np.array(self.K_behaviour[i], dtype=float)
+                self.events.append(lr.describe())
         # ---- learning (integrals inside each tick: the reference is ours and known exactly there)
         self.learner_inputs = []  # this tick's (game, ingest_tick arguments, worked): for logs and replay
         if c.learn and not all(lr.done for lr in self.learners):
@@ -207,6 +221,8 @@ class GameTheoreticController:
                     if lr.status is LearnerStatus.LEARNED and lr.gain is not None:
                         self.K[i] = lr.gain
                         self.exploration[i].stop(tel.t)
+                    if lr.done:
+                        self.events.append(lr.describe())
         self._ticks += 1
         return ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
                              vc.u1_applied, u2, ref, self.learned)

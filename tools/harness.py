@@ -61,10 +61,12 @@ def fly(
     vehicle: VehicleParams | None = None,
     dt: float = 0.01,
     progress=None,  # noqa: ANN001 - callable(fraction) or None
+    disturbance_file: str | None = None,
 ) -> FlightLog:
-    """Fly ``duration`` seconds of ``scenario`` on plant ``model`` with ``controller``."""
+    """Fly ``duration`` seconds of ``scenario`` on plant ``model`` with ``controller`` (``disturbance_file``:
+    a CSV profile replacing the scenario's disturbance, as ``uav-sitl --disturbance``)."""
     vehicle = vehicle or load_vehicle()
-    scn = make_scenario(scenario, vehicle)
+    scn = make_scenario(scenario, vehicle, disturbance_file)
     plant = make_plant(model, vehicle, ground=scn.ground)
     plant.reset(scn.initial)
     fmax, tmax, g = vehicle.thrust_max, vehicle.torque_max, vehicle.body.gravity
