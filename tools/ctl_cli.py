@@ -42,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle-timeout", type=float, default=5.0, metavar="S",
                    help="end the flight after S s without anything from the vehicle (default 5; it is reported after 1 s)")
     p.add_argument("--wait-for-vehicle", action="store_true", help="never give up on a silent vehicle")
+    p.add_argument("--inject-gain-fault", metavar="GAME:SCALE",
+                   help="failure injection: multiply GAME's (position|attitude) learned gain by SCALE once it is "
+                        "validated, e.g. attitude:-1 (exercises the in-flight watch; never for real flights)")
     p.add_argument("--json", metavar="FILE", help="write the flight summary here")
     p.add_argument("--log", metavar="FILE.mcap", help="log every frame and the controller's internals (MCAP)")
     z = p.add_argument_group("Zenoh telemetry (an embedded peer; multicast scouting off unless asked)")
@@ -70,6 +73,15 @@ def main(argv: list[str] | None = None) -> int:
     ctrl = make_controller(args.controller, model, trajectory, thrust_max=vehicle.thrust_max,
                            torque_max=tuple(vehicle.torque_max), seed=args.seed, learn=not args.no_learn,
                            explore_scale=args.explore_scale, gains=gains)
+    if args.inject_gain_fault:
+        from tools.fault_injection import LearnedGainFault, parse_gain_fault
+
+        try:
+            ctrl = LearnedGainFault(ctrl, *parse_gain_fault(args.inject_gain_fault))
+        except ValueError as exc:
+            print(f"uav-ctl: error: {exc}", file=sys.stderr)
+            link.close()
+            return 2
     say = None if args.quiet else (lambda text: print(f"uav-ctl: {text}", file=sys.stderr, flush=True))
     log = None
     if args.log:

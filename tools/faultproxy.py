@@ -6,8 +6,10 @@ Topology (all on loopback)::
     (the vehicle's --local is VEH)            forwards UP -> CTL and DOWN -> VEH
 
 Per direction (``up`` = vehicle -> companion, ``down`` = companion -> vehicle): loss, delay with
-jitter, duplication, reordering, corruption (one random byte flipped), blackouts (time windows with
-nothing through), and a flood of garbage datagrams at both endpoints. Everything is seeded, so a
+jitter, duplication, reordering, corruption (one random byte flipped), NaN injection (one float field
+of one frame set to NaN or ±Inf and the frame re-packed with a valid CRC: a faulty sensor or a
+broken sender, which a CRC cannot catch), blackouts (time windows with nothing through), and a
+flood of garbage datagrams at both endpoints. Everything is seeded, so a
 fault run can be repeated; the counters come out as JSON.
 """
 
@@ -24,6 +26,8 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 
+from pymavlink.dialects.v20 import common as mavlink2
+
 
 @dataclass
 class LinkFaults:
@@ -35,10 +39,11 @@ class LinkFaults:
     duplicate: float = 0.0
     reorder: float = 0.0
     corrupt: float = 0.0
+    nan: float = 0.0  # per datagram: a float field of one (unsigned) frame becomes NaN or ±Inf, CRC valid
     blackouts: list[tuple[float, float]] = field(default_factory=list)  # (start, duration) from proxy start
 
     def validate(self, name: str) -> None:
-        for k in ("loss", "duplicate", "reorder", "corrupt"):
+        for k in ("loss", "duplicate", "reorder", "corrupt", "nan"):
             v = getattr(self, k)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} {k} must be a probability 0..1, got {v}")
@@ -55,6 +60,7 @@ class ProxyStats:
     duplicated: int = 0
     reordered: int = 0
     corrupted: int = 0
+    nan_injected: int = 0
     garbage_sent: int = 0
 
 
@@ -84,6 +90,8 @@ class FaultProxy:
         self._held: dict[str, tuple[bytes, tuple[str, int], socket.socket] | None] = {"up": None, "down": None}
         self._stop = False
         self.t0 = time.monotonic()
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
 
     @property
     def ports(self) -> tuple[int, int]:
@@ -116,6 +124,11 @@ class FaultProxy:
             b[self.rng.randrange(len(b))] ^= 1 << self.rng.randrange(8)
             data = bytes(b)
             st.corrupted += 1
+        if f.nan > 0 and self.rng.random() < f.nan:
+            poisoned = self._poison(data)
+            if poisoned is not None:
+                data = poisoned
+                st.nan_injected += 1
         if self.rng.random() < f.reorder and self._held[direction] is None:
             self._held[direction] = (data, dest, sock)  # goes out after the next datagram
             st.reordered += 1
@@ -129,6 +142,26 @@ class FaultProxy:
         if held is not None:
             self._held[direction] = None
             self._schedule(now + max(0.0, f.delay) + 1e-4, held[2], held[0], held[1])
+
+    def _poison(self, data: bytes) -> bytes | None:
+        """The datagram with one float field of one frame set to NaN/±Inf, re-packed with its own
+        ids and sequence number (a valid CRC); None if no unsigned frame has a float field."""
+        try:
+            msgs = self._parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - garbage in, nothing to poison
+            return None
+        candidates = [(i, n) for i, m in enumerate(msgs) if not m.get_header().incompat_flags & 0x01
+                      for n, t, k in zip(m.fieldnames, m.fieldtypes, m.array_lengths) if t == "float" and k == 0]
+        if not candidates:
+            return None
+        i, name = self.rng.choice(candidates)
+        msg = msgs[i]
+        setattr(msg, name, self.rng.choice([float("nan"), float("inf"), float("-inf")]))
+        mav = mavlink2.MAVLink(None, srcSystem=msg.get_srcSystem(), srcComponent=msg.get_srcComponent())
+        mav.seq = msg.get_seq()
+        parts = [m.get_msgbuf() for m in msgs]
+        parts[i] = msg.pack(mav)
+        return b"".join(bytes(p) for p in parts)
 
     def run(self, duration: float | None = None) -> dict:
         next_garbage = time.monotonic()
@@ -188,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument(f"--{d}-duplicate", type=float)
         p.add_argument(f"--{d}-reorder", type=float)
         p.add_argument(f"--{d}-corrupt", type=float)
+        p.add_argument(f"--{d}-nan", type=float, help="probability per datagram of a NaN/Inf float field (valid CRC)")
         p.add_argument(f"--{d}-blackout", metavar="T+D[,T+D]", help="windows: start+duration [s] from the proxy start")
     p.add_argument("--garbage-rate", type=float, default=0.0, help="garbage datagrams per second at each endpoint")
     p.add_argument("--seed", type=int, default=0)
@@ -199,6 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         get = lambda k: getattr(args, f"{d}_{k}") if getattr(args, f"{d}_{k}") is not None else getattr(args, f"both_{k}")  # noqa: E731
         return LinkFaults(loss=get("loss") or 0.0, delay=get("delay") or 0.0, jitter=get("jitter") or 0.0,
                           duplicate=get("duplicate") or 0.0, reorder=get("reorder") or 0.0, corrupt=get("corrupt") or 0.0,
+                          nan=get("nan") or 0.0,
                           blackouts=_blackouts(get("blackout")))
 
     try:

@@ -14,6 +14,7 @@ from controller.learner import LearnerStatus
 from controller.reference import FigureEight
 from controller.tracking import ControllerConfig, GameTheoreticController
 from sitl_sim.vehicle import load_vehicle
+from tools.fault_injection import LearnedGainFault, parse_gain_fault
 from tools.harness import fly
 
 VEHICLE = load_vehicle()
@@ -24,41 +25,35 @@ def _controller(**kw) -> GameTheoreticController:
     return GameTheoreticController(NominalModel.from_vehicle(VEHICLE), FigureEight(), cfg)
 
 
-class _Tamper:
-    """Wraps the controller; at the first tick a learner is LEARNED, ``spoil`` replaces its gain
-    (a solver bug, or a plant the nominal model does not describe) without any validation."""
+class _Tamper(LearnedGainFault):
+    """The injected fault of ``uav-ctl --inject-gain-fault``, with a record of what followed."""
 
-    def __init__(self, ctrl: GameTheoreticController, game: int, spoil) -> None:  # noqa: ANN001
-        self.ctrl, self.game, self.spoil = ctrl, game, spoil
-        self.t_spoiled = self.t_reverted = None
+    def __init__(self, ctrl: GameTheoreticController, game: int, scale: float) -> None:
+        super().__init__(ctrl, game, scale)
+        self.t_reverted = None
         self.events: list[tuple[float, str]] = []
         self.max_tilt_after = 0.0
 
     def tick(self, tel):  # noqa: ANN001, ANN201
-        out = self.ctrl.tick(tel)
+        out = super().tick(tel)
         self.events += [(tel.t, e) for e in self.ctrl.events]
-        lr = self.ctrl.learners[self.game]
-        if self.t_spoiled is None and lr.status is LearnerStatus.LEARNED:
-            lr.gain = self.spoil(lr.gain)
-            self.ctrl.K[self.game] = lr.gain
-            self.t_spoiled = tel.t
-        if self.t_spoiled is not None:
+        if self.t_injected is not None:
             self.max_tilt_after = max(self.max_tilt_after, float(np.max(np.abs(tel.euler[:2]))))
-            if self.t_reverted is None and lr.status is LearnerStatus.REVERTED:
+            if self.t_reverted is None and self.ctrl.learners[self.game].status is LearnerStatus.REVERTED:
                 self.t_reverted = tel.t
         return out
 
 
-@pytest.mark.parametrize("game,spoil", [(1, lambda K: -K), (1, lambda K: 30.0 * K), (0, lambda K: -K)],
+@pytest.mark.parametrize("game,scale", [(1, -1.0), (1, 30.0), (0, -1.0)],
                          ids=["attitude-sign-flipped", "attitude-30x", "position-sign-flipped"])
-def test_a_learned_gain_that_misbehaves_in_flight_is_replaced_by_the_behaviour_gain(game, spoil):
+def test_a_learned_gain_that_misbehaves_in_flight_is_replaced_by_the_behaviour_gain(game, scale):
     ctrl = _controller()
-    tamper = _Tamper(ctrl, game, spoil)
+    tamper = _Tamper(ctrl, game, scale)
     log = fly(tamper, duration=45.0)
     lr = ctrl.learners[game]
-    assert tamper.t_spoiled is not None and 20.0 < tamper.t_spoiled < 30.0
+    assert tamper.t_injected is not None and 20.0 < tamper.t_injected < 30.0
     assert lr.status is LearnerStatus.REVERTED and lr.gain is None
-    assert tamper.t_reverted - tamper.t_spoiled < 2.0
+    assert tamper.t_reverted - tamper.t_injected < 2.0
     assert np.array_equal(ctrl.K[game], ctrl.K_behaviour[game])
     assert "running cost" in lr.describe() and "behaviour policy restored" in lr.describe()
     assert any("restored" in e for _, e in tamper.events)  # said once, at the tick it happened
@@ -121,3 +116,10 @@ def test_the_monitor_counts_only_the_behaviour_policy_in_its_baseline_and_revert
     reasons = [m.observe(50.0, learned=True) for _ in range(100)]
     assert any(r is not None and "limit 3x" in r for r in reasons)
     assert GainMonitor(0.01, MonitorConfig(factor=0.0)).observe(1e9, learned=True) is None  # switched off
+
+
+def test_the_injected_fault_is_parsed_with_errors_that_say_what_is_wanted():
+    assert parse_gain_fault("attitude:-1") == (1, -1.0) and parse_gain_fault("position:30") == (0, 30.0)
+    for bad in ("yaw:-1", "attitude", "attitude:x", "attitude:nan"):
+        with pytest.raises(ValueError, match="GAME:SCALE|SCALE"):
+            parse_gain_fault(bad)

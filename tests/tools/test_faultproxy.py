@@ -75,3 +75,30 @@ def test_delay_jitter_and_reordering():
 def test_a_blackout_lets_nothing_through():
     got, st = _run(LinkFaults(blackouts=[(0.0, 30.0)]), n=200)
     assert got == [] and st.blacked_out == 200
+
+
+def test_nan_injection_repacks_one_float_field_with_a_valid_crc_and_leaves_signed_frames_alone():
+    import math
+
+    from pymavlink.dialects.v20 import common as m2
+
+    from bridge.framing import FrameStats, make_mav, pack, parse_datagram
+
+    tx = make_mav(1, 1)
+    datagram = pack(tx, m2.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0),
+                    m2.MAVLink_local_position_ned_message(10, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0))
+    proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", 0), ("127.0.0.1", 9), ("127.0.0.1", 9), LinkFaults(), LinkFaults())
+    try:
+        poisoned = [proxy._poison(datagram) for _ in range(20)]
+        signed = pack(make_mav(1, 1, b"k" * 32), m2.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
+        assert proxy._poison(signed) is None
+    finally:
+        proxy.close()
+    for data in poisoned:
+        st = FrameStats()
+        msgs = parse_datagram(make_mav(255, 190), data, st)
+        assert st.frames == 2 and st.bad_crc == 0  # still valid MAVLink: only the values are wrong
+        bad = [(m.get_type(), n) for m in msgs for n in m.fieldnames
+               if isinstance(getattr(m, n), float) and not math.isfinite(getattr(m, n))]
+        assert len(bad) == 1
+        assert [m.get_seq() for m in msgs] == [0, 1]

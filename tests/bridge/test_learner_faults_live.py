@@ -1,0 +1,90 @@
+"""Learner faults in a MAVLink flight: NaN telemetry (valid CRC) is refused at the boundary, an
+injected bad gain is given up for the behaviour gain, and both the log and Zenoh say why at once."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+BIN = Path(sys.executable).parent
+
+
+def _free(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _status_records(path: Path) -> list[dict]:
+    with open(path, "rb") as fh:
+        return [json.loads(m.data) for _, ch, m in make_reader(fh).iter_messages(topics=["/controller/status"])]
+
+
+def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path):
+    vport, cport, up, down = _free(), _free(), _free(), _free()
+    endpoint = f"tcp/127.0.0.1:{_free(socket.SOCK_STREAM)}"
+    watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "25"],
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proxy = subprocess.Popen([str(BIN / "uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle", str(vport),
+                              "--companion", str(cport), "--up-nan", "0.03", "--seed", "5",
+                              "--json", str(tmp_path / "proxy.json")], stderr=subprocess.DEVNULL)
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{up}",
+                             "--lockstep", "--quiet", "--summary-json", str(tmp_path / "sitl.json")])
+    log, out = tmp_path / "flight.mcap", tmp_path / "ctl.json"
+    time.sleep(1.0)  # the watcher listens first; uav-ctl finds the port taken and connects to it
+    try:
+        res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "30",
+                              "--inject-gain-fault", "attitude:-1", "--log", str(log), "--zenoh-listen", endpoint,
+                              "--json", str(out)], capture_output=True, text=True, timeout=120)
+    finally:
+        for p in (sitl, proxy):
+            p.send_signal(signal.SIGTERM)
+            p.wait(timeout=10)
+        watch.send_signal(signal.SIGINT)
+        watched, _ = watch.communicate(timeout=20)
+    assert res.returncode == 0, res.stderr
+    s = json.loads(out.read_text())
+    assert s["exit_reason"] == "duration reached" and s["scenario_s"] >= 29.9  # the flight went on
+    assert json.loads((tmp_path / "proxy.json").read_text())["up"]["nan_injected"] > 50
+    assert s["telemetry_dropped"] > 20 and s["unsafe_outputs"] == 0  # refused at the MAVLink boundary
+    events = [e["event"] for e in s["learner_events"]]
+    assert any(e.startswith("position: learned policy validated") for e in events)
+    assert any(e.startswith("attitude: fault injected") for e in events)
+    reverted = [e for e in events if e.startswith("attitude: learned policy misbehaved")]
+    assert reverted and "running cost" in reverted[0]
+    assert s["attitude"]["status"] == "reverted" and s["position"]["status"] == "learned"
+    assert "restored" in res.stderr  # said on the terminal
+    # the log and Zenoh carry the same sentence, at the moment it happened
+    logged = [r["event"] for r in _status_records(log) if "event" in r]
+    assert reverted[0] in logged
+    msgs = [json.loads(line) for line in watched.splitlines() if line.startswith("{")]
+    zenoh_events = [m.get("event") for m in msgs if m.get("key") == "uav/1/status"]
+    assert reverted[0] in zenoh_events
+    # nothing the vehicle was sent was invalid
+    assert json.loads((tmp_path / "sitl.json").read_text())["links"]["offboard"]["rejected_fields"] == 0
+
+
+def test_without_excitation_the_log_says_why_the_behaviour_policy_stays(tmp_path):
+    vport, cport = _free(), _free()
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--lockstep", "--quiet"])
+    log, out = tmp_path / "flight.mcap", tmp_path / "ctl.json"
+    try:
+        res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "23",
+                              "--explore-scale", "0", "--log", str(log), "--no-zenoh", "--quiet", "--json", str(out)],
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(timeout=10)
+    assert res.returncode == 0, res.stderr
+    s = json.loads(out.read_text())
+    assert s["exit_reason"] == "duration reached" and s["position"]["status"] == "collecting"
+    last = _status_records(log)[-1]["learners"]
+    assert all("excitation" in line and "below" in line for line in last), last
