@@ -7,6 +7,7 @@
 - :class:`VerifiedSigningMAVLink`: pymavlink's codec with the signature verified before the replay
   timestamp moves (see its docstring), and :func:`pack` keeping the signing clock at wall time.
 - :func:`load_signing_key`: a 32-byte key from a file (never printed).
+- :func:`loggable_frame`: what a log may keep of a frame (no SETUP_SIGNING, no signatures).
 
 No sockets here.
 """
@@ -20,6 +21,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.generator.mavcrc import x25crc
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
@@ -34,7 +36,9 @@ class FrameStats:
     frames: int = 0
     garbage_bytes: int = 0
     bad_crc: int = 0
-    bad_signature: int = 0
+    bad_signature: int = 0  # every frame refused by signing; of them:
+    unsigned: int = 0  # ... carried no signature
+    replayed: int = 0  # ... signed, but its timestamp was not newer than its stream's (a replay)
     bad_frames: int = 0
     unknown_messages: int = 0
 
@@ -78,19 +82,24 @@ class VerifiedSigningMAVLink(mavlink2.MAVLink):
     stream may start at most one minute behind our time).
     """
 
+    reject_reason: str | None = None  # why the last check_signature refused a frame (for the counters)
+
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         key = self.signing.secret_key
         assert key is not None
         if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            self.reject_reason = "signature"
             return False
         tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
         timestamp = tlow + (thigh << 32)
         stream = (msgbuf[-13], srcSystem, srcComponent)
         last = self.signing.stream_timestamps.get(stream)
         if last is not None and timestamp <= last:
-            return False  # replayed or reordered
+            self.reject_reason = "replay"  # replayed or reordered
+            return False
         if last is None and timestamp + 6_000_000 < self.signing.timestamp:
-            return False  # a new stream more than a minute old
+            self.reject_reason = "replay"  # a new stream more than a minute old
+            return False
         self.signing.stream_timestamps[stream] = timestamp
         self.signing.timestamp = max(self.signing.timestamp, timestamp)
         return True
@@ -107,6 +116,28 @@ def make_mav(sysid: int, compid: int, signing_key: bytes | None = None) -> Verif
         mav.signing.timestamp = signing_timestamp()
         mav.signing.allow_unsigned_callback = None  # reject every unsigned frame
     return mav
+
+
+def loggable_frame(raw: bytes) -> bytes | None:
+    """A frame as it may be written to a log: SETUP_SIGNING (it carries the key) -> None; a signed
+    frame -> the same frame unsigned (signature block removed, flag cleared, CRC recomputed), so a
+    log holds nothing to replay. MAVLink 1 frames cannot be signed and pass unchanged."""
+    raw = bytes(raw)
+    if len(raw) < 12 or raw[0] != MAGIC_V2:
+        return raw
+    msgid = raw[7] | raw[8] << 8 | raw[9] << 16
+    if msgid == mavlink2.MAVLINK_MSG_ID_SETUP_SIGNING:
+        return None
+    if not raw[2] & 0x01:
+        return raw
+    entry = mavlink2.mavlink_map.get(msgid)
+    if entry is None:
+        return None
+    body = bytearray(raw[: 10 + raw[1]])
+    body[2] &= 0xFE
+    crc = x25crc(bytes(body[1:]))
+    crc.accumulate(struct.pack("B", entry.crc_extra))
+    return bytes(body) + struct.pack("<H", crc.crc)
 
 
 def pack_frames(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> list[bytes]:
@@ -152,6 +183,7 @@ def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVL
             st.garbage_bytes += 1
             i += 1
             continue
+        mav.reject_reason = None
         try:
             msg = mav.decode(bytearray(data[i : i + total]))
         except mavlink2.MAVError as exc:
@@ -160,6 +192,11 @@ def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVL
                 st.bad_crc += 1
             elif "signature" in text:
                 st.bad_signature += 1
+                reason = getattr(mav, "reject_reason", None)
+                if reason == "replay":
+                    st.replayed += 1
+                elif reason is None:  # no signature was checked: the frame carried none
+                    st.unsigned += 1
             else:
                 st.bad_frames += 1
             st.garbage_bytes += 1

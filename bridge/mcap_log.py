@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from bridge.framing import loggable_frame
 from controller import frames
 
 _JSON_SCHEMA = "jsonschema"
@@ -183,9 +184,11 @@ class FlightLog:
 
     # ------------------------------------------------------------------ records
     def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
-        """One MAVLink frame ('in' or 'out'): raw and decoded (``t_ns``: log time, default now)."""
-        if not self.closed:
-            self._submit(self._frame, direction, msg, bytes(raw), time.time_ns() if t_ns is None else t_ns)
+        """One MAVLink frame ('in' or 'out'): raw and decoded (``t_ns``: log time, default now).
+        Signatures are stripped and SETUP_SIGNING is never written (:func:`bridge.framing.loggable_frame`)."""
+        raw = loggable_frame(raw)
+        if not self.closed and raw is not None:
+            self._submit(self._frame, direction, msg, raw, time.time_ns() if t_ns is None else t_ns)
 
     def _frame(self, direction: str, msg, raw: bytes, now: int) -> None:  # noqa: ANN001
         self._write(self._raw[direction], bytes(raw), now)
@@ -370,7 +373,9 @@ class ProcessFlightLog:
             self.dropped += 1
 
     def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
-        self._put(("frame", direction, bytes(raw), time.time_ns() if t_ns is None else t_ns))
+        raw = loggable_frame(raw)  # no key material or signatures cross into the writer process
+        if raw is not None:
+            self._put(("frame", direction, raw, time.time_ns() if t_ns is None else t_ns))
 
     def tick(self, out, time_boot_ms: int, position, quaternion_enu, euler=None) -> None:  # noqa: ANN001
         r = out.reference

@@ -63,7 +63,8 @@ class SitlConfig:
     physics_rate: float = 1000.0
     lockstep_timeout: float = 0.5
     lockstep_spin: float = 0.0003  # [s] busy-poll this long before sleeping in select (latency vs CPU)
-    allow_sysids: tuple[int, ...] | None = None
+    allow_sysids: tuple[int, ...] | None = None  # commands and setpoints only from these system ids (None: any)
+    allow_compids: tuple[int, ...] | None = None  # ... and only from these component ids (None: any)
     summary_json: str | None = None
     truth_log: str | None = None  # MCAP file of the ground truth (evaluation only; never sent)
     zenoh_connect: tuple[str, ...] = ()  # publish uav/<sysid>/sitl/status to these Zenoh peers (opt-in)
@@ -362,8 +363,10 @@ class SitlServer:
         if target not in (0, self.cfg.sysid):
             link.stats.not_for_us += 1
             return False
-        allow = self.cfg.allow_sysids
-        if allow is not None and msg.get_srcSystem() not in allow:
+        allow, allow_comp = self.cfg.allow_sysids, self.cfg.allow_compids
+        if (allow is not None and msg.get_srcSystem() not in allow) or (
+            allow_comp is not None and msg.get_srcComponent() not in allow_comp
+        ):
             link.stats.disallowed_sender += 1
             return False
         return True

@@ -6,7 +6,7 @@ Topology (all on loopback)::
     (the vehicle's --local is VEH)            forwards UP -> CTL and DOWN -> VEH
 
 Per direction (``up`` = vehicle -> companion, ``down`` = companion -> vehicle): loss, delay with
-jitter, duplication, reordering, corruption (one random byte flipped), NaN injection (one float field
+jitter, duplication, reordering, replays (a copy 0.5-3 s later), corruption (one random byte flipped), NaN injection (one float field
 of one frame set to NaN or ±Inf and the frame re-packed with a valid CRC: a faulty sensor or a
 broken sender, which a CRC cannot catch), blackouts (time windows with nothing through), and a
 flood of garbage datagrams at both endpoints. Everything is seeded, so a
@@ -40,10 +40,11 @@ class LinkFaults:
     reorder: float = 0.0
     corrupt: float = 0.0
     nan: float = 0.0  # per datagram: a float field of one (unsigned) frame becomes NaN or ±Inf, CRC valid
+    replay: float = 0.0  # per datagram: a copy is sent again 0.5-3 s later (a replay attack)
     blackouts: list[tuple[float, float]] = field(default_factory=list)  # (start, duration) from proxy start
 
     def validate(self, name: str) -> None:
-        for k in ("loss", "duplicate", "reorder", "corrupt", "nan"):
+        for k in ("loss", "duplicate", "reorder", "corrupt", "nan", "replay"):
             v = getattr(self, k)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} {k} must be a probability 0..1, got {v}")
@@ -61,6 +62,7 @@ class ProxyStats:
     reordered: int = 0
     corrupted: int = 0
     nan_injected: int = 0
+    replayed: int = 0
     garbage_sent: int = 0
 
 
@@ -133,6 +135,9 @@ class FaultProxy:
             self._held[direction] = (data, dest, sock)  # goes out after the next datagram
             st.reordered += 1
             return
+        if f.replay > 0 and self.rng.random() < f.replay:
+            self._schedule(now + self.rng.uniform(0.5, 3.0), sock, data, dest)
+            st.replayed += 1
         copies = 2 if self.rng.random() < f.duplicate else 1
         st.duplicated += copies - 1
         for _ in range(copies):
@@ -222,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument(f"--{d}-reorder", type=float)
         p.add_argument(f"--{d}-corrupt", type=float)
         p.add_argument(f"--{d}-nan", type=float, help="probability per datagram of a NaN/Inf float field (valid CRC)")
+        p.add_argument(f"--{d}-replay", type=float, help="probability per datagram of a copy re-sent 0.5-3 s later")
         p.add_argument(f"--{d}-blackout", metavar="T+D[,T+D]", help="windows: start+duration [s] from the proxy start")
     p.add_argument("--garbage-rate", type=float, default=0.0, help="garbage datagrams per second at each endpoint")
     p.add_argument("--seed", type=int, default=0)
@@ -233,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         get = lambda k: getattr(args, f"{d}_{k}") if getattr(args, f"{d}_{k}") is not None else getattr(args, f"both_{k}")  # noqa: E731
         return LinkFaults(loss=get("loss") or 0.0, delay=get("delay") or 0.0, jitter=get("jitter") or 0.0,
                           duplicate=get("duplicate") or 0.0, reorder=get("reorder") or 0.0, corrupt=get("corrupt") or 0.0,
-                          nan=get("nan") or 0.0,
+                          nan=get("nan") or 0.0, replay=get("replay") or 0.0,
                           blackouts=_blackouts(get("blackout")))
 
     try:

@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None) -> int:
         sitl_json = Path(tmp) / "sitl.json"
         sitl = _exe("uav-sitl") + ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                                    "--model", args.model, "--scenario", args.scenario,
-                                   "--duration", f"{args.duration + 10:g}", "--summary-json", str(sitl_json), "--quiet"]
+                                   "--duration", f"{args.duration + 10:g}", "--summary-json", str(sitl_json), "--quiet",
+                                   "--allow-sysid", "245", "--allow-compid", "191"]  # only our uav-ctl commands it
         if not args.realtime:
             sitl.append("--lockstep")
         ctl = _exe("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",

@@ -30,7 +30,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep-spin", type=float, default=0.0003, metavar="S",
                    help="busy-poll S wall seconds for the setpoint before sleeping (default 0.0003; 0 saves CPU)")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
-    p.add_argument("--allow-sysid", type=int, action="append", metavar="N", help="accept commands only from these system ids")
+    p.add_argument("--allow-sysid", type=int, action="append", metavar="N",
+                   help="accept commands and setpoints only from this system id (repeatable; default any)")
+    p.add_argument("--allow-compid", type=int, action="append", metavar="N",
+                   help="... and only from this component id (repeatable; e.g. 191, the onboard computer)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
     p.add_argument("--gcs", metavar="HOST:PORT", help="also talk to a ground station there (e.g. 127.0.0.1:14550)")
     p.add_argument("--vehicle", metavar="FILE", help="vehicle file, TOML or .json (default: the paper's quadrotor)")
@@ -71,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
             lockstep_timeout=args.lockstep_timeout,
             lockstep_spin=args.lockstep_spin,
             allow_sysids=tuple(args.allow_sysid) if args.allow_sysid else None,
+            allow_compids=tuple(args.allow_compid) if args.allow_compid else None,
             summary_json=args.summary_json,
             truth_log=args.log,
             zenoh_connect=tuple(args.zenoh_connect or ()),

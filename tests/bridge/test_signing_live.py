@@ -1,0 +1,141 @@
+"""Intruders: with MAVLink 2 signing on both sides, unsigned, wrongly signed and replayed frames are
+refused and counted by both processes and the signed flight flies as the clean one does; without
+signing, only the configured system/component ids command the vehicle. Logs keep no signatures."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import common as m2
+
+from bridge.framing import make_mav, pack
+
+BIN = Path(sys.executable).parent
+FORCE = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
+
+
+def _free() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Intruder(threading.Thread):
+    """Sends, every 10 ms, hostile frames to both processes: disarm, zero thrust and HOLD to the
+    vehicle, a disarmed heartbeat and a wild attitude to the companion, each from the real ids."""
+
+    def __init__(self, vport: int, cport: int | None, codecs: list) -> None:  # noqa: ANN001
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.vport, self.cport, self.codecs = vport, cport, codecs
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.wait(0.01):
+            for as_ctl, as_vehicle in self.codecs:
+                to_vehicle = pack(as_ctl, m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0,
+                                                                          FORCE, 0, 0, 0, 0, 0),
+                                  m2.MAVLink_set_attitude_target_message(0xFFFFFFFF, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.0),
+                                  m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0))
+                to_ctl = pack(as_vehicle, m2.MAVLink_heartbeat_message(m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_PX4, 1, 0,
+                                                                       m2.MAV_STATE_STANDBY, 3),
+                              m2.MAVLink_attitude_message(0x7FFFFFFF, 3.0, -3.0, 3.0, 50.0, 50.0, 50.0))
+                try:
+                    self.sock.sendto(to_vehicle, ("127.0.0.1", self.vport))
+                    if self.cport is not None:
+                        self.sock.sendto(to_ctl, ("127.0.0.1", self.cport))
+                except OSError:
+                    pass
+
+    def close(self) -> None:
+        self.stop.set()
+        self.join(5)
+        self.sock.close()
+
+
+def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=None, proxy: list[str] | None = None,
+            sitl_extra: list[str] | None = None, log: bool = False,
+            attack_companion: bool = True) -> tuple[dict, dict, dict | None]:  # noqa: ANN001
+    vport, cport = _free(), _free()
+    remote, procs = cport, []
+    signing = ["--signing-key", str(key)] if key else []
+    pjson = tmp_path / f"{name}_proxy.json"
+    if proxy:
+        up, down = _free(), _free()
+        procs.append(subprocess.Popen([str(BIN / "uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle",
+                                       str(vport), "--companion", str(cport), "--seed", "9", "--json", str(pjson),
+                                       *proxy], stderr=subprocess.DEVNULL))
+        remote = up
+    sjson, cjson = tmp_path / f"{name}_sitl.json", tmp_path / f"{name}_ctl.json"
+    procs.append(subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{remote}",
+                                   "--lockstep", "--quiet", "--summary-json", str(sjson), *signing, *(sitl_extra or [])]))
+    intruder = _Intruder(vport, cport if attack_companion else None, intruder_codecs) if intruder_codecs else None
+    try:
+        if intruder:
+            intruder.start()
+        res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "12",
+                              "--controller", "gare-hinf", "--quiet", "--no-zenoh", "--json", str(cjson), *signing,
+                              *(["--log", str(tmp_path / f"{name}.mcap")] if log else [])],
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        if intruder:
+            intruder.close()
+        for p in reversed(procs):
+            p.send_signal(signal.SIGTERM)
+            p.wait(timeout=10)
+    assert res.returncode == 0, res.stderr
+    return (json.loads(cjson.read_text()), json.loads(sjson.read_text()),
+            json.loads(pjson.read_text()) if proxy else None)
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    return _flight(tmp_path_factory.mktemp("clean"), "clean")[0]
+
+
+def test_signed_flight_refuses_unsigned_wrongly_signed_and_replayed_frames(tmp_path, clean):
+    key = tmp_path / "key.bin"
+    key.write_bytes(os.urandom(32))
+    wrong = os.urandom(32)
+    codecs = [(make_mav(245, 191), make_mav(1, 1)),  # unsigned
+              (make_mav(245, 191, wrong), make_mav(1, 1, wrong))]  # signed with another key
+    ctl, sitl, proxy = _flight(tmp_path, "signed", key, codecs, ["--both-replay", "0.05", "--both-duplicate", "0.05"],
+                               log=True)
+    # the signed flight flies as the clean one did: nothing hostile was applied (lockstep: same steps)
+    assert ctl["exit_reason"] == "duration reached" and ctl["J1"] == pytest.approx(clean["J1"], rel=0.02)
+    assert sitl["failsafes"] == 0 and sitl["armed"]
+    assert proxy["up"]["replayed"] > 10 and proxy["down"]["replayed"] > 10
+    for st in (ctl["link"], sitl["links"]["offboard"]):
+        assert st["unsigned"] > 100 and st["replayed"] > 10
+        assert st["bad_signature"] - st["unsigned"] - st["replayed"] > 100  # the wrong key
+    # the log keeps no signature and no key: every raw frame is unsigned, and none is SETUP_SIGNING
+    with open(tmp_path / "signed.mcap", "rb") as fh:
+        raw = [m.data for _, ch, m in make_reader(fh).iter_messages() if ch.topic.startswith("/mavlink/raw/")]
+    assert len(raw) > 1000
+    assert all(r[0] == 0xFD and not r[2] & 0x01 for r in raw)
+    assert key.read_bytes() not in (tmp_path / "signed.mcap").read_bytes()
+    rx = m2.MAVLink(None)
+    assert all(rx.decode(bytearray(r)) is not None for r in raw[:200])  # CRCs recomputed: still valid frames
+
+
+def test_only_the_configured_ids_command_the_vehicle(tmp_path, clean):
+    # (unsigned, so only the vehicle is attacked: an unsigned impostor heard before the vehicle would
+    # be taken for it by any companion; authenticating the vehicle is what signing is for, above)
+    codecs = [(make_mav(7, 191), make_mav(1, 1)),  # another system
+              (make_mav(245, 1), make_mav(1, 1))]  # our system, another component
+    ctl, sitl, _ = _flight(tmp_path, "ids", None, codecs, None, ["--allow-sysid", "245", "--allow-compid", "191"],
+                           attack_companion=False)
+    assert ctl["exit_reason"] == "duration reached" and ctl["J1"] == pytest.approx(clean["J1"], rel=0.02)
+    assert sitl["failsafes"] == 0 and sitl["armed"]
+    assert sitl["links"]["offboard"]["disallowed_sender"] > 300
