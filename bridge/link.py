@@ -35,6 +35,7 @@ class ConnStats(FrameStats):
     """Counters of the companion's link."""
 
     foreign: int = 0  # valid frames from anyone but the locked vehicle
+    accepted: int = 0  # frames of the locked vehicle handed to the companion (and to the log's tap)
     frames_sent: int = 0
     send_errors: int = 0
 
@@ -147,6 +148,7 @@ class UdpLink(MavLink):
                     continue
                 if self._filter(msg, addr):
                     out.append(msg)
+                    self.stats.accepted += 1
                     if self.tap is not None:
                         self.tap("in", msg, msg.get_msgbuf())
         return out
@@ -194,6 +196,7 @@ class MavutilLink(MavLink):
             self.stats.frames += 1
             if self._filter(msg, None):
                 out.append(msg)
+                self.stats.accepted += 1
                 if self.tap is not None:
                     self.tap("in", msg, msg.get_msgbuf())
             if time.monotonic() >= end and out:

@@ -10,58 +10,22 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as m2
 
-from bridge.framing import make_mav, pack
+from bridge.framing import make_mav
+from tools.intruder import Intruder
 
 BIN = Path(sys.executable).parent
-FORCE = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 
 
 def _free() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-class _Intruder(threading.Thread):
-    """Sends, every 10 ms, hostile frames to both processes: disarm, zero thrust and HOLD to the
-    vehicle, a disarmed heartbeat and a wild attitude to the companion, each from the real ids."""
-
-    def __init__(self, vport: int, cport: int | None, codecs: list) -> None:  # noqa: ANN001
-        super().__init__(daemon=True)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.vport, self.cport, self.codecs = vport, cport, codecs
-        self.stop = threading.Event()
-
-    def run(self) -> None:
-        while not self.stop.wait(0.01):
-            for as_ctl, as_vehicle in self.codecs:
-                to_vehicle = pack(as_ctl, m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.0,
-                                                                          FORCE, 0, 0, 0, 0, 0),
-                                  m2.MAVLink_set_attitude_target_message(0xFFFFFFFF, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.0),
-                                  m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0))
-                to_ctl = pack(as_vehicle, m2.MAVLink_heartbeat_message(m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_PX4, 1, 0,
-                                                                       m2.MAV_STATE_STANDBY, 3),
-                              m2.MAVLink_attitude_message(0x7FFFFFFF, 3.0, -3.0, 3.0, 50.0, 50.0, 50.0))
-                try:
-                    self.sock.sendto(to_vehicle, ("127.0.0.1", self.vport))
-                    if self.cport is not None:
-                        self.sock.sendto(to_ctl, ("127.0.0.1", self.cport))
-                except OSError:
-                    pass
-
-    def close(self) -> None:
-        self.stop.set()
-        self.join(5)
-        self.sock.close()
 
 
 def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=None, proxy: list[str] | None = None,
@@ -80,7 +44,7 @@ def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=
     sjson, cjson = tmp_path / f"{name}_sitl.json", tmp_path / f"{name}_ctl.json"
     procs.append(subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{remote}",
                                    "--lockstep", "--quiet", "--summary-json", str(sjson), *signing, *(sitl_extra or [])]))
-    intruder = _Intruder(vport, cport if attack_companion else None, intruder_codecs) if intruder_codecs else None
+    intruder = Intruder(vport, cport if attack_companion else None, intruder_codecs) if intruder_codecs else None
     try:
         if intruder:
             intruder.start()
