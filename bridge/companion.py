@@ -180,9 +180,13 @@ class Companion:
         self._setpoints(stamp_ms, hover, euler_enu, None)
 
     # ------------------------------------------------------------------ input
-    def _fresh(self, last, msg, fields: tuple[str, ...]) -> bool:  # noqa: ANN001
-        """A telemetry sample is used only if finite and not older than the last one (counted)."""
-        if not all(math.isfinite(getattr(msg, f)) for f in fields):
+    def _fresh(self, last, msg, fields: tuple[str, ...],  # noqa: ANN001
+               limits: dict[str, float] | None = None) -> bool:
+        """A telemetry sample is used only if finite, within ``limits`` (|field| <= limit, e.g. the
+        MAVLink range of an angle, with float32 rounding allowed) and not older than the last one
+        (counted)."""
+        if not all(math.isfinite(getattr(msg, f)) for f in fields) or any(
+                abs(getattr(msg, f)) > lim + 1e-3 for f, lim in (limits or {}).items()):
             self.telemetry_dropped += 1
             return False
         if last is not None and msg.time_boot_ms < last.time_boot_ms:
@@ -202,7 +206,9 @@ class Companion:
             self.hb = msg
             self._check_mode(msg)
         elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-            if self._fresh(self._att, msg, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")):
+            # ATTITUDE angles are -pi..pi (pitch -pi/2..pi/2); a yaw of 0..2pi is taken too (it is wrapped)
+            if self._fresh(self._att, msg, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+                           {"roll": math.pi, "pitch": math.pi / 2, "yaw": 2 * math.pi}):
                 self._att = msg
                 self._att_wall = time.monotonic()
         elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
