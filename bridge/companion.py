@@ -216,7 +216,15 @@ class Companion:
                 self._pos = msg
                 self._pos_wall = time.monotonic()
         elif mid == mavlink2.MAVLINK_MSG_ID_PARAM_VALUE:
-            self.params[msg.param_id] = float(msg.param_value)
+            # thrust and torque are scaled by these: a non-finite value, a hover thrust outside (0, 1]
+            # or a scale <= 0 would make setpoints NaN or out of range (or divide by zero); dropped, counted
+            value = float(msg.param_value)
+            hover = msg.param_id in ("MPC_THR_HOVER", "MOT_THST_HOVER")
+            scale = msg.param_id in ("UAV_THR_MAX", "UAV_TRQ_MAX_R", "UAV_TRQ_MAX_P", "UAV_TRQ_MAX_Y", "UAV_MASS")
+            if not math.isfinite(value) or (hover and not 0.0 < value <= 1.0) or (scale and not value > 0.0):
+                self.telemetry_dropped += 1
+            else:
+                self.params[msg.param_id] = value
         elif mid == mavlink2.MAVLINK_MSG_ID_STATUSTEXT:
             self.statustext.append(msg.text)
             self.say(f"vehicle: {msg.text}")
