@@ -259,7 +259,8 @@ class Companion:
                 self.say(f"arming refused (result {result}); retrying")
                 if self._deferred is not None:
                     tel_ms, euler = self._deferred
-                    self._neutral(tel_ms, euler)
+                    if tel_ms >= self._last_tick_ms:  # else newer ticks have sent their setpoints meanwhile
+                        self._neutral(tel_ms, euler)
                     self._deferred = None
 
     # ------------------------------------------------------------------ the run
