@@ -35,6 +35,7 @@ class ConnStats(FrameStats):
     """Counters of the companion's link."""
 
     foreign: int = 0  # valid frames from anyone but the locked vehicle
+    unlocked: int = 0  # valid frames before a vehicle was locked onto that did not lock it (not its heartbeat)
     accepted: int = 0  # frames of the locked vehicle handed to the companion (and to the log's tap)
     frames_sent: int = 0
     send_errors: int = 0
@@ -75,6 +76,7 @@ class MavLink:
             ):
                 self.vehicle = Vehicle(msg.get_srcSystem(), msg.get_srcComponent(), msg.autopilot, msg.type, addr)
                 return True
+            self.stats.unlocked += 1
             return False
         if msg.get_srcSystem() != v.sysid or (addr is not None and addr != v.address):
             self.stats.foreign += 1
