@@ -383,11 +383,15 @@ class SitlServer:
             else:
                 sp = mv.decode_actuator_target(msg)
             stamp = msg.time_boot_ms if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET else msg.time_usec // 1000
-            if stamp >= self.t_ms:
-                self._step_ready = True  # even a rejected setpoint answers the step (lockstep stays deterministic)
             if isinstance(sp, str):
                 link.stats.rejected_fields += 1
+                # a rejected setpoint still answers the step it is stamped for (lockstep stays
+                # deterministic), but no other: garbage stamped ahead must not step the vehicle
+                if stamp == self.t_ms:
+                    self._step_ready = True
                 return
+            if stamp >= self.t_ms:
+                self._step_ready = True
             self.commander.on_setpoint(self.t, sp)
             return
         if mid in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG, mavlink2.MAVLINK_MSG_ID_COMMAND_INT):
