@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import json
 import queue
+from collections.abc import Iterator
+from contextlib import contextmanager
 from types import SimpleNamespace
 import threading
 import time
@@ -408,3 +410,87 @@ class ProcessFlightLog:
         self._q.close()
         self._q.join_thread()
         self._proc.join(timeout=60)
+
+
+# ---------------------------------------------------------------------- reading
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+LIBRARY = "uav-games"  # the header's library of every log this project writes (uav-ctl, uav-sitl, uav-replay)
+
+
+class LogReadError(ValueError):
+    """A log that cannot be read; the message says which file, what is wrong and what to do."""
+
+
+def _looks_like(head: bytes) -> str:
+    """What a file that is not MCAP seems to be, from its first bytes."""
+    for magic, kind in ((b"\x89PNG", "a PNG image"), (b"\x1f\x8b", "gzip data"), (b"PK\x03\x04", "a zip archive"),
+                        (b"%PDF", "a PDF document"), (b"#ROSBAG", "a ROS 1 bag")):
+        if head.startswith(magic):
+            return f"it is {kind}"
+    if head and all(32 <= b < 127 or b in b"\t\r\n" for b in head):
+        return "it is text"
+    return f"it starts with bytes {head.hex(' ')}"
+
+
+def check_log_file(path: str | Path, complete: bool = True) -> None:
+    """Raise :class:`LogReadError` unless ``path`` is an MCAP file (and, if ``complete``, one that
+    was finished: a killed writer leaves no footer)."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(len(MCAP_MAGIC))
+            size = fh.seek(0, 2)
+            fh.seek(max(0, size - len(MCAP_MAGIC)))
+            tail = fh.read()
+    except OSError as exc:
+        raise LogReadError(f"cannot read log {p}: {exc.strerror}") from None
+    if size == 0:
+        raise LogReadError(f"log {p} is empty (0 bytes): nothing was written to it")
+    if head != MCAP_MAGIC:
+        raise LogReadError(f"{p} is not an MCAP file ({_looks_like(head)}); give a log written with --log")
+    if complete and (size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC):
+        raise LogReadError(f"log {p} is cut short ({size} bytes, no MCAP footer: was its writer killed?); "
+                           f"recover what it holds with: uav-replay --recover {p} OUT.mcap")
+
+
+def _read_errors() -> tuple[type[BaseException], ...]:
+    """What reading a damaged MCAP file raises (the mcap package's own errors, decompression, decoding)."""
+    import struct
+    import zlib
+
+    from mcap.exceptions import McapError
+
+    errors: tuple[type[BaseException], ...] = (McapError, struct.error, zlib.error, EOFError, UnicodeDecodeError,
+                                               json.JSONDecodeError, KeyError, IndexError)
+    try:
+        import zstandard
+
+        errors += (zstandard.ZstdError,)
+    except ImportError:  # pragma: no cover - a dependency of mcap's zstd chunks
+        pass
+    return errors
+
+
+@contextmanager
+def read_log(path: str | Path, ours: bool = True) -> Iterator:
+    """An ``mcap`` reader of the finished log ``path`` (``ours``: one written by this project),
+    with CRCs checked; every problem, found on opening or while reading in the ``with`` block,
+    is a :class:`LogReadError` that names the file and says what to do."""
+    from mcap.reader import make_reader
+
+    check_log_file(path)
+    errors = _read_errors()
+    with open(path, "rb") as fh:
+        try:
+            reader = make_reader(fh, validate_crcs=True)
+            library = reader.get_header().library
+            if ours and not library.startswith(LIBRARY):
+                summary = reader.get_summary()
+                topics = sorted({c.topic for c in summary.channels.values()}) if summary is not None else []
+                shown = ", ".join(topics[:5]) + (", ..." if len(topics) > 5 else "")
+                raise LogReadError(f"{path} is an MCAP file from {library or 'an unknown writer'!r} "
+                                   f"(channels: {shown or 'none'}), not a log of uav-ctl or uav-sitl")
+            yield reader
+        except errors as exc:
+            raise LogReadError(f"log {path} is damaged ({type(exc).__name__}: {exc}); recover what is readable "
+                               f"with: uav-replay --recover {path} OUT.mcap") from None

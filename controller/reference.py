@@ -118,26 +118,50 @@ class Waypoints:
     def __init__(self, path: str) -> None:
         from scipy.interpolate import CubicSpline
 
-        try:
-            rows = [ln for ln in open(path).read().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-        except OSError as exc:
-            raise ReferenceFileError(f"cannot read trajectory file {path}: {exc.strerror}") from None
-        header = [h.strip() for h in rows[0].split(",")] if rows else []
-        if header[:4] != ["t", "x", "y", "z"] or len(header) > 5 or (len(header) == 5 and header[4] != "yaw"):
-            raise ReferenceFileError(f"{path}: the header must be t,x,y,z or t,x,y,z,yaw; got {header}")
-        try:
-            data = np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
-        except ValueError:
-            raise ReferenceFileError(f"{path}: every row must be {len(header)} numbers") from None
-        if data.ndim != 2 or data.shape[1] != len(header) or len(data) < 2:
-            raise ReferenceFileError(f"{path}: needs at least two rows of {len(header)} numbers")
-        if not np.all(np.isfinite(data)) or np.any(np.diff(data[:, 0]) <= 0):
-            raise ReferenceFileError(f"{path}: values must be finite and t strictly increasing")
+        data = self.read_csv(path)
         self.t_end = float(data[-1, 0])
         self._pos = CubicSpline(data[:, 0], data[:, 1:4], bc_type="clamped")
         yaw = np.unwrap(data[:, 4]) if data.shape[1] == 5 else np.zeros(len(data))
         self._yaw = CubicSpline(data[:, 0], yaw, bc_type="clamped")
         self._t0 = float(data[0, 0])
+
+    @staticmethod
+    def read_csv(path: str) -> np.ndarray:
+        """The rows of a waypoint file as an (n, 4 or 5) array; every problem is a
+        :class:`ReferenceFileError` that names the file, the line and the column."""
+        where = f"trajectory file {path}"
+        try:
+            text = open(path, "rb").read().decode("utf-8")  # noqa: SIM115 - read at once
+        except OSError as exc:
+            raise ReferenceFileError(f"cannot read trajectory file {path}: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise ReferenceFileError(f"{where} is not a text CSV file (t,x,y,z[,yaw])") from None
+        lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
+        if not lines:
+            raise ReferenceFileError(f"{where} is empty; it needs a header t,x,y,z[,yaw] and at least two rows")
+        header = [h.strip() for h in lines[0][1].split(",")]
+        if header not in (["t", "x", "y", "z"], ["t", "x", "y", "z", "yaw"]):
+            raise ReferenceFileError(f"{where} line {lines[0][0]}: the header must be t,x,y,z or t,x,y,z,yaw; "
+                                     f"got {','.join(header)}")
+        if len(lines) < 3:
+            raise ReferenceFileError(f"{where} needs at least two rows of {','.join(header)}, got {len(lines) - 1}")
+        data = np.empty((len(lines) - 1, len(header)))
+        for i, (lineno, line) in enumerate(lines[1:]):
+            at = f"{where} line {lineno}"
+            cells = line.split(",")
+            if len(cells) != len(header):
+                raise ReferenceFileError(f"{at}: {len(cells)} values, expected {len(header)} ({','.join(header)})")
+            for j, (name, cell) in enumerate(zip(header, cells)):
+                try:
+                    data[i, j] = float(cell)
+                except ValueError:
+                    raise ReferenceFileError(f"{at}: column {name} is {cell.strip()!r}, not a number") from None
+                if not math.isfinite(data[i, j]):
+                    raise ReferenceFileError(f"{at}: column {name} is {cell.strip()}; every value must be finite")
+            if i and data[i, 0] <= data[i - 1, 0]:
+                raise ReferenceFileError(f"{at}: t = {data[i, 0]:g} after {data[i - 1, 0]:g}; "
+                                         "t must increase strictly")
+        return data
 
     def sample(self, t: float) -> ReferenceSample:
         tt = min(max(t, self._t0), self.t_end)

@@ -91,40 +91,55 @@ class ProfileDisturbance:
 
     @classmethod
     def from_csv(cls, path: str | Path, drag: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> "ProfileDisturbance":
+        """Read a profile CSV (see the class); every problem is a :class:`DisturbanceFileError`
+        that names the file, the line and the column."""
         names = ("fx", "fy", "fz", "mx", "my", "mz")
         wind = ("wx", "wy", "wz")
+        columns = ("t", *names, *wind)
+        where = f"disturbance file {path}"
         try:
-            with open(path, newline="") as fh:
-                reader = csv.DictReader(row for row in fh if row.strip() and not row.lstrip().startswith("#"))
-                header = [h.strip() for h in (reader.fieldnames or [])]
-                rows = list(reader)
+            text = Path(path).read_bytes().decode("utf-8")
         except OSError as exc:
             raise DisturbanceFileError(f"cannot read disturbance file {path}: {exc.strerror}") from None
-        unknown = sorted(set(header) - {"t", *names, *wind})
-        if "t" not in header or unknown:
+        except UnicodeDecodeError:
+            raise DisturbanceFileError(f"{where} is not a text CSV file (header t,fx,...)") from None
+        lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
+        if not lines:
+            raise DisturbanceFileError(f"{where} is empty; it needs a header (t and any of {', '.join(columns[1:])}) "
+                                       "and at least two rows")
+        cells = list(csv.reader(ln for _, ln in lines))
+        header = [h.strip() for h in cells[0]]
+        unknown = [h for h in header if h not in columns]
+        if "t" not in header or unknown or len(set(header)) != len(header):
             raise DisturbanceFileError(
-                f"{path}: the header needs a 't' column and only {', '.join(names + wind)}; got {header}"
+                f"{where} line {lines[0][0]}: the header needs a 't' column and only {', '.join(columns[1:])}, "
+                f"each once; got {header}"
             )
-        if len(rows) < 2:
-            raise DisturbanceFileError(f"{path}: needs at least two rows, got {len(rows)}")
-        table = np.zeros((len(rows), 7))
-        for i, row in enumerate(rows):
-            if None in row or None in row.values():
-                raise DisturbanceFileError(f"{path}: row {i + 2} does not have one value per header column")
-            row = {k.strip(): v for k, v in row.items()}
-            try:
-                table[i, 0] = float(row["t"])
-                for j, name in enumerate(names):
-                    table[i, 1 + j] = float(row[name]) if (row.get(name) or "").strip() else 0.0
-                for j, name in enumerate(wind):
-                    if (row.get(name) or "").strip():
-                        table[i, 1 + j] += drag[j] * float(row[name])
-            except (TypeError, ValueError):
-                raise DisturbanceFileError(f"{path}: row {i + 2} is not numeric: {row}") from None
-        if not np.all(np.isfinite(table)):
-            raise DisturbanceFileError(f"{path}: contains NaN or infinite values")
-        if np.any(np.diff(table[:, 0]) <= 0):
-            raise DisturbanceFileError(f"{path}: column t must increase strictly")
+        if len(lines) < 3:
+            raise DisturbanceFileError(f"{where} needs at least two rows of values, got {len(lines) - 1}")
+        table = np.zeros((len(lines) - 1, 7))
+        for i, ((lineno, _), row) in enumerate(zip(lines[1:], cells[1:])):
+            at = f"{where} line {lineno}"
+            if len(row) != len(header):
+                raise DisturbanceFileError(f"{at}: {len(row)} values, expected {len(header)} ({','.join(header)})")
+            values = {}
+            for h, v in zip(header, row):
+                if not v.strip() and h != "t":
+                    continue  # an empty cell is 0
+                try:
+                    values[h] = float(v)
+                except ValueError:
+                    raise DisturbanceFileError(f"{at}: column {h} is {v.strip()!r}, not a number") from None
+                if not np.isfinite(values[h]):
+                    raise DisturbanceFileError(f"{at}: column {h} is {v.strip()}; every value must be finite")
+            table[i, 0] = values["t"]
+            for j, name in enumerate(names):
+                table[i, 1 + j] = values.get(name, 0.0)
+            for j, name in enumerate(wind):
+                table[i, 1 + j] += drag[j] * values.get(name, 0.0)
+            if i and table[i, 0] <= table[i - 1, 0]:
+                raise DisturbanceFileError(f"{at}: t = {table[i, 0]:g} after {table[i - 1, 0]:g}; "
+                                           "column t must increase strictly")
         return cls(t=table[:, 0].copy(), values=table[:, 1:].copy(), source=str(path))
 
 

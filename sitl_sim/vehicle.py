@@ -29,7 +29,7 @@ def _vec3(value: object, name: str, positive: bool = False) -> tuple[float, floa
         raise VehicleFileError(f"{name} must be a list of 3 numbers, got {value!r}")
     out = tuple(float(v) for v in value)
     if not all(math.isfinite(v) for v in out) or (positive and min(out) <= 0):
-        raise VehicleFileError(f"{name} must be finite{' and > 0' if positive else ''}, got {value!r}")
+        raise VehicleFileError(f"{name} must be 3 finite numbers{' > 0' if positive else ''}, got {value!r}")
     return out  # type: ignore[return-value]
 
 
@@ -38,7 +38,7 @@ def _num(value: object, name: str, minimum: float | None = 0.0, strict: bool = T
         raise VehicleFileError(f"{name} must be a number, got {value!r}")
     v = float(value)
     if not math.isfinite(v) or (minimum is not None and (v <= minimum if strict else v < minimum)):
-        raise VehicleFileError(f"{name} must be finite and {'>' if strict else '>='} {minimum}, got {value!r}")
+        raise VehicleFileError(f"{name} must be a finite number {'>' if strict else '>='} {minimum:g}, got {value!r}")
     return v
 
 
@@ -183,16 +183,18 @@ def vehicle_from_dict(data: dict, source: str = "<dict>") -> VehicleParams:
 
 def load_vehicle(path: str | Path | None = None) -> VehicleParams:
     """Read a vehicle file, TOML or (by the ``.json`` suffix) JSON with the same tables (``None``: the
-    packaged paper quadrotor)."""
+    packaged paper quadrotor). Every problem is a :class:`VehicleFileError` naming the file."""
     if path is None:
         text = resources.files("sitl_sim.vehicles").joinpath(DEFAULT_VEHICLE).read_text()
-        source = f"<builtin {DEFAULT_VEHICLE}>"
-    else:
-        source = str(path)
-        try:
-            text = Path(path).read_text()
-        except OSError as exc:
-            raise VehicleFileError(f"cannot read vehicle file {source}: {exc.strerror}") from None
+        return vehicle_from_dict(tomllib.loads(text), f"<builtin {DEFAULT_VEHICLE}>")
+    source = str(path)
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise VehicleFileError(f"cannot read vehicle file {source}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise VehicleFileError(f"vehicle file {source} is not a text file (TOML, or JSON named .json); "
+                               "start from the output of uav-sitl --print-vehicle") from None
     if source.lower().endswith(".json"):
         try:
             data = json.loads(text)
@@ -200,12 +202,15 @@ def load_vehicle(path: str | Path | None = None) -> VehicleParams:
             raise VehicleFileError(f"vehicle file {source} is not valid JSON: {exc}") from None
         if not isinstance(data, dict):
             raise VehicleFileError(f"vehicle file {source}: the top level must be an object")
-        return vehicle_from_dict(data, source)
+    else:
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise VehicleFileError(f"vehicle file {source} is not valid TOML: {exc}") from None
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise VehicleFileError(f"vehicle file {source} is not valid TOML: {exc}") from None
-    return vehicle_from_dict(data, source)
+        return vehicle_from_dict(data, source)
+    except VehicleFileError as exc:
+        raise VehicleFileError(f"vehicle file {exc}") from None  # the message starts with the file name
 
 
 def default_vehicle_text() -> str:

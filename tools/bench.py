@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl_sim.link import free_udp_port
+from tools.cli_errors import check_writable, count, fail, positive
 
 
 def _physics(model: str, seconds: float) -> dict:
@@ -357,21 +358,26 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-bench", description="Benchmarks (JSON on stdout or --json FILE).")
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("sitl", help="physics in process and lockstep over UDP")
-    s.add_argument("--seconds", type=float, default=30.0, help="simulated seconds per in-process run (default 30)")
+    s.add_argument("--seconds", type=positive, default=30.0, help="simulated seconds per in-process run (default 30)")
     s.add_argument("--steps", type=int, default=3000, help="lockstep control periods over UDP (default 3000)")
-    s.add_argument("--repeat", type=int, default=3, help="runs of each measurement; the median is reported (default 3)")
+    s.add_argument("--repeat", type=count, default=3, help="runs of each measurement; the median is reported (default 3)")
     s.add_argument("--json", metavar="FILE", help="write the result here as well")
     lp = sub.add_parser("learner", help="R3F2 vs LS as data grow, the control tick, a 150-s in-process flight")
-    lp.add_argument("--repeat", type=int, default=3, help="flights per variant; the median is reported (default 3)")
+    lp.add_argument("--repeat", type=count, default=3, help="flights per variant; the median is reported (default 3)")
     lp.add_argument("--json", metavar="FILE", help="write the result here as well")
     lo = sub.add_parser("loop", help="uav-fly lockstep: wall from launch to summary, tick latency")
-    lo.add_argument("--duration", type=float, default=150.0, help="scenario seconds (default 150)")
-    lo.add_argument("--repeat", type=int, default=1)
+    lo.add_argument("--duration", type=positive, default=150.0, help="scenario seconds (default 150)")
+    lo.add_argument("--repeat", type=count, default=1)
     lo.add_argument("--json", metavar="FILE", help="write the result here as well")
     te = sub.add_parser("telemetry", help="per-tick cost of MCAP logging and Zenoh publishing, with and without")
-    te.add_argument("--duration", type=float, default=150.0)
+    te.add_argument("--duration", type=positive, default=150.0)
     te.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
+    if args.json:
+        try:  # fail now, not after minutes of measuring
+            check_writable(args.json, "--json")
+        except OSError as exc:
+            return fail("uav-bench", exc)
     if args.what == "telemetry":
         result = bench_telemetry(args.duration)
     elif args.what == "loop":

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.factory import CONTROLLERS
+from tools.cli_errors import INPUT_ERRORS, check_writable, count, fail, positive
 
 PAPER_TABLE2 = {"gd-rl": {"J1": 10.20, "J2": 0.0576}, "r3f2-irl": {"J1": 7.6775, "J2": 0.0582}}
 
@@ -87,17 +88,25 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-compare", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", choices=("paper",), default="paper")
     p.add_argument("--controllers", default=",".join(CONTROLLERS), help=f"comma list (default: {','.join(CONTROLLERS)})")
-    p.add_argument("--duration", type=float, default=150.0)
+    p.add_argument("--duration", type=positive, default=150.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--robustness", action="store_true", help="also fly r3f2-irl-ff and gare-hinf with mass and inertia ±30 %%")
     p.add_argument("--vehicle", metavar="FILE", help="nominal vehicle file (default: the paper's)")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--jobs", type=count, default=os.cpu_count() or 1)
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     bad = [n for n in names if n not in CONTROLLERS]
-    if bad:
+    if bad or not names:
         p.error(f"unknown controller(s) {bad}; choose from {', '.join(CONTROLLERS)}")
+    try:  # the workers load the vehicle file again: a bad one is said here, once
+        from sitl_sim.vehicle import load_vehicle
+
+        load_vehicle(args.vehicle)
+        if args.json:
+            check_writable(args.json, "--json")
+    except INPUT_ERRORS as exc:
+        return fail("uav-compare", exc)
     jobs = [(n, 1.0, 1.0) for n in names]
     if args.robustness:
         jobs += [(n, s, s) for n in ("r3f2-irl-ff", "gare-hinf") for s in (0.7, 1.3)]

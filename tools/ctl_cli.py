@@ -8,12 +8,13 @@ import sys
 from pathlib import Path
 
 from bridge.companion import Companion, CompanionConfig, CompanionError
-from bridge.framing import SigningKeyError, load_signing_key
-from bridge.link import LinkError, open_link
+from bridge.framing import load_signing_key
+from bridge.link import open_link
 from controller.factory import CONTROLLERS, load_gains, make_controller
-from controller.reference import ReferenceFileError, make_trajectory
 from controller.games import NominalModel
-from sitl_sim.vehicle import VehicleFileError, load_vehicle
+from controller.reference import make_trajectory
+from sitl_sim.vehicle import load_vehicle
+from tools.cli_errors import INPUT_ERRORS, check_readable, check_writable, fail, fraction, non_negative, positive
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,10 +26,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="paper (figure eight), hover, circle, step, or a CSV file t,x,y,z[,yaw] (default paper)")
     p.add_argument("--weights-in", metavar="FILE", help="start from these gains (JSON, per-game K, e.g. from --weights-out)")
     p.add_argument("--weights-out", metavar="FILE", help="save the learned weights at the end (JSON, per game)")
-    p.add_argument("--duration", type=float, default=150.0, help="scenario seconds to fly, then hold (default 150)")
+    p.add_argument("--duration", type=positive, default=150.0, help="scenario seconds to fly, then hold (default 150)")
     p.add_argument("--controller", choices=CONTROLLERS, default="r3f2-irl")
     p.add_argument("--no-learn", action="store_true", help="fly the behaviour policy only")
-    p.add_argument("--explore-scale", type=float, default=1.0, help="scale of the exploration signal (default 1)")
+    p.add_argument("--explore-scale", type=non_negative, default=1.0, help="scale of the exploration signal (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto",
                    help="who closes the attitude loop (auto: the companion where the vehicle takes torque)")
@@ -36,10 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid", type=int, default=245, help="our MAVLink system id (default 245)")
     p.add_argument("--target-sysid", type=int, help="lock onto this vehicle system id (default: the first autopilot)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
-    p.add_argument("--heartbeat-timeout", type=float, default=10.0)
-    p.add_argument("--hover-thrust", type=float, help="normalised hover thrust, if the vehicle has no parameter for it")
+    p.add_argument("--heartbeat-timeout", type=positive, default=10.0, metavar="S",
+                   help="give up after S s without an autopilot heartbeat (default 10)")
+    p.add_argument("--hover-thrust", type=fraction, help="normalised hover thrust, if the vehicle has no parameter for it")
     p.add_argument("--no-resume", action="store_true", help="end the flight if a failsafe takes offboard control away")
-    p.add_argument("--vehicle-timeout", type=float, default=5.0, metavar="S",
+    p.add_argument("--vehicle-timeout", type=positive, default=5.0, metavar="S",
                    help="end the flight after S s without anything from the vehicle (default 5; it is reported after 1 s)")
     p.add_argument("--wait-for-vehicle", action="store_true", help="never give up on a silent vehicle")
     p.add_argument("--inject-gain-fault", metavar="GAME:SCALE",
@@ -65,10 +67,14 @@ def main(argv: list[str] | None = None) -> int:
         key = load_signing_key(args.signing_key) if args.signing_key else None
         trajectory = make_trajectory(args.reference)
         gains = load_gains(args.weights_in) if args.weights_in else None
+        for path, option in ((args.json, "--json"), (args.weights_out, "--weights-out"), (args.log, "--log")):
+            if path:
+                check_writable(path, option, make_dirs=option == "--log")
+        if args.zenoh_config and not args.no_zenoh:
+            check_readable(args.zenoh_config, "--zenoh-config file")
         link = open_link(args.connect, sysid=args.sysid, signing_key=key, want_sysid=args.target_sysid)
-    except (VehicleFileError, SigningKeyError, LinkError, ReferenceFileError, ValueError) as exc:
-        print(f"uav-ctl: error: {exc}", file=sys.stderr)
-        return 2
+    except INPUT_ERRORS as exc:
+        return fail("uav-ctl", exc)
     model = NominalModel.from_vehicle(vehicle)
     ctrl = make_controller(args.controller, model, trajectory, thrust_max=vehicle.thrust_max,
                            torque_max=tuple(vehicle.torque_max), seed=args.seed, learn=not args.no_learn,
@@ -103,8 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             log = ProcessFlightLog(args.log, meta, {"vehicle.toml": vehicle.to_toml().encode()})
         except OSError as exc:
-            print(f"uav-ctl: error: cannot write log {args.log}: {exc.strerror}", file=sys.stderr)
-            return 2
+            link.close()
+            return fail("uav-ctl", f"cannot write log {args.log}: {exc.strerror}")
     zt = None
     if not args.no_zenoh:
         from bridge.zenoh_telemetry import DEFAULT_ENDPOINT, ZenohSettings, ZenohTelemetry

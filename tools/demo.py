@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from sitl_sim.link import free_udp_port
+from tools.cli_errors import fail, positive
 
 
 
@@ -50,14 +51,17 @@ def _plot(log, path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-demo", description=__doc__.splitlines()[0])
     p.add_argument("--model", choices=("paper", "rigid"), default="rigid")
-    p.add_argument("--altitude", type=float, default=2.0, help="hover altitude [m] (default 2)")
-    p.add_argument("--hover", type=float, default=10.0, help="hover time [s] (default 10)")
+    p.add_argument("--altitude", type=positive, default=2.0, help="hover altitude [m] (default 2)")
+    p.add_argument("--hover", type=positive, default=10.0, help="hover time [s] (default 10)")
     p.add_argument("--out", default="out", help="directory for the plot and summaries (default out/)")
     args = p.parse_args(argv)
     from tools.hover_client import fly_hover
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return fail("uav-demo", f"--out {out}: cannot create the directory ({exc.strerror})")
     vport, cport = free_udp_port(), free_udp_port()
     exe = Path(sys.executable).parent / "uav-sitl"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "tools.sitl_cli"]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
+import math
 import random
 import select
 import signal
@@ -27,6 +28,9 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from tools.cli_errors import (INPUT_ERRORS, check_writable, describe, fail, local_port, non_negative, positive,
+                              remote_port)
 
 
 @dataclass
@@ -205,33 +209,41 @@ class FaultProxy:
 
 
 def _blackouts(text: str | None) -> list[tuple[float, float]]:
+    """--*-blackout T+D[,T+D]: (start, duration) windows [s]."""
     out = []
     for part in (text or "").split(","):
         if part.strip():
             a, _, d = part.partition("+")
-            out.append((float(a), float(d)))
+            try:
+                window = (float(a), float(d))
+            except ValueError:
+                window = (math.nan, math.nan)
+            if not all(math.isfinite(v) and v >= 0 for v in window):
+                raise ValueError(f"blackout {part.strip()!r}: expected START+DURATION in seconds (>= 0), "
+                                 "e.g. 5+2 or 5+2,20+1")
+            out.append(window)
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-faultproxy", description=__doc__.splitlines()[0])
-    p.add_argument("--up", type=int, default=0, help="port the vehicle sends to (its --remote); 0 = free")
-    p.add_argument("--down", type=int, default=0, help="port the companion hears from and answers to; 0 = free")
-    p.add_argument("--vehicle", required=True, metavar="PORT", type=int, help="the vehicle's --local port")
-    p.add_argument("--companion", required=True, metavar="PORT", type=int, help="the companion's udpin port")
+    p.add_argument("--up", type=local_port, default=0, help="port the vehicle sends to (its --remote); 0 = free")
+    p.add_argument("--down", type=local_port, default=0, help="port the companion hears from and answers to; 0 = free")
+    p.add_argument("--vehicle", required=True, metavar="PORT", type=remote_port, help="the vehicle's --local port")
+    p.add_argument("--companion", required=True, metavar="PORT", type=remote_port, help="the companion's udpin port")
     for d in ("up", "down", "both"):
         p.add_argument(f"--{d}-loss", type=float)
-        p.add_argument(f"--{d}-delay", type=float, help="[s]")
-        p.add_argument(f"--{d}-jitter", type=float, help="[s], uniform ±")
+        p.add_argument(f"--{d}-delay", type=non_negative, help="[s]")
+        p.add_argument(f"--{d}-jitter", type=non_negative, help="[s], uniform ±")
         p.add_argument(f"--{d}-duplicate", type=float)
         p.add_argument(f"--{d}-reorder", type=float)
         p.add_argument(f"--{d}-corrupt", type=float)
         p.add_argument(f"--{d}-nan", type=float, help="probability per datagram of a NaN/Inf float field (valid CRC)")
         p.add_argument(f"--{d}-replay", type=float, help="probability per datagram of a copy re-sent 0.5-3 s later")
         p.add_argument(f"--{d}-blackout", metavar="T+D[,T+D]", help="windows: start+duration [s] from the proxy start")
-    p.add_argument("--garbage-rate", type=float, default=0.0, help="garbage datagrams per second at each endpoint")
+    p.add_argument("--garbage-rate", type=non_negative, default=0.0, help="garbage datagrams per second at each endpoint")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--duration", type=float)
+    p.add_argument("--duration", type=positive)
     p.add_argument("--json", metavar="FILE", help="write the counters here at exit")
     args = p.parse_args(argv)
 
@@ -243,11 +255,19 @@ def main(argv: list[str] | None = None) -> int:
                           blackouts=_blackouts(get("blackout")))
 
     try:
+        if args.json:
+            check_writable(args.json, "--json")
+        up_faults, down_faults = faults("up"), faults("down")
+    except INPUT_ERRORS as exc:
+        return fail("uav-faultproxy", exc)
+    try:
         proxy = FaultProxy(("127.0.0.1", args.up), ("127.0.0.1", args.down), ("127.0.0.1", args.vehicle),
-                           ("127.0.0.1", args.companion), faults("up"), faults("down"), args.garbage_rate, args.seed)
-    except (ValueError, OSError) as exc:
-        print(f"uav-faultproxy: error: {exc}", file=sys.stderr)
-        return 2
+                           ("127.0.0.1", args.companion), up_faults, down_faults, args.garbage_rate, args.seed)
+    except ValueError as exc:
+        return fail("uav-faultproxy", exc)
+    except OSError as exc:
+        return fail("uav-faultproxy", f"{describe(exc)}; is another uav-faultproxy running? choose other --up/--down "
+                    "ports (0 picks free ones)")
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, f: proxy.stop())
     up, down = proxy.ports

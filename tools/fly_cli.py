@@ -15,6 +15,8 @@ from pathlib import Path
 from sitl_sim.link import free_udp_port
 
 from controller.factory import CONTROLLERS
+from controller.reference import make_trajectory
+from tools.cli_errors import INPUT_ERRORS, check_writable, fail, positive
 from tools.compare_cli import PAPER_TABLE2
 
 
@@ -32,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", default=True, help="lockstep (default)")
     mode.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
-    p.add_argument("--duration", type=float, default=150.0)
+    p.add_argument("--duration", type=positive, default=150.0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto")
     p.add_argument("--reference", default="paper", help="paper, hover, circle, step or a CSV file (see uav-ctl)")
     p.add_argument("--json", metavar="FILE", help="write the controller's summary here")
@@ -47,6 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     log_path = None if args.no_log else (args.log or time.strftime("out/logs/flight-%Y%m%d-%H%M%S.mcap"))
+    try:  # what uav-ctl would refuse, refused here: one line from uav-fly, no processes started
+        make_trajectory(args.reference)
+        for path, option in ((args.json, "--json"), (log_path, "--log")):
+            if path:
+                check_writable(path, option, make_dirs=option == "--log")
+    except INPUT_ERRORS as exc:
+        return fail("uav-fly", exc)
     vport, cport = free_udp_port(), free_udp_port()
     wall0 = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
@@ -69,11 +78,14 @@ def main(argv: list[str] | None = None) -> int:
         try:
             while procs[1].poll() is None:
                 if procs[0].poll() is not None:
-                    print("uav-fly: the SITL exited before the controller finished", file=sys.stderr)
+                    fail("uav-fly", f"uav-sitl exited (status {procs[0].returncode}) before the controller finished; "
+                         "its message is above")
                     code = 1
                     break
                 time.sleep(0.05)
-            code = code or procs[1].returncode or 0
+            if not code and procs[1].returncode:
+                code = fail("uav-fly", f"uav-ctl exited with status {procs[1].returncode}; its message is above",
+                            max(procs[1].returncode, 1))
         except KeyboardInterrupt:
             print("uav-fly: interrupted; stopping both processes", file=sys.stderr)
             code = 130

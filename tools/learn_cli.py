@@ -16,7 +16,8 @@ from controller.report import game_report
 from controller.learner import LearnerConfig
 from controller.reference import FigureEight
 from controller.tracking import ControllerConfig, GameTheoreticController
-from sitl_sim.vehicle import VehicleFileError, load_vehicle
+from sitl_sim.vehicle import load_vehicle
+from tools.cli_errors import INPUT_ERRORS, check_writable, fail, positive
 from tools.harness import fly
 
 
@@ -26,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", choices=("paper", "rigid"), default="paper", help="plant (default paper)")
     p.add_argument("--solver", choices=("r3f2", "ls", "gd"), default="r3f2")
     p.add_argument("--seed", type=int, default=0, help="exploration phases (default 0)")
-    p.add_argument("--duration", type=float, default=150.0, help="simulated seconds (default 150)")
+    p.add_argument("--duration", type=positive, default=150.0, help="simulated seconds (default 150)")
     p.add_argument("--vehicle", metavar="FILE", help="vehicle file of the plant (default: the paper's)")
     p.add_argument("--nominal", metavar="FILE", help="vehicle file the controller believes (default: --vehicle)")
     p.add_argument("--json", metavar="FILE", help="write the learned games here")
@@ -35,9 +36,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         vehicle = load_vehicle(args.vehicle)
         nominal = load_vehicle(args.nominal) if args.nominal else vehicle
-    except VehicleFileError as exc:
-        print(f"uav-learn: error: {exc}", file=sys.stderr)
-        return 2
+        if args.json:
+            check_writable(args.json, "--json")
+    except INPUT_ERRORS as exc:
+        return fail("uav-learn", exc)
     cfg = ControllerConfig(seed=args.seed, thrust_max=vehicle.thrust_max, torque_max=tuple(vehicle.torque_max),
                            learner=LearnerConfig(solver=args.solver))
     ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)

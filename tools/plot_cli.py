@@ -9,6 +9,7 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from tools.cli_errors import INPUT_ERRORS, fail, positive
 from tools.compare_cli import CONTROLLERS
 
 
@@ -29,8 +30,8 @@ def log_flight(path: str):  # noqa: ANN201 - (FlightLog-like, controller-like)
     from types import SimpleNamespace
 
     import numpy as np
-    from mcap.reader import make_reader
 
+    from bridge.mcap_log import LogReadError, read_log
     from controller.bases import linear_basis, quadratic_basis
     from controller.games import NominalModel, attitude_game, position_game
     from controller.irl import Bases
@@ -39,8 +40,7 @@ def log_flight(path: str):  # noqa: ANN201 - (FlightLog-like, controller-like)
 
     ticks, iters = [], {"position": [], "attitude": []}
     vehicle = None
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
+    with read_log(path) as reader:
         for att in reader.iter_attachments():
             if att.name == "vehicle.toml":
                 vehicle = vehicle_from_dict(tomllib.loads(att.data.decode()), source=path)
@@ -52,7 +52,8 @@ def log_flight(path: str):  # noqa: ANN201 - (FlightLog-like, controller-like)
             else:
                 iters[d["game"]].append(d)
     if not ticks:
-        raise ValueError(f"{path} has no /controller/tick messages (not a uav-ctl flight log?)")
+        raise LogReadError(f"log {path} has no /controller/tick messages (a uav-sitl ground-truth log?); "
+                           "give a flight log of uav-ctl --log")
     arr = lambda k: np.array([t[k] for t in ticks], dtype=float)  # noqa: E731
     xi1, xi2 = arr("xi1"), arr("xi2")
     ref_pos = arr("ref_pos")
@@ -71,9 +72,13 @@ def log_flight(path: str):  # noqa: ANN201 - (FlightLog-like, controller-like)
 
 
 def plot_logs(paths: list[str], out: Path) -> list[Path]:
-    from tools import plots
-
+    """The paper's figures of these flight logs, written in ``out``; an unreadable log raises ``LogReadError``."""
+    if len({Path(p).stem for p in paths}) != len(paths):
+        raise ValueError(f"two logs have the same name {sorted(Path(p).stem for p in paths)}: the figures name "
+                         "each flight by its file name; rename one")
     flights = {Path(p).stem: log_flight(p) for p in paths}
+    from tools import plots  # matplotlib: only once every log has been read
+
     logs = {name: f[0] for name, f in flights.items()}
     written = [plots.plot_xy(logs, out / "xy.png"), plots.plot_3d(logs, out / "path3d.png"),
                plots.plot_errors(logs, out / "errors.png")]
@@ -89,19 +94,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("logs", nargs="*", metavar="LOG.mcap", help="flight logs to plot (default: fly in process)")
     p.add_argument("--out", default="out/plots", help="directory for the PNG files (default out/plots)")
     p.add_argument("--controllers", default="r3f2-irl,gd-rl,gare-hinf,pid,r3f2-irl-ff")
-    p.add_argument("--duration", type=float, default=150.0)
+    p.add_argument("--duration", type=positive, default=150.0)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     if args.logs:
         try:
             for w in plot_logs(args.logs, Path(args.out)):
                 print(f"uav-plot: wrote {w}", file=sys.stderr)
-        except (OSError, ValueError) as exc:
-            print(f"uav-plot: error: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # noqa: BLE001 - a foreign or damaged file: one clear line
-            print(f"uav-plot: error: cannot read {args.logs}: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return 2
+        except INPUT_ERRORS as exc:
+            return fail("uav-plot", exc)
         return 0
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     bad = [n for n in names if n not in CONTROLLERS]

@@ -6,16 +6,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections import Counter
 from pathlib import Path
 
+from bridge.mcap_log import LogReadError, check_log_file, read_log
+from tools.cli_errors import INPUT_ERRORS, check_writable, fail, positive
+
+
+def _raw_frames(reader, path: str, topics: list[str]):  # noqa: ANN001, ANN202 - McapReader -> its messages
+    """The messages on ``topics`` (raw MAVLink frames); a log without those channels is an error."""
+    summary = reader.get_summary()
+    have = {c.topic for c in summary.channels.values()} if summary is not None else set()
+    if not have & set(topics):
+        raise LogReadError(f"log {path} has no {' or '.join(topics)} channel (a uav-sitl ground-truth log?); "
+                           "give a flight log of uav-ctl --log")
+    return (m for _, _, m in reader.iter_messages(topics=topics))
+
 
 def info(path: str) -> dict:
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
+    """Duration, channels and message counts, metadata and dropouts of a log."""
+    with read_log(path) as reader:
         summary = reader.get_summary()
         counts: Counter = Counter()
         t_min = t_max = None
@@ -42,6 +52,9 @@ def recover(src: str, dst: str) -> dict:
     from mcap.reader import NonSeekingReader
     from mcap.writer import Writer
 
+    check_log_file(src, complete=False)
+    if Path(dst).resolve() == Path(src).resolve():
+        raise ValueError(f"--recover {src} {dst}: OUT must be another file than IN")
     n = 0
     schemas, channels = {}, {}
     with open(src, "rb") as fin, open(dst, "wb") as fout:
@@ -74,7 +87,6 @@ def relearn(path: str, solver: str | None = None) -> dict:
     from types import SimpleNamespace
 
     import numpy as np
-    from mcap.reader import make_reader
 
     from controller.bases import linear_basis, quadratic_basis
     from controller.games import NominalModel, attitude_game, position_game
@@ -83,43 +95,47 @@ def relearn(path: str, solver: str | None = None) -> dict:
     from controller.report import game_report
     from sitl_sim.vehicle import vehicle_from_dict
 
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
+    with read_log(path) as reader:
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         flight = meta.get("flight", {})
         if not flight.get("learner_config"):
-            raise ValueError(f"{path} has no learner settings (flown without learning?)")
+            raise LogReadError(f"log {path} has no learner settings (flown with --no-learn, or a uav-sitl log?); "
+                               "give a flight log of uav-ctl --log with learning on")
         vehicle = None
         for att in reader.iter_attachments():
             if att.name == "vehicle.toml":
                 vehicle = vehicle_from_dict(tomllib.loads(att.data.decode()), source=f"{path}:vehicle.toml")
         if vehicle is None:
-            raise ValueError(f"{path} carries no vehicle file attachment")
-        cfg = LearnerConfig(**json.loads(flight["learner_config"]))
-        if solver:
-            cfg = dataclasses.replace(cfg, solver=solver)
-        model = NominalModel.from_vehicle(vehicle)
-        bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
-        K0 = [np.array(k) for k in json.loads(flight["behaviour_gains"])]
-        games = (position_game(model), attitude_game(model))
-        learners = [OnlineLearner(g, bases, k, cfg) for g, k in zip(games, K0)]
-        index = {"position": 0, "attitude": 1}
-        flown: dict[str, list] = {"position": [], "attitude": []}
-        inputs = 0
-        for _, channel, message in reader.iter_messages(log_time_order=False):  # the order they were written
+            raise LogReadError(f"log {path} carries no vehicle file attachment; it was not written by uav-ctl --log")
+        records = []  # (game, kind, record) in the order they were written
+        for _, channel, message in reader.iter_messages(log_time_order=False):
             parts = channel.topic.split("/")
-            if len(parts) == 4 and parts[1] == "learner" and parts[3] == "input":
-                d = json.loads(message.data)
-                lr = learners[index[parts[2]]]
-                if lr.done:
-                    continue
-                lr.ingest_tick(d["t"], np.array(d["y"]), np.array(d["yd"]), np.array(d["u"]), np.array(d["ref"]),
-                               np.array(d["ref_nodes"]), tuple(d["wrap"]))
-                inputs += 1
-                if d["work"]:
-                    lr.work()
-            elif len(parts) == 4 and parts[1] == "learner" and parts[3] == "iteration":
-                flown[parts[2]].append(json.loads(message.data))
+            if len(parts) == 4 and parts[1] == "learner" and parts[3] in ("input", "iteration") and \
+                    parts[2] in ("position", "attitude"):
+                records.append((parts[2], parts[3], json.loads(message.data)))
+        cfg = LearnerConfig(**json.loads(flight["learner_config"]))
+        K0 = [np.array(k) for k in json.loads(flight["behaviour_gains"])]
+    if solver:
+        cfg = dataclasses.replace(cfg, solver=solver)
+    model = NominalModel.from_vehicle(vehicle)
+    bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
+    games = (position_game(model), attitude_game(model))
+    learners = [OnlineLearner(g, bases, k, cfg) for g, k in zip(games, K0)]
+    index = {"position": 0, "attitude": 1}
+    flown: dict[str, list] = {"position": [], "attitude": []}
+    inputs = 0
+    for game, kind, d in records:
+        if kind == "iteration":
+            flown[game].append(d)
+            continue
+        lr = learners[index[game]]
+        if lr.done:
+            continue
+        lr.ingest_tick(d["t"], np.array(d["y"]), np.array(d["yd"]), np.array(d["u"]), np.array(d["ref"]),
+                       np.array(d["ref_nodes"]), tuple(d["wrap"]))
+        inputs += 1
+        if d["work"]:
+            lr.work()
     ctrl = SimpleNamespace(learners=learners, bases=bases)
     out: dict = {"log": path, "solver": cfg.solver, "inputs": inputs}
     for name, i in index.items():
@@ -137,13 +153,13 @@ def to_tlog(src: str, dst: str) -> int:
     8-byte big-endian µs timestamp, in log-time order."""
     import struct
 
-    from mcap.reader import make_reader
-
     n = 0
-    with open(src, "rb") as fh, open(dst, "wb") as out:
-        for _, _, message in make_reader(fh).iter_messages(topics=["/mavlink/raw/in", "/mavlink/raw/out"]):
-            out.write(struct.pack(">Q", message.log_time // 1000) + message.data)
-            n += 1
+    with read_log(src) as reader:
+        frames = _raw_frames(reader, src, ["/mavlink/raw/in", "/mavlink/raw/out"])
+        with open(dst, "wb") as out:
+            for message in frames:
+                out.write(struct.pack(">Q", message.log_time // 1000) + message.data)
+                n += 1
     return n
 
 
@@ -155,30 +171,40 @@ def from_tlog(src: str, dst: str) -> int:
 
     from bridge.mcap_log import FlightLog
 
-    data = Path(src).read_bytes()
+    try:
+        data = Path(src).read_bytes()
+    except OSError as exc:
+        raise ValueError(f"cannot read tlog {src}: {exc.strerror}") from None
+    if not data:
+        raise ValueError(f"tlog {src} is empty (0 bytes)")
     parser = m2.MAVLink(None)
     parser.robust_parsing = True
+    frames = []
+    i = 0
+    while i + 8 < len(data):
+        t_us = struct.unpack(">Q", data[i:i + 8])[0]
+        j = i + 8
+        if data[j] == 0xFD and j + 2 < len(data):
+            length = 12 + data[j + 1] + (13 if data[j + 2] & 1 else 0)
+        elif data[j] == 0xFE and j + 1 < len(data):
+            length = 8 + data[j + 1]
+        else:
+            raise ValueError(f"tlog {src}: no MAVLink frame at byte {j} (after an 8-byte timestamp): "
+                             "not a .tlog, or damaged there")
+        frame = data[j:j + length]
+        msgs = parser.parse_buffer(frame) or []
+        if msgs and not isinstance(msgs[0], m2.MAVLink_bad_data):
+            frames.append((msgs[0], frame, t_us * 1000))
+        i = j + length
+    if not frames:
+        raise ValueError(f"tlog {src} holds no valid MAVLink frame: not a .tlog")
     log = FlightLog(dst, {"source": f"tlog {src}"})
-    n, i = 0, 0
     try:
-        while i + 8 < len(data):
-            t_us = struct.unpack(">Q", data[i:i + 8])[0]
-            j = i + 8
-            if data[j] == 0xFD:
-                length = 12 + data[j + 1] + (13 if data[j + 2] & 1 else 0)
-            elif data[j] == 0xFE:
-                length = 8 + data[j + 1]
-            else:
-                raise ValueError(f"{src}: no MAVLink frame at byte {j}: not a tlog")
-            frame = data[j:j + length]
-            msgs = parser.parse_buffer(frame) or []
-            if msgs and not isinstance(msgs[0], m2.MAVLink_bad_data):
-                log.frame("in", msgs[0], frame, t_ns=t_us * 1000)
-                n += 1
-            i = j + length
+        for msg, frame, t_ns in frames:
+            log.frame("in", msg, frame, t_ns=t_ns)
     finally:
         log.close()
-    return n
+    return len(frames)
 
 
 def send(src: str, to: str, speed: float = 1.0) -> int:
@@ -186,14 +212,13 @@ def send(src: str, to: str, speed: float = 1.0) -> int:
     import socket
     import time
 
-    from mcap.reader import make_reader
+    from sitl_sim.link import parse_hostport
 
-    host, _, port = to.removeprefix("udpout:").rpartition(":")
-    dest = (host or "127.0.0.1", int(port))
+    dest = parse_hostport(to.removeprefix("udpout:"), "--to")
     n = 0
-    with open(src, "rb") as fh, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+    with read_log(src) as reader, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         t0_log = t0 = None
-        for _, _, message in make_reader(fh).iter_messages(topics=["/mavlink/raw/in"]):
+        for message in _raw_frames(reader, src, ["/mavlink/raw/in"]):
             if t0_log is None:
                 t0_log, t0 = message.log_time, time.monotonic()
             wait = (message.log_time - t0_log) / 1e9 / speed - (time.monotonic() - t0)
@@ -224,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     se = sub.add_parser("send", help="re-send the vehicle's logged MAVLink stream at recorded timing")
     se.add_argument("log")
     se.add_argument("--to", required=True, metavar="HOST:PORT")
-    se.add_argument("--speed", type=float, default=1.0)
+    se.add_argument("--speed", type=positive, default=1.0, help="replay speed factor (default 1)")
     args = p.parse_args(argv)
     try:
         if args.cmd == "to-tlog":
@@ -234,8 +259,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"uav-replay: wrote {from_tlog(args.tlog, args.out)} frames to {args.out}")
             return 0
         if args.cmd == "send":
-            if not args.speed > 0:
-                p.error("--speed must be > 0")
             print(f"uav-replay: sent {send(args.log, args.to, args.speed)} frames to {args.to}")
             return 0
         if args.recover:
@@ -243,6 +266,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"uav-replay: recovered {res['recovered_messages']} messages into {res['out']} ({res['end']})")
             return 0
         if args.cmd == "relearn":
+            if args.json:
+                check_writable(args.json, "--json")
             d = relearn(args.log, args.solver)
             for g in ("position", "attitude"):
                 rep = d[g]
@@ -266,14 +291,8 @@ def main(argv: list[str] | None = None) -> int:
                 if s:
                     print(f"  J1 = {s.get('J1')}  J2 = {s.get('J2')}  ticks = {s.get('ticks')}")
             return 0
-    except (OSError, ValueError) as exc:
-        print(f"uav-replay: error: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # noqa: BLE001 - a foreign or damaged file: one clear line
-        print(f"uav-replay: error: {getattr(args, 'log', None) or getattr(args, 'tlog', None) or args.recover[0]} "
-              "is not a readable MCAP file "
-              f"({type(exc).__name__}: {exc}); try uav-replay --recover", file=sys.stderr)
-        return 2
+    except INPUT_ERRORS as exc:
+        return fail("uav-replay", exc)
     p.print_help()
     return 2
 

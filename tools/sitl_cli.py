@@ -6,11 +6,11 @@ import argparse
 import json
 import sys
 
-from sitl_sim.disturbance import DisturbanceFileError
-from sitl_sim.link import SigningKeyError, load_signing_key, parse_hostport
+from sitl_sim.link import UdpEndpoint, load_signing_key, parse_hostport
 from sitl_sim.scenario import SCENARIOS
 from sitl_sim.server import SitlConfig, SitlServer
-from sitl_sim.vehicle import VehicleFileError, default_vehicle_text, load_vehicle
+from sitl_sim.vehicle import default_vehicle_text, load_vehicle
+from tools.cli_errors import INPUT_ERRORS, check_writable, fail, non_negative, positive
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,9 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", choices=SCENARIOS, default="paper", help="scenario (default paper)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", help="advance one step per setpoint stamped for it")
-    mode.add_argument("--speed", type=float, default=1.0, help="real-time factor when not in lockstep (default 1)")
-    p.add_argument("--lockstep-timeout", type=float, default=0.5, help="wall seconds to wait for a setpoint (default 0.5)")
-    p.add_argument("--lockstep-spin", type=float, default=0.0003, metavar="S",
+    mode.add_argument("--speed", type=positive, default=1.0, help="real-time factor when not in lockstep (default 1)")
+    p.add_argument("--lockstep-timeout", type=positive, default=0.5, help="wall seconds to wait for a setpoint (default 0.5)")
+    p.add_argument("--lockstep-spin", type=non_negative, default=0.0003, metavar="S",
                    help="busy-poll S wall seconds for the setpoint before sleeping (default 0.0003; 0 saves CPU)")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--allow-sysid", type=int, action="append", metavar="N",
@@ -38,9 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs", metavar="HOST:PORT", help="also talk to a ground station there (e.g. 127.0.0.1:14550)")
     p.add_argument("--vehicle", metavar="FILE", help="vehicle file, TOML or .json (default: the paper's quadrotor)")
     p.add_argument("--disturbance", metavar="FILE", help="disturbance/wind profile CSV replacing the scenario's")
-    p.add_argument("--duration", type=float, metavar="S", help="stop S simulated seconds after the scenario starts")
-    p.add_argument("--control-period", type=float, default=0.01, help="control period [s] (default 0.01)")
-    p.add_argument("--physics-rate", type=float, default=1000.0, help="RK4 rate [Hz] (default 1000, minimum 1000)")
+    p.add_argument("--duration", type=positive, metavar="S", help="stop S simulated seconds after the scenario starts")
+    p.add_argument("--control-period", type=positive, default=0.01, help="control period [s] (default 0.01)")
+    p.add_argument("--physics-rate", type=positive, default=1000.0, help="RK4 rate [Hz] (default 1000, minimum 1000)")
     p.add_argument("--summary-json", metavar="FILE", help="write the exit summary as JSON")
     p.add_argument("--log", metavar="FILE.mcap", help="log the ground truth (state, d, commands) for evaluation")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
@@ -50,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _local(text: str) -> tuple[str, int]:
+    """--local: [HOST:]PORT, all interfaces if no host is given."""
+    host, port = parse_hostport(text, "--local")
+    return (host, port) if ":" in text else ("0.0.0.0", port)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.print_vehicle:
@@ -57,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         cfg = SitlConfig(
-            local=parse_hostport(args.local, "--local") if ":" in args.local else ("0.0.0.0", int(args.local)),
+            local=_local(args.local),
             remote=parse_hostport(args.remote, "--remote"),
             model=args.model,
             scenario=args.scenario,
@@ -80,10 +86,14 @@ def main(argv: list[str] | None = None) -> int:
             zenoh_connect=tuple(args.zenoh_connect or ()),
         )
         vehicle = load_vehicle(cfg.vehicle_file)
+        for path, option in ((args.summary_json, "--summary-json"), (args.log, "--log")):
+            if path:
+                check_writable(path, option, make_dirs=option == "--log")
+        if cfg.local[1]:
+            UdpEndpoint("offboard", cfg.local, None, cfg.sysid).close()  # a port in use fails now, not after warm-up
         server = SitlServer(cfg, vehicle)
-    except (ValueError, OSError, VehicleFileError, DisturbanceFileError, SigningKeyError) as exc:
-        print(f"uav-sitl: error: {exc}", file=sys.stderr)
-        return 2
+    except INPUT_ERRORS as exc:
+        return fail("uav-sitl", exc)
     if not args.quiet:
         local = server.main.local
         print(

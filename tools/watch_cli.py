@@ -9,6 +9,7 @@ import threading
 import time
 
 from bridge.zenoh_telemetry import DEFAULT_ENDPOINT, ZenohSettings, open_session
+from tools.cli_errors import INPUT_ERRORS, check_readable, fail, positive
 
 
 def _render(latest: dict) -> str:
@@ -40,17 +41,18 @@ def main(argv: list[str] | None = None) -> int:
                    help="listen instead (start before uav-ctl: it finds the port taken and connects here)")
     p.add_argument("--zenoh-config", metavar="FILE")
     p.add_argument("--scouting", action="store_true")
-    p.add_argument("--duration", type=float, help="exit after S seconds")
+    p.add_argument("--duration", type=positive, help="exit after S seconds")
     p.add_argument("--json-lines", action="store_true", help="print every message as a JSON line instead of the view")
     args = p.parse_args(argv)
     connect = args.connect or ([] if args.listen else [DEFAULT_ENDPOINT])
     settings = ZenohSettings(listen=args.listen or [], connect=connect, config_file=args.zenoh_config,
                              scouting=args.scouting)
     try:
+        if args.zenoh_config:
+            check_readable(args.zenoh_config, "--zenoh-config file")
         session = open_session(settings)
-    except RuntimeError as exc:
-        print(f"uav-watch: error: {exc}", file=sys.stderr)
-        return 2
+    except (RuntimeError, *INPUT_ERRORS) as exc:
+        return fail("uav-watch", exc)
     latest: dict[str, dict] = {}
     lock = threading.Lock()
 
