@@ -459,9 +459,10 @@ def _read_errors() -> tuple[type[BaseException], ...]:
     import zlib
 
     from mcap.exceptions import McapError
+    from mcap.stream_reader import CRCValidationError
 
-    errors: tuple[type[BaseException], ...] = (McapError, struct.error, zlib.error, EOFError, UnicodeDecodeError,
-                                               json.JSONDecodeError, KeyError, IndexError)
+    errors: tuple[type[BaseException], ...] = (McapError, CRCValidationError, struct.error, zlib.error, EOFError,
+                                               UnicodeDecodeError, json.JSONDecodeError, KeyError, IndexError)
     try:
         import zstandard
 
