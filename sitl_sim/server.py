@@ -81,9 +81,9 @@ class SitlConfig:
             raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout}")
         if not 0 <= self.lockstep_spin < self.lockstep_timeout:
             raise ValueError(f"--lockstep-spin must be >= 0 and below --lockstep-timeout, got {self.lockstep_spin}")
-        if self.control_period <= 0:
-            raise ValueError(f"--control-period must be > 0, got {self.control_period}")
-        if self.physics_rate < 1000.0:
+        if not (self.control_period > 0 and math.isfinite(self.control_period)):
+            raise ValueError(f"--control-period must be > 0 and finite, got {self.control_period}")
+        if not (self.physics_rate >= 1000.0 and math.isfinite(self.physics_rate)):
             raise ValueError(f"--physics-rate must be >= 1000 Hz (RK4 at >= 1 kHz), got {self.physics_rate}")
         from sitl_sim.plant import PaperPlant
 
@@ -118,20 +118,23 @@ class SitlServer:
         self.cfg = cfg
         self.vehicle = vehicle or load_vehicle(cfg.vehicle_file)
         self.scenario = make_scenario(cfg.scenario, self.vehicle, cfg.disturbance_file)
-        kernels.warm_up()  # compile before the vehicle answers anyone: no multi-second stall mid-flight
+        # bind first (a port in use is reported at once), then compile before the vehicle answers
+        # anyone: no multi-second stall mid-flight
+        self.links: list[UdpEndpoint] = []
+        self.main = UdpEndpoint("offboard", cfg.local, cfg.remote, cfg.sysid, cfg.compid, cfg.signing_key)
+        self.links.append(self.main)
+        try:
+            if cfg.gcs is not None:
+                self.links.append(UdpEndpoint("gcs", cfg.gcs_local, cfg.gcs, cfg.sysid, cfg.compid, cfg.signing_key))
+            kernels.warm_up()
+        except BaseException:
+            for link in self.links:
+                link.close()
+            raise
         self.plant = make_plant(cfg.model, self.vehicle, ground=self.scenario.ground, physics_rate_hz=cfg.physics_rate)
         self.plant.reset(self.scenario.initial)
         self.params = ParamTable.for_vehicle(self.vehicle, cfg.control_period)
         self.commander = Commander(self.vehicle, self.params)
-        self.links: list[UdpEndpoint] = []
-        self.main = UdpEndpoint("offboard", cfg.local, cfg.remote, cfg.sysid, cfg.compid, cfg.signing_key)
-        self.links.append(self.main)
-        if cfg.gcs is not None:
-            try:
-                self.links.append(UdpEndpoint("gcs", cfg.gcs_local, cfg.gcs, cfg.sysid, cfg.compid, cfg.signing_key))
-            except OSError:
-                self.main.close()
-                raise
         self.t = 0.0  # simulated time since boot [s]
         self.steps = 0
         self.lockstep_timeouts = 0
