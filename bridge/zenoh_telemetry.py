@@ -48,19 +48,31 @@ def _config(listen: list[str], connect: list[str], settings: ZenohSettings):  # 
     return c
 
 
+def _reason(exc: Exception) -> str:
+    """zenoh's error text without the Rust source locations it appends (' at /root/.cargo/…:123')."""
+    import re
+
+    text = re.sub(r"\s+at\s+\S+\.rs:\d+(:\d+)?", "", str(exc))
+    return " ".join(text.split()).rstrip(".")  # one line
+
+
 def open_session(settings: ZenohSettings):  # noqa: ANN201 - zenoh.Session
     """Open a peer that listens where asked; if the port is taken, connect to it instead."""
     import zenoh
 
     try:
-        return zenoh.open(_config(settings.listen, settings.connect, settings))
+        config = _config(settings.listen, settings.connect, settings)
+    except Exception as exc:  # noqa: BLE001 - zenoh's parser raises a generic error
+        raise RuntimeError(f"Zenoh configuration {settings.config_file}: {_reason(exc)}") from None
+    try:
+        return zenoh.open(config)
     except Exception as exc:  # noqa: BLE001 - zenoh reports a taken port as a generic error
         if settings.config_file or not settings.listen:
-            raise RuntimeError(f"cannot open a Zenoh session: {exc}") from None
+            raise RuntimeError(f"cannot open a Zenoh session: {_reason(exc)}") from None
         try:
             return zenoh.open(_config([], settings.connect + settings.listen, settings))
         except Exception as exc2:  # noqa: BLE001
-            raise RuntimeError(f"cannot listen on or connect to {settings.listen}: {exc2}; "
+            raise RuntimeError(f"cannot listen on or connect to {settings.listen}: {_reason(exc2)}; "
                                "use --zenoh-listen/--zenoh-connect or --no-zenoh") from None
 
 
