@@ -297,10 +297,17 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
         model = NominalModel.from_vehicle(vehicle_from_dict(tomllib.loads(attachments["vehicle.toml"].decode())))
         games = (position_game(model), attitude_game(model))
     prev = None
+    import os
+
+    parent = os.getppid()
     try:
         while True:
             try:
-                item = q.get()
+                item = q.get(timeout=0.5)
+            except queue.Empty:
+                if os.getppid() != parent:  # the companion was killed (SIGKILL): no "close" will come
+                    break
+                continue
             except (EOFError, OSError):
                 break  # the companion died: finish the file with what arrived
             kind = item[0]

@@ -90,6 +90,19 @@ def test_uav_replay_info_and_a_foreign_file(logged_flight, tmp_path):
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1 and "junk.mcap" in res.stderr
 
 
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (from /proc/*/stat: field 4 is the parent)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
 def test_a_sigkilled_flight_is_recovered(tmp_path):
     vport, cport = _free(), _free()
     log = tmp_path / "killed.mcap"
@@ -97,17 +110,32 @@ def test_a_sigkilled_flight_is_recovered(tmp_path):
                              "--speed", "4", "--quiet"])
     ctl = subprocess.Popen([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "60",
                             "--log", str(log), "--quiet", "--no-zenoh"])
+    writers: list[int] = []
     try:
         time.sleep(6.0)  # connect, stream, arm, then fly a while (at 4x real time)
+        writers = _children(ctl.pid)
+        assert writers  # the log's writer process
         os.kill(ctl.pid, signal.SIGKILL)
         ctl.wait(timeout=10)
+        # the orphaned writer notices, finishes the file with what it has and exits (no process left over)
+        end = time.monotonic() + 10
+        while time.monotonic() < end and any(Path(f"/proc/{w}").exists() for w in writers):
+            time.sleep(0.1)
+        assert not any(Path(f"/proc/{w}").exists() for w in writers)
     finally:
         for p in (ctl, sitl):
             if p.poll() is None:
                 p.kill()
             p.wait(timeout=10)
+        for w in writers:
+            try:
+                os.kill(w, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
     size = log.stat().st_size
     assert size > 10_000
+    with open(log, "rb") as fh:
+        assert make_reader(fh).get_summary() is not None  # finished by the writer: a complete MCAP file
     out = tmp_path / "recovered.mcap"
     res = subprocess.run([str(BIN / "uav-replay"), "--recover", str(log), str(out)], capture_output=True, text=True,
                          timeout=60)

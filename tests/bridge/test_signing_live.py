@@ -53,11 +53,13 @@ def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=
                               *(["--log", str(tmp_path / f"{name}.mcap")] if log else [])],
                              capture_output=True, text=True, timeout=120)
     finally:
-        if intruder:
-            intruder.close()
-        for p in reversed(procs):
-            p.send_signal(signal.SIGTERM)
-            p.wait(timeout=10)
+        try:
+            if intruder:
+                intruder.close()
+        finally:
+            for p in reversed(procs):
+                p.send_signal(signal.SIGTERM)
+                p.wait(timeout=10)
     assert res.returncode == 0, res.stderr
     return (json.loads(cjson.read_text()), json.loads(sjson.read_text()),
             json.loads(pjson.read_text()) if proxy else None)
