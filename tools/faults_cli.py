@@ -76,7 +76,7 @@ def _read_log(path: Path) -> dict | None:
         return None
     from mcap.reader import make_reader
 
-    out = {"raw_in": 0, "raw_out": 0, "summary": False, "events": [], "signed_frames": 0}
+    out = {"raw_in": 0, "raw_out": 0, "summary": False, "complete": False, "events": [], "signed_frames": 0}
     try:
         with open(path, "rb") as fh:
             reader = make_reader(fh)
@@ -89,6 +89,7 @@ def _read_log(path: Path) -> dict | None:
                     if event:
                         out["events"].append(event)
             out["summary"] = any(m.name == "summary" for m in reader.iter_metadata())
+            out["complete"] = reader.get_summary() is not None  # a footer: the file was finished
     except Exception as exc:  # noqa: BLE001 - a log that cannot be read is a finding, not a crash
         out["error"] = f"{type(exc).__name__}: {exc}"
     return out
@@ -230,7 +231,7 @@ class Campaign:
 
     def case_kill_companion(self) -> Outcome:
         o = Outcome("SIGKILL uav-ctl in flight (rigid model, hover)",
-                    "failsafe within COM_OF_LOSS_T + 0.2 s; lands < 1 m/s; disarms")
+                    "failsafe within COM_OF_LOSS_T + 0.2 s; lands < 1 m/s; disarms; log still finished")
         seen: dict[str, float] = {}
 
         def kill(ctx: dict) -> None:
@@ -259,8 +260,10 @@ class Campaign:
         ok = after <= 1.0 + 0.2 + 0.1 and "disarmed" in seen and 0.0 < touchdown < 1.0
         o.happened = (f"failsafe {after:.2f} s after the kill (COM_OF_LOSS_T 1.0 s; +0.1 s GCS poll); touchdown "
                       f"{touchdown:.2f} m/s; {'disarmed' if 'disarmed' in seen else 'NOT disarmed'}")
-        o.data_lost = "log cut by SIGKILL (uav-replay --recover)"
-        return self._done(o, f, ok, lost=False)
+        lg = f.log or {}
+        o.data_lost = (f"log finished by its writer after the kill: {lg.get('raw_in', 0)} frames in, "
+                       f"{lg.get('raw_out', 0)} out" if lg.get("complete") else "log NOT finished")
+        return self._done(o, f, ok and bool(lg.get("complete")), lost=False)
 
     def case_kill_sitl(self) -> Outcome:
         o = Outcome("SIGKILL uav-sitl in flight", "reported within ~1 s; log closed with its summary; exit 1")
