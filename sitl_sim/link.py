@@ -73,6 +73,7 @@ class UdpEndpoint:
         self.local = self.sock.getsockname()
         self.remote = remote
         self.peer: tuple[str, int] | None = None
+        self.peer_allowed = None  # callable(msg) -> bool: may this sender become the peer? (None: any)
         self.mav = make_mav(sysid, compid, signing_key)
         self.signed = signing_key is not None
 
@@ -119,8 +120,8 @@ class UdpEndpoint:
             self.stats.bytes += len(data)
             for msg in self.parse_datagram(data):
                 out.append((msg, addr))
-                if self.peer is None and addr != self.remote:
-                    self.peer = addr
+                if self.peer is None and addr != self.remote and (self.peer_allowed is None or self.peer_allowed(msg)):
+                    self.peer = addr  # answered there from now on (a client reaching us by udpout)
         return out
 
     def parse_datagram(self, data: bytes) -> list[mavlink2.MAVLink_message]:

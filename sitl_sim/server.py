@@ -126,6 +126,8 @@ class SitlServer:
         try:
             if cfg.gcs is not None:
                 self.links.append(UdpEndpoint("gcs", cfg.gcs_local, cfg.gcs, cfg.sysid, cfg.compid, cfg.signing_key))
+            for link in self.links:
+                link.peer_allowed = self._allowed_sender  # a refused sender never gets our telemetry
             kernels.warm_up()
         except BaseException:
             for link in self.links:
@@ -366,13 +368,16 @@ class SitlServer:
         if target not in (0, self.cfg.sysid):
             link.stats.not_for_us += 1
             return False
-        allow, allow_comp = self.cfg.allow_sysids, self.cfg.allow_compids
-        if (allow is not None and msg.get_srcSystem() not in allow) or (
-            allow_comp is not None and msg.get_srcComponent() not in allow_comp
-        ):
+        if not self._allowed_sender(msg):
             link.stats.disallowed_sender += 1
             return False
         return True
+
+    def _allowed_sender(self, msg: mavlink2.MAVLink_message) -> bool:
+        """--allow-sysid / --allow-compid: may this sender command the vehicle (and become a link's peer)?"""
+        allow, allow_comp = self.cfg.allow_sysids, self.cfg.allow_compids
+        return (allow is None or msg.get_srcSystem() in allow) and (
+            allow_comp is None or msg.get_srcComponent() in allow_comp)
 
     def _handle(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message) -> None:
         mid = msg.get_msgId()

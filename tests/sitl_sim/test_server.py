@@ -263,6 +263,7 @@ def test_commands_for_other_systems_and_disallowed_senders_are_ignored(rig_facto
         other.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         rig.process()
         assert rig.server.main.stats.disallowed_sender == 1 and not rig.server.commander.armed
+        assert rig.server.main.peer != other.sock.getsockname()  # and it is not sent our telemetry
     finally:
         other.close()
 
