@@ -12,6 +12,8 @@ from typing import Protocol
 
 import numpy as np
 
+from controller.time_table import read_time_table
+
 
 @dataclass(frozen=True)
 class ReferenceSample:
@@ -129,38 +131,9 @@ class Waypoints:
     def read_csv(path: str) -> np.ndarray:
         """The rows of a waypoint file as an (n, 4 or 5) array; every problem is a
         :class:`ReferenceFileError` that names the file, the line and the column."""
-        where = f"trajectory file {path}"
-        try:
-            text = open(path, "rb").read().decode("utf-8")  # noqa: SIM115 - read at once
-        except OSError as exc:
-            raise ReferenceFileError(f"cannot read trajectory file {path}: {exc.strerror}") from None
-        except UnicodeDecodeError:
-            raise ReferenceFileError(f"{where} is not a text CSV file (t,x,y,z[,yaw])") from None
-        lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
-        if not lines:
-            raise ReferenceFileError(f"{where} is empty; it needs a header t,x,y,z[,yaw] and at least two rows")
-        header = [h.strip() for h in lines[0][1].split(",")]
-        if header not in (["t", "x", "y", "z"], ["t", "x", "y", "z", "yaw"]):
-            raise ReferenceFileError(f"{where} line {lines[0][0]}: the header must be t,x,y,z or t,x,y,z,yaw; "
-                                     f"got {','.join(header)}")
-        if len(lines) < 3:
-            raise ReferenceFileError(f"{where} needs at least two rows of {','.join(header)}, got {len(lines) - 1}")
-        data = np.empty((len(lines) - 1, len(header)))
-        for i, (lineno, line) in enumerate(lines[1:]):
-            at = f"{where} line {lineno}"
-            cells = line.split(",")
-            if len(cells) != len(header):
-                raise ReferenceFileError(f"{at}: {len(cells)} values, expected {len(header)} ({','.join(header)})")
-            for j, (name, cell) in enumerate(zip(header, cells)):
-                try:
-                    data[i, j] = float(cell)
-                except ValueError:
-                    raise ReferenceFileError(f"{at}: column {name} is {cell.strip()!r}, not a number") from None
-                if not math.isfinite(data[i, j]):
-                    raise ReferenceFileError(f"{at}: column {name} is {cell.strip()}; every value must be finite")
-            if i and data[i, 0] <= data[i - 1, 0]:
-                raise ReferenceFileError(f"{at}: t = {data[i, 0]:g} after {data[i - 1, 0]:g}; "
-                                         "t must increase strictly")
+        _, data = read_time_table(
+            path, "trajectory file", "t,x,y,z or t,x,y,z,yaw",
+            lambda h: h in (["t", "x", "y", "z"], ["t", "x", "y", "z", "yaw"]), ReferenceFileError)
         return data
 
     def sample(self, t: float) -> ReferenceSample:

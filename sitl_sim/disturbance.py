@@ -8,12 +8,13 @@ every disturbance here is zero.
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+
+from controller.time_table import read_time_table
 
 
 class Disturbance(Protocol):
@@ -96,50 +97,17 @@ class ProfileDisturbance:
         names = ("fx", "fy", "fz", "mx", "my", "mz")
         wind = ("wx", "wy", "wz")
         columns = ("t", *names, *wind)
-        where = f"disturbance file {path}"
-        try:
-            text = Path(path).read_bytes().decode("utf-8")
-        except OSError as exc:
-            raise DisturbanceFileError(f"cannot read disturbance file {path}: {exc.strerror}") from None
-        except UnicodeDecodeError:
-            raise DisturbanceFileError(f"{where} is not a text CSV file (header t,fx,...)") from None
-        lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
-        if not lines:
-            raise DisturbanceFileError(f"{where} is empty; it needs a header (t and any of {', '.join(columns[1:])}) "
-                                       "and at least two rows")
-        cells = list(csv.reader(ln for _, ln in lines))
-        header = [h.strip() for h in cells[0]]
-        unknown = [h for h in header if h not in columns]
-        if "t" not in header or unknown or len(set(header)) != len(header):
-            raise DisturbanceFileError(
-                f"{where} line {lines[0][0]}: the header needs a 't' column and only {', '.join(columns[1:])}, "
-                f"each once; got {header}"
-            )
-        if len(lines) < 3:
-            raise DisturbanceFileError(f"{where} needs at least two rows of values, got {len(lines) - 1}")
-        table = np.zeros((len(lines) - 1, 7))
-        for i, ((lineno, _), row) in enumerate(zip(lines[1:], cells[1:])):
-            at = f"{where} line {lineno}"
-            if len(row) != len(header):
-                raise DisturbanceFileError(f"{at}: {len(row)} values, expected {len(header)} ({','.join(header)})")
-            values = {}
-            for h, v in zip(header, row):
-                if not v.strip() and h != "t":
-                    continue  # an empty cell is 0
-                try:
-                    values[h] = float(v)
-                except ValueError:
-                    raise DisturbanceFileError(f"{at}: column {h} is {v.strip()!r}, not a number") from None
-                if not np.isfinite(values[h]):
-                    raise DisturbanceFileError(f"{at}: column {h} is {v.strip()}; every value must be finite")
-            table[i, 0] = values["t"]
-            for j, name in enumerate(names):
-                table[i, 1 + j] = values.get(name, 0.0)
-            for j, name in enumerate(wind):
-                table[i, 1 + j] += drag[j] * values.get(name, 0.0)
-            if i and table[i, 0] <= table[i - 1, 0]:
-                raise DisturbanceFileError(f"{at}: t = {table[i, 0]:g} after {table[i - 1, 0]:g}; "
-                                           "column t must increase strictly")
+        header, rows = read_time_table(
+            path, "disturbance file", f"a 't' column and any of {', '.join(columns[1:])}, each once",
+            lambda h: "t" in h and set(h) <= set(columns) and len(set(h)) == len(h), DisturbanceFileError, blank=0.0)
+        col = {name: rows[:, j] for j, name in enumerate(header)}
+        zero = np.zeros(len(rows))
+        table = np.zeros((len(rows), 7))
+        table[:, 0] = col["t"]
+        for j, name in enumerate(names):
+            table[:, 1 + j] = col.get(name, zero)
+        for j, name in enumerate(wind):
+            table[:, 1 + j] += drag[j] * col.get(name, zero)
         return cls(t=table[:, 0].copy(), values=table[:, 1:].copy(), source=str(path))
 
 

@@ -106,8 +106,11 @@ class Campaign:
     def fly(self, name: str, *, duration: float = LOCKSTEP_S, lockstep: bool = True, controller: str = "r3f2-irl",
             model: str = "paper", scenario: str = "paper", proxy: list[str] | None = None,
             ctl_extra: list[str] | None = None, sitl_extra: list[str] | None = None, key: Path | None = None,
-            during: Callable[[dict], None] | None = None, timeout: float = 180.0) -> Flight:
-        """Fly one flight; ``during(procs)`` runs while uav-ctl flies (e.g. to kill a process)."""
+            during: Callable[[dict], None] | None = None, sender: Callable[[int, int], object] | None = None,
+            timeout: float = 180.0) -> Flight:
+        """Fly one flight; ``during(ctx)`` runs while uav-ctl flies (e.g. to kill a process);
+        ``sender(vehicle_port, companion_port)`` makes a hostile sender (tools.intruder) that runs
+        as long as uav-ctl does."""
         vport, cport = _free(), _free()
         remote, procs = cport, {}
         signing = ["--signing-key", str(key)] if key else []
@@ -116,6 +119,7 @@ class Campaign:
         gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         gcs.bind(("127.0.0.1", 0))
         gcs.settimeout(0.05)
+        hostile = None
         try:
             if proxy is not None:
                 up, down = _free(), _free()
@@ -138,6 +142,9 @@ class Campaign:
                 (time.monotonic(), ln.rstrip()) for ln in procs["ctl"].stderr), daemon=True)
             reader.start()
             ctx = {"procs": procs, "gcs": gcs, "vport": vport, "cport": cport, "lines": lines}
+            if sender is not None:
+                hostile = sender(vport, cport)
+                hostile.start()
             if during is not None:
                 during(ctx)
             try:
@@ -147,6 +154,8 @@ class Campaign:
                 code = procs["ctl"].wait()
             reader.join(5)
         finally:
+            if hostile is not None:
+                hostile.close()
             for p in procs.values():
                 if p.poll() is None:
                     p.send_signal(signal.SIGTERM)
@@ -321,23 +330,20 @@ class Campaign:
                     "nothing applied, all counted; J1 within 2 % of the clean flight")
         from tools.intruder import Flooder
 
-        counts: dict[str, int] = {}
+        floods: list = []
 
-        def flood(ctx: dict) -> None:
-            fl = Flooder([ctx["vport"], ctx["cport"]], rate=500.0, seed=1)
-            fl.start()
-            ctx["procs"]["ctl"].wait()
-            fl.close()
-            counts["sent"] = fl.sent
+        def flooder(vport: int, cport: int):  # noqa: ANN202
+            floods.append(Flooder([vport, cport], rate=500.0, seed=1))
+            return floods[-1]
 
         base = self.clean("lockstep")
-        f = self.fly("flood", during=flood)
+        f = self.fly("flood", sender=flooder)
         ratio = f.ctl.get("J1", float("inf")) / base["J1"]
         v, c = f.sitl.get("links", {}).get("offboard", {}), f.ctl.get("link", {})
         counted_v = v.get("garbage_bytes", 0) > 0 and v.get("rejected_fields", 0) > 0
         counted_c = c.get("garbage_bytes", 0) > 0 and c.get("foreign", 0) > 0
         ok = f.code == 0 and abs(ratio - 1) <= 0.02 and counted_v and counted_c
-        o.happened = (f"exit {f.code}; {counts.get('sent', 0)} datagrams; J1 {ratio:.3f} x clean; vehicle: "
+        o.happened = (f"exit {f.code}; {floods[0].sent if floods else 0} datagrams; J1 {ratio:.3f} x clean; vehicle: "
                       f"{v.get('rejected_fields', 0)} rejected fields, {v.get('bad_crc', 0)} bad CRC; companion: "
                       f"{c.get('foreign', 0)} foreign, {c.get('bad_crc', 0)} bad CRC")
         return self._done(o, f, ok)
@@ -352,15 +358,10 @@ class Campaign:
         key.write_bytes(os.urandom(32))
         wrong = os.urandom(32)
 
-        def attack(ctx: dict) -> None:
-            it = Intruder(ctx["vport"], ctx["cport"], [(make_mav(245, 191), make_mav(1, 1)),
-                                                         (make_mav(245, 191, wrong), make_mav(1, 1, wrong))])
-            it.start()
-            ctx["procs"]["ctl"].wait()
-            it.close()
-
+        codecs = [(make_mav(245, 191), make_mav(1, 1)), (make_mav(245, 191, wrong), make_mav(1, 1, wrong))]
         base = self.clean("lockstep")
-        f = self.fly("signed", key=key, proxy=["--both-replay", "0.05"], during=attack)
+        f = self.fly("signed", key=key, proxy=["--both-replay", "0.05"],
+                     sender=lambda vport, cport: Intruder(vport, cport, codecs))
         ratio = f.ctl.get("J1", float("inf")) / base["J1"]
         v, c = f.sitl.get("links", {}).get("offboard", {}), f.ctl.get("link", {})
         refused = all(s.get("unsigned", 0) > 0 and s.get("replayed", 0) > 0 and
@@ -379,14 +380,10 @@ class Campaign:
         from bridge.framing import make_mav
         from tools.intruder import Intruder
 
-        def attack(ctx: dict) -> None:
-            it = Intruder(ctx["vport"], None, [(make_mav(7, 191), make_mav(1, 1)), (make_mav(245, 1), make_mav(1, 1))])
-            it.start()
-            ctx["procs"]["ctl"].wait()
-            it.close()
-
+        codecs = [(make_mav(7, 191), make_mav(1, 1)), (make_mav(245, 1), make_mav(1, 1))]
         base = self.clean("lockstep")
-        f = self.fly("foreign-ids", sitl_extra=["--allow-sysid", "245", "--allow-compid", "191"], during=attack)
+        f = self.fly("foreign-ids", sitl_extra=["--allow-sysid", "245", "--allow-compid", "191"],
+                     sender=lambda vport, cport: Intruder(vport, None, codecs))
         ratio = f.ctl.get("J1", float("inf")) / base["J1"]
         n = f.sitl.get("links", {}).get("offboard", {}).get("disallowed_sender", 0)
         ok = f.code == 0 and abs(ratio - 1) <= 0.02 and n > 0 and f.sitl.get("failsafes") == 0
