@@ -21,6 +21,7 @@ A metadata record carries the dialect, versions and settings; an attachment carr
 from __future__ import annotations
 
 import json
+import os
 import queue
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -93,6 +94,9 @@ def _jsonable(v):  # noqa: ANN001, ANN202
     if isinstance(v, float) and not np.isfinite(v):
         return None
     return v
+
+
+_ENCODE = json.JSONEncoder(separators=(",", ":"), check_circular=False).encode  # one encoder, not one per record
 
 
 def _stamp(ns: int) -> dict:
@@ -182,7 +186,7 @@ class FlightLog:
             self._last_flush = time.monotonic()
 
     def _json(self, topic: str, schema: tuple[str, dict], obj: dict, t_ns: int | None = None) -> None:
-        self._write(self._channel(topic, schema), json.dumps(obj, separators=(",", ":")).encode(), t_ns)
+        self._write(self._channel(topic, schema), _ENCODE(obj).encode(), t_ns)
 
     # ------------------------------------------------------------------ records
     def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
@@ -203,7 +207,7 @@ class FlightLog:
         if cid is None:
             schema = {"title": f"mavlink.{kind}", "type": "object", "properties": {k: {} for k in d}}
             cid = self._channel(topic, (f"mavlink.{kind}", schema))
-        self._write(cid, json.dumps(d, separators=(",", ":")).encode(), now)
+        self._write(cid, _ENCODE(d).encode(), now)
 
     def tick(self, out, time_boot_ms: int, position: np.ndarray, quaternion_enu: np.ndarray,  # noqa: ANN001
              euler: np.ndarray | None = None) -> None:
@@ -283,6 +287,10 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
     from pymavlink.dialects.v20 import common as m2
 
     _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # Ctrl-C is the companion's to handle; it closes us
+    try:
+        os.nice(10)  # the control loop and the vehicle come first; the log catches up on spare CPU
+    except OSError:
+        pass
     log = FlightLog(path, metadata, attachments, flush_every, threaded=False)
     parser = m2.MAVLink(None)
     parser.robust_parsing = True
@@ -297,59 +305,63 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
         model = NominalModel.from_vehicle(vehicle_from_dict(tomllib.loads(attachments["vehicle.toml"].decode())))
         games = (position_game(model), attitude_game(model))
     prev = None
-    import os
-
     parent = os.getppid()
     try:
         while True:
             try:
-                item = q.get(timeout=0.5)
+                batch = q.get(timeout=0.5)
             except queue.Empty:
                 if os.getppid() != parent:  # the companion was killed (SIGKILL): no "close" will come
                     break
                 continue
             except (EOFError, OSError):
                 break  # the companion died: finish the file with what arrived
-            kind = item[0]
-            if kind == "close":
-                summary = item[1]
+            if isinstance(batch, tuple) and batch[0] == "close":  # ("close", summary or None)
+                summary = batch[1]
                 break
-            if kind == "frame":
-                _, direction, raw, t_ns = item
-                msgs = parser.parse_buffer(raw) or []
-                if msgs and not isinstance(msgs[0], m2.MAVLink_bad_data):
-                    log._frame(direction, msgs[0], raw, t_ns)
-            elif kind == "tick":
-                v = np.frombuffer(item[1], dtype=np.float64)
-                ref = SimpleNamespace(pos=v[3:6], vel=v[6:9])
-                out = SimpleNamespace(t=float(v[0]), thrust=float(v[2]), reference=ref, xi1=v[9:15], xi2=v[15:21],
-                                      u1=v[21:24], u2=v[24:27], attitude_ref=v[27:30],
-                                      learned=(bool(v[30]), bool(v[31])))
-                log._tick(out, int(v[1]), v[32:35], v[35:39], v[39:42], item[2])
-                if games is not None and prev is not None and v[0] > prev[0]:
-                    from controller.irl import lumped_disturbance
-
-                    ts = np.array([prev[0], v[0]])
-                    est = [lumped_disturbance(ts, np.array([prev[1 + i], xi]), prev[3 + i][None], g)[0]
-                           for i, (g, xi) in enumerate(zip(games, (out.xi1, out.xi2)))]
-                    log._record("/controller/v_estimate", "uav.controller.VEstimate",
-                                {"t0": prev[0], "t1": float(v[0]), "v1": est[0], "v2": est[1]}, item[2])
-                prev = (float(v[0]), out.xi1.copy(), out.xi2.copy(), out.u1.copy(), out.u2.copy())
-            elif kind == "status":
-                log._record("/controller/status", "uav.controller.Status", item[1], item[2])
-            elif kind == "cost":
-                log._record("/controller/cost", "uav.controller.Cost", item[1], item[2])
-            elif kind == "input_packed":
-                v = np.frombuffer(item[2], dtype=np.float64)
-                wrap = tuple(int(i) for i in np.flatnonzero(v[43:46]))
-                args = (float(v[0]), v[1:4], v[4:7], v[7:10], v[10:16].reshape(2, 3), v[16:43].reshape(3, 3, 3), wrap)
-                log._learner_input(item[1], args, bool(v[46]), item[3])
-            elif kind == "iteration":
-                log._iteration(*item[1:])
-            elif kind == "input":
-                log._learner_input(*item[1:])
+            for item in batch:
+                prev = _write_item(log, parser, games, prev, item)
     finally:
         log.close(summary)
+
+
+def _write_item(log: FlightLog, parser, games, prev, item: tuple):  # noqa: ANN001, ANN201
+    """One queued record into the log; returns the state the v estimate carries to the next tick."""
+    kind = item[0]
+    if kind == "frame":
+        _, direction, raw, t_ns = item
+        try:
+            msg = parser.decode(bytearray(raw))  # one whole frame, as the link's tap handed it over
+        except Exception:  # noqa: BLE001 - the link checked it; a frame that does not decode is skipped
+            return prev
+        log._frame(direction, msg, raw, t_ns)
+    elif kind == "tick":
+        v = np.frombuffer(item[1], dtype=np.float64)
+        ref = SimpleNamespace(pos=v[3:6], vel=v[6:9])
+        out = SimpleNamespace(t=float(v[0]), thrust=float(v[2]), reference=ref, xi1=v[9:15], xi2=v[15:21],
+                              u1=v[21:24], u2=v[24:27], attitude_ref=v[27:30], learned=(bool(v[30]), bool(v[31])))
+        log._tick(out, int(v[1]), v[32:35], v[35:39], v[39:42], item[2])
+        if games is not None and prev is not None and v[0] > prev[0]:
+            from controller.irl import lumped_disturbance
+
+            ts = np.array([prev[0], v[0]])
+            est = [lumped_disturbance(ts, np.array([prev[1 + i], xi]), prev[3 + i][None], g)[0]
+                   for i, (g, xi) in enumerate(zip(games, (out.xi1, out.xi2)))]
+            log._record("/controller/v_estimate", "uav.controller.VEstimate",
+                        {"t0": prev[0], "t1": float(v[0]), "v1": est[0], "v2": est[1]}, item[2])
+        return (float(v[0]), out.xi1.copy(), out.xi2.copy(), out.u1.copy(), out.u2.copy())
+    elif kind == "status":
+        log._record("/controller/status", "uav.controller.Status", item[1], item[2])
+    elif kind == "cost":
+        log._record("/controller/cost", "uav.controller.Cost", item[1], item[2])
+    elif kind == "input_packed":
+        v = np.frombuffer(item[2], dtype=np.float64)
+        wrap = tuple(int(i) for i in np.flatnonzero(v[43:46]))
+        args = (float(v[0]), v[1:4], v[4:7], v[7:10], v[10:16].reshape(2, 3), v[16:43].reshape(3, 3, 3), wrap)
+        log._learner_input(item[1], args, bool(v[46]), item[3])
+    elif kind == "iteration":
+        log._iteration(*item[1:])
+    return prev
 
 
 class ProcessFlightLog:
@@ -372,14 +384,26 @@ class ProcessFlightLog:
         self._proc.start()
         self.closed = False
         self.dropped = 0
+        self._batch: list[tuple] = []
 
     def _put(self, item: tuple) -> None:
         if self.closed:
             return
+        self._batch.append(item)
+        if len(self._batch) >= self.BATCH:
+            self._flush()
+
+    BATCH = 64  # records per queue message at most; a tick always ends one
+
+    def _flush(self) -> None:
+        """Hand the records so far to the writer in one queue message (one pickle, one pipe write)."""
+        if not self._batch:
+            return
+        batch, self._batch = self._batch, []
         try:
-            self._q.put_nowait(item)
-        except Exception:  # noqa: BLE001 - a full queue drops the record, never blocks the tick
-            self.dropped += 1
+            self._q.put_nowait(batch)
+        except Exception:  # noqa: BLE001 - a full queue drops the records, never blocks the tick
+            self.dropped += len(batch)
 
     def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
         raw = loggable_frame(raw)  # no key material or signatures cross into the writer process
@@ -392,6 +416,7 @@ class ProcessFlightLog:
                                  out.attitude_ref, [float(out.learned[0]), float(out.learned[1])], position,
                                  quaternion_enu, euler if euler is not None else np.full(3, np.nan)])
         self._put(("tick", packed.tobytes(), time.time_ns()))
+        self._flush()
 
     def iteration(self, game: str, it, bases) -> None:  # noqa: ANN001
         self._put(("iteration", game, it, bases))
@@ -412,6 +437,7 @@ class ProcessFlightLog:
     def close(self, summary: dict | None = None) -> None:
         if self.closed:
             return
+        self._flush()
         self._q.put(("close", summary))
         self.closed = True
         self._q.close()
