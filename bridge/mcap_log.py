@@ -365,8 +365,9 @@ def _write_item(log: FlightLog, parser, games, prev, item: tuple):  # noqa: ANN0
 
 
 class ProcessFlightLog:
-    """:class:`FlightLog` written by a separate process: the control loop only queues bytes and small
-    tuples (a few µs), and the JSON, the MCAP bookkeeping and the disk never take its interpreter.
+    """:class:`FlightLog` written by a separate process: the control loop only collects bytes and small
+    tuples (a few µs) and hands them over once per tick (one queue message); the JSON, the MCAP
+    bookkeeping and the disk never take its interpreter, and the writer runs at a lower priority.
     If the companion is killed, the writer finishes the file with everything it received."""
 
     def __init__(self, path: str | Path, metadata: dict[str, str], attachments: dict[str, bytes] | None = None,
