@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -98,7 +99,7 @@ class Companion:
         self.telemetry_timeouts = 0
         self.unsafe_outputs = 0  # controller outputs that were not finite: a neutral command went instead
         self.learner_events: list[tuple[float, str]] = []  # (scenario time, what the learners did)
-        self.statustext: list[str] = []
+        self.statustext: deque[str] = deque(maxlen=1000)  # the vehicle's latest STATUSTEXTs (all are logged)
         self._att = self._pos = None
         self._last_tick_ms = -1
         self._stream_start_ms: int | None = None
