@@ -190,8 +190,9 @@ def test_a_flooded_lockstep_flight_flies_as_the_clean_one_and_counts_the_garbage
     assert sitl["failsafes"] == 0 and clean_sitl["failsafes"] == 0
     assert ctl["J1"] == pytest.approx(clean["J1"], rel=0.30), (ctl["J1"], clean["J1"])
     assert ctl["ticks"] >= 0.99 * clean["ticks"]  # garbage stamped ahead never steps the lockstep vehicle
-    # the flood arrived (a few thousand datagrams a second for the whole flight) ...
-    assert flooded["vehicle"] > 2000 and flooded["companion"] > 2000, flooded  # 1500/s each, the whole flight
+    # the flood arrived (1500 datagrams/s at each port for as long as the flight took: about a second
+    # or two of wall time in lockstep, so the count depends on the machine's speed) ...
+    assert flooded["vehicle"] > 500 and flooded["companion"] > 500, flooded
     v, c = sitl["links"]["offboard"], ctl["link"]
     assert v["datagrams"] - clean_sitl["links"]["offboard"]["datagrams"] >= 0.5 * flooded["vehicle"]
     assert c["datagrams"] - clean["link"]["datagrams"] >= 0.5 * flooded["companion"]
