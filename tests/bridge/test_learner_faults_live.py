@@ -53,7 +53,8 @@ def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path
     s = json.loads(out.read_text())
     assert s["exit_reason"] == "duration reached" and s["scenario_s"] >= 29.9  # the flight went on
     assert json.loads((tmp_path / "proxy.json").read_text())["up"]["nan_injected"] > 50
-    assert s["telemetry_dropped"] > 5 and s["unsafe_outputs"] == 0  # refused at the MAVLink boundary (the rest hit fields it does not read)
+    # refused at the MAVLink boundary (the other poisoned frames hit fields the companion does not read)
+    assert s["telemetry_dropped"] > 5 and s["unsafe_outputs"] == 0
     events = [e["event"] for e in s["learner_events"]]
     assert any(e.startswith("position: learned policy validated") for e in events)
     assert any(e.startswith("attitude: fault injected") for e in events)
