@@ -30,6 +30,7 @@ from bridge.dialects import ArduPilot, Dialect, UavSim, detect
 from bridge.link import LinkError, MavLink
 from bridge.telemetry import telemetry_from_ned
 from controller import frames
+from controller.gain_monitor import stage_cost
 from controller.metrics import flight_metrics
 
 
@@ -481,7 +482,7 @@ class Companion:
         c = getattr(self.ctrl, "games", None)
         if c is not None:
             for i, (game, xi, u) in enumerate(zip(c, (out.xi1, out.xi2), (out.u1, out.u2))):
-                self._jsum[i] += float(xi @ game.costs.Q @ xi + u @ game.costs.R @ u)
+                self._jsum[i] += stage_cost(xi, u, game.costs.Q, game.costs.R)
         z = self.cfg.zenoh
         if z is not None:
             self._publish(z, t, out)

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.framing import FrameStats, SigningKeyError, load_signing_key, make_mav, pack, parse_datagram
 
-__all__ = ["LinkStats", "UdpEndpoint", "SigningKeyError", "load_signing_key", "parse_hostport", "free_udp_port"]
+__all__ = ["LinkStats", "UdpEndpoint", "SigningKeyError", "load_signing_key", "parse_hostport", "free_udp_port", "free_tcp_port"]
 
 MAX_DATAGRAMS_PER_POLL = 256
 
@@ -131,7 +131,16 @@ class UdpEndpoint:
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
     """A UDP port that is free right now (for tests and uav-fly)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+    return _free_port(socket.SOCK_DGRAM, host)
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that is free right now (e.g. a Zenoh endpoint in a test)."""
+    return _free_port(socket.SOCK_STREAM, host)
+
+
+def _free_port(kind: int, host: str) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind((host, 0))
         return s.getsockname()[1]
 

@@ -25,21 +25,10 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-BIN = Path(sys.executable).parent
+from sitl_sim.link import free_udp_port
+from tools.programs import program
+
 LOCKSTEP_S = 30.0  # scenario seconds of the lockstep flights (both games learn by ~22 s)
-
-
-def _exe(name: str) -> str:
-    exe = BIN / name
-    if not exe.exists():
-        raise FileNotFoundError(f"{exe} not found: install the project (make test) and run .venv/bin/uav-faults")
-    return str(exe)
-
-
-def _free(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -111,7 +100,7 @@ class Campaign:
         """Fly one flight; ``during(ctx)`` runs while uav-ctl flies (e.g. to kill a process);
         ``sender(vehicle_port, companion_port)`` makes a hostile sender (tools.intruder) that runs
         as long as uav-ctl does."""
-        vport, cport = _free(), _free()
+        vport, cport = free_udp_port(), free_udp_port()
         remote, procs = cport, {}
         signing = ["--signing-key", str(key)] if key else []
         pjson, sjson, cjson = (self.dir / f"{name}_{k}.json" for k in ("proxy", "sitl", "ctl"))
@@ -122,19 +111,19 @@ class Campaign:
         hostile = None
         try:
             if proxy is not None:
-                up, down = _free(), _free()
+                up, down = free_udp_port(), free_udp_port()
                 procs["proxy"] = subprocess.Popen(
-                    [_exe("uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle", str(vport),
+                    [*program("uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle", str(vport),
                      "--companion", str(cport), "--seed", "7", "--json", str(pjson), *proxy],
                     stderr=subprocess.DEVNULL)
                 remote = up
             procs["sitl"] = subprocess.Popen(
-                [_exe("uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{remote}", "--model", model,
+                [*program("uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{remote}", "--model", model,
                  "--scenario", scenario, "--quiet", "--summary-json", str(sjson), "--gcs",
                  f"127.0.0.1:{gcs.getsockname()[1]}", *(["--lockstep"] if lockstep else []), *signing,
                  *(sitl_extra or [])])
             procs["ctl"] = subprocess.Popen(
-                [_exe("uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{duration:g}",
+                [*program("uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{duration:g}",
                  "--controller", controller, "--no-zenoh", "--log", str(log), "--json", str(cjson), *signing,
                  *(ctl_extra or [])], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
             lines: list[tuple[float, str]] = []
@@ -415,13 +404,13 @@ class Campaign:
         busy.bind(("127.0.0.1", 0))
         port = busy.getsockname()[1]
         cases = [
-            ("corrupt vehicle file", [_exe("uav-sitl"), "--vehicle", str(d / "corrupt.toml"), "--local", "127.0.0.1:0"]),
-            ("malformed trajectory", [_exe("uav-ctl"), "--reference", str(d / "traj.csv"), "--connect",
+            ("corrupt vehicle file", [*program("uav-sitl"), "--vehicle", str(d / "corrupt.toml"), "--local", "127.0.0.1:0"]),
+            ("malformed trajectory", [*program("uav-ctl"), "--reference", str(d / "traj.csv"), "--connect",
                                       "udpin:127.0.0.1:0", "--no-zenoh"]),
-            ("truncated MCAP", [_exe("uav-replay"), "info", str(d / "truncated.mcap")]),
-            ("foreign MCAP", [_exe("uav-replay"), "relearn", str(d / "foreign.mcap")]),
-            ("SITL port in use", [_exe("uav-sitl"), "--local", f"127.0.0.1:{port}", "--remote", "127.0.0.1:9"]),
-            ("companion port in use", [_exe("uav-ctl"), "--connect", f"udpin:127.0.0.1:{port}", "--no-zenoh"]),
+            ("truncated MCAP", [*program("uav-replay"), "info", str(d / "truncated.mcap")]),
+            ("foreign MCAP", [*program("uav-replay"), "relearn", str(d / "foreign.mcap")]),
+            ("SITL port in use", [*program("uav-sitl"), "--local", f"127.0.0.1:{port}", "--remote", "127.0.0.1:9"]),
+            ("companion port in use", [*program("uav-ctl"), "--connect", f"udpin:127.0.0.1:{port}", "--no-zenoh"]),
         ]
         out = []
         try:

@@ -18,12 +18,8 @@ from controller.factory import CONTROLLERS
 from controller.reference import make_trajectory
 from tools.cli_errors import INPUT_ERRORS, check_writable, fail, positive
 from tools.compare_cli import PAPER_TABLE2
+from tools.programs import program
 
-
-
-def _exe(name: str) -> list[str]:
-    exe = Path(sys.executable).parent / name
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", f"tools.{name.removeprefix('uav-')}_cli"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,13 +57,13 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         ctl_json = Path(args.json) if args.json else Path(tmp) / "ctl.json"
         sitl_json = Path(tmp) / "sitl.json"
-        sitl = _exe("uav-sitl") + ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+        sitl = program("uav-sitl") + ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                                    "--model", args.model, "--scenario", args.scenario,
                                    "--duration", f"{args.duration + 10:g}", "--summary-json", str(sitl_json), "--quiet",
                                    "--allow-sysid", "245", "--allow-compid", "191"]  # only our uav-ctl commands it
         if not args.realtime:
             sitl.append("--lockstep")
-        ctl = _exe("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
+        ctl = program("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
                                  "--controller", args.controller, "--attitude-loop", args.attitude_loop,
                                  "--reference", args.reference, *(["--log", log_path] if log_path else []),
                                  *(["--no-zenoh"] if args.no_zenoh else []),

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -13,13 +12,10 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
+from sitl_sim.link import free_tcp_port, free_udp_port
+
 BIN = Path(sys.executable).parent
 
-
-def _free(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _status_records(path: Path) -> list[dict]:
@@ -28,8 +24,8 @@ def _status_records(path: Path) -> list[dict]:
 
 
 def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path):
-    vport, cport, up, down = _free(), _free(), _free(), _free()
-    endpoint = f"tcp/127.0.0.1:{_free(socket.SOCK_STREAM)}"
+    vport, cport, up, down = free_udp_port(), free_udp_port(), free_udp_port(), free_udp_port()
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "25"],
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     proxy = subprocess.Popen([str(BIN / "uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle", str(vport),
@@ -73,7 +69,7 @@ def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path
 
 
 def test_without_excitation_the_log_says_why_the_behaviour_policy_stays(tmp_path):
-    vport, cport = _free(), _free()
+    vport, cport = free_udp_port(), free_udp_port()
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--lockstep", "--quiet"])
     log, out = tmp_path / "flight.mcap", tmp_path / "ctl.json"

@@ -16,13 +16,10 @@ import pytest
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as m2
 
+from sitl_sim.link import free_udp_port
+
 BIN = Path(sys.executable).parent
 
-
-def _free() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +101,7 @@ def _children(pid: int) -> list[int]:
 
 
 def test_a_sigkilled_flight_is_recovered(tmp_path):
-    vport, cport = _free(), _free()
+    vport, cport = free_udp_port(), free_udp_port()
     log = tmp_path / "killed.mcap"
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--speed", "4", "--quiet"])
@@ -219,7 +216,7 @@ def test_send_replays_the_vehicle_stream(logged_flight):
 
 
 def test_the_sitl_logs_its_ground_truth_and_the_companion_sees_the_same_vehicle(tmp_path):
-    vport, cport = _free(), _free()
+    vport, cport = free_udp_port(), free_udp_port()
     truth, flight = tmp_path / "truth.mcap", tmp_path / "flight.mcap"
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--lockstep", "--duration", "30", "--log", str(truth), "--quiet"])

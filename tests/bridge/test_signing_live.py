@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -17,26 +16,22 @@ from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as m2
 
 from bridge.framing import make_mav
+from sitl_sim.link import free_udp_port
 from tools.intruder import Intruder
 
 BIN = Path(sys.executable).parent
 
 
-def _free() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=None, proxy: list[str] | None = None,
             sitl_extra: list[str] | None = None, log: bool = False,
             attack_companion: bool = True) -> tuple[dict, dict, dict | None]:  # noqa: ANN001
-    vport, cport = _free(), _free()
+    vport, cport = free_udp_port(), free_udp_port()
     remote, procs = cport, []
     signing = ["--signing-key", str(key)] if key else []
     pjson = tmp_path / f"{name}_proxy.json"
     if proxy:
-        up, down = _free(), _free()
+        up, down = free_udp_port(), free_udp_port()
         procs.append(subprocess.Popen([str(BIN / "uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle",
                                        str(vport), "--companion", str(cport), "--seed", "9", "--json", str(pjson),
                                        *proxy], stderr=subprocess.DEVNULL))

@@ -13,18 +13,14 @@ import numpy as np
 
 from controller.games import NominalModel, attitude_game, position_game
 from controller.gare import relative_error, solve_gare
+from sitl_sim.link import free_tcp_port
 
 BIN = Path(sys.executable).parent
 
 
-def _free_tcp() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 def test_a_second_process_watches_the_weights_converge(tmp_path):
-    zport = _free_tcp()
+    zport = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     # the watcher listens first; uav-ctl then finds its default port taken and connects to it (a mesh)
     watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "9"],
@@ -50,7 +46,7 @@ def test_a_second_process_watches_the_weights_converge(tmp_path):
 
 
 def test_the_sitl_publishes_its_status_when_asked(tmp_path):
-    zport = _free_tcp()
+    zport = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "4"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -12,21 +12,18 @@ from pathlib import Path
 
 import pytest
 
+from sitl_sim.link import free_udp_port
+
 BIN = Path(sys.executable).parent
 
 
-def _free() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 def _flight(tmp_path: Path, name: str, faulty: bool) -> dict:
-    vport, cport = _free(), _free()
+    vport, cport = free_udp_port(), free_udp_port()
     procs = []
     remote = cport
     if faulty:
-        up, down = _free(), _free()
+        up, down = free_udp_port(), free_udp_port()
         procs.append(subprocess.Popen([str(BIN / "uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle",
                                        str(vport), "--companion", str(cport), "--both-loss", "0.1", "--both-delay",
                                        "0.02", "--both-jitter", "0.01", "--garbage-rate", "50", "--seed", "3",
@@ -58,7 +55,7 @@ def test_lossy_delayed_flooded_link_flight_completes_close_to_the_clean_one(tmp_
 
 
 def test_a_two_second_blackout_fails_safe_and_the_flight_resumes(tmp_path):
-    vport, cport, up, down = _free(), _free(), _free(), _free()
+    vport, cport, up, down = free_udp_port(), free_udp_port(), free_udp_port(), free_udp_port()
     proxy = subprocess.Popen([str(BIN / "uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle", str(vport),
                               "--companion", str(cport), "--both-blackout", "9+2"], stderr=subprocess.DEVNULL)
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -15,17 +15,14 @@ from pathlib import Path
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as m2
 
+from sitl_sim.link import free_udp_port
+
 BIN = Path(sys.executable).parent
 
 
-def _free() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 def test_killing_the_companion_makes_the_vehicle_fail_safe_and_land(tmp_path):
-    vport, cport = _free(), _free()
+    vport, cport = free_udp_port(), free_udp_port()
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(0.1)
@@ -68,7 +65,7 @@ def test_killing_the_companion_makes_the_vehicle_fail_safe_and_land(tmp_path):
 
 
 def test_killing_the_vehicle_is_reported_within_a_second(tmp_path):
-    vport, cport = _free(), _free()
+    vport, cport = free_udp_port(), free_udp_port()
     log = tmp_path / "flight.mcap"
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--quiet"])
