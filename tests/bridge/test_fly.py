@@ -106,13 +106,10 @@ def test_weights_out_then_in_and_a_named_reference(tmp_path):
     from controller.games import position_game
     from controller.gare import relative_error, solve_gare
 
-    def free():
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
+    from sitl_sim.link import free_udp_port
 
     def flight(*ctl_args, duration):
-        vport, cport = free(), free()
+        vport, cport = free_udp_port(), free_udp_port()
         sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote",
                                  f"127.0.0.1:{cport}", "--lockstep", "--duration", f"{duration + 10:g}", "--quiet"])
         try:
