@@ -124,13 +124,15 @@ def load_sensors(spec: str | None) -> SensorModel:
         raise SensorFileError(f"cannot read sensor file {spec}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise SensorFileError(f"sensor file {spec} is not valid TOML: {exc}") from None
-    known = {f.name for f in fields(SensorModel)}
+    known = {f.name for f in fields(SensorModel)} | {"base"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise SensorFileError(f"sensor file {spec}: unknown key(s) {unknown}; known keys: {sorted(known)}")
-    base = PRESETS.get(str(data.get("base", "none")), PRESETS["none"]) if "base" in data else PRESETS["none"]
+    base_name = str(data.pop("base", "none"))
+    if base_name not in PRESETS:
+        raise SensorFileError(f"sensor file {spec}: base {base_name!r} is not a preset; choose one of {', '.join(PRESETS)}")
     try:
-        return replace(base, **{"name": str(data.get("name", path.stem)), **{k: v for k, v in data.items() if k != "name"}})
+        return replace(PRESETS[base_name], **{**data, "name": str(data.get("name", path.stem))})
     except TypeError as exc:
         raise SensorFileError(f"sensor file {spec}: {exc}") from None
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -77,6 +78,12 @@ def test_sensor_files_and_their_errors(tmp_path):
         load_sensors(str(f))
     with pytest.raises(SensorFileError, match="unknown sensor preset"):
         load_sensors("ekf-perfect")
+    f.write_text('base = "ekf-typical"\nvelocity_gm = 0.0\n')  # a preset with one error switched off
+    m = load_sensors(str(f))
+    assert m == replace(PRESETS["ekf-typical"], name="mine", velocity_gm=0.0)
+    f.write_text('base = "ekf-perfect"\n')
+    with pytest.raises(SensorFileError, match="not a preset"):
+        load_sensors(str(f))
 
 
 def test_a_lockstep_flight_with_estimator_errors_is_deterministic_and_never_waits_for_a_lost_sample(tmp_path):
