@@ -144,7 +144,8 @@ def test_at_rest_on_the_ground_the_imu_reads_minus_g_down(rig_factory):
     rig = rig_factory(model="rigid", scenario="hover")
     msgs = {m.get_type(): m for m in rig.tick(5)}
     assert msgs["HIGHRES_IMU"].zacc == pytest.approx(-G, abs=1e-6)
-    assert msgs["EXTENDED_SYS_STATE"].landed_state == m2.MAV_LANDED_STATE_ON_GROUND if "EXTENDED_SYS_STATE" in msgs else True
+    assert "EXTENDED_SYS_STATE" in msgs  # sent with every heartbeat, the first one at once
+    assert msgs["EXTENDED_SYS_STATE"].landed_state == m2.MAV_LANDED_STATE_ON_GROUND
 
 
 def test_attitude_setpoint_is_tracked_by_the_vehicle_loops(rig_factory):
