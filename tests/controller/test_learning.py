@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg as sla
 
 from controller.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, linear_basis, quadratic_basis
 from controller.games import Costs, NominalModel, attitude_game, position_game
@@ -157,7 +158,9 @@ def test_each_solver_against_a_batch_solve_on_the_same_rows(data, name):
     game, sol, Kb, (t, x, u, v) = data[name]
     mom = trajectory_moments(t, x, u, v, 10, game, B)
     Xi, C = bellman_rows(mom, -Kb.T, np.zeros((6, 3)), game)
-    lsq = np.linalg.lstsq(Xi, C, rcond=None)[0]
+    # the least-squares answer from the normal equations (Cholesky; BatchLS itself uses lstsq), well
+    # posed here: Ξ has full column rank with a condition number of a few hundred
+    lsq = sla.cho_solve(sla.cho_factor(Xi.T @ Xi), Xi.T @ C)
     r = R3F2(rho=1.0, p0=1e8)
     r.reset(57)
     r.fit(Xi, C)
@@ -166,6 +169,14 @@ def test_each_solver_against_a_batch_solve_on_the_same_rows(data, name):
     ls.reset(57)
     ls.fit(Xi, C)
     assert ls.weights == pytest.approx(lsq)
+    # and on noise-free targets built from known weights, both give those weights back
+    theta = np.random.default_rng(8).normal(size=57)
+    for s, tol in ((BatchLS(), 1e-9), (R3F2(rho=1.0, p0=1e8), 1e-3)):  # R3F2: its prior P₀ = 1e8 I pulls a little
+        s.reset(57)
+        for row, c in zip(Xi[:560], Xi[:560] @ theta):  # row by row ...
+            s.update(row, c)
+        s.fit(Xi[560:], Xi[560:] @ theta)  # ... and as a block (40 rows: too few on their own)
+        assert s.weights == pytest.approx(theta, rel=tol, abs=tol), s.name
     # gradient descent moves towards the least-squares answer, but slowly (the paper's point)
     errs = []
     for epochs in (1, 10, 100):
