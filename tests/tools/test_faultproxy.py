@@ -82,7 +82,7 @@ def test_nan_injection_repacks_one_float_field_with_a_valid_crc_and_leaves_signe
 
     from pymavlink.dialects.v20 import common as m2
 
-    from bridge.framing import FrameStats, make_mav, pack, parse_datagram
+    from bridge.framing import make_mav, pack
 
     tx = make_mav(1, 1)
     datagram = pack(tx, m2.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0),
@@ -95,10 +95,14 @@ def test_nan_injection_repacks_one_float_field_with_a_valid_crc_and_leaves_signe
     finally:
         proxy.close()
     for data in poisoned:
-        st = FrameStats()
-        msgs = parse_datagram(make_mav(255, 190), data, st)
-        assert st.frames == 2 and st.bad_crc == 0  # still valid MAVLink: only the values are wrong
+        # still valid MAVLink, by stock pymavlink's decoder (not ours): strict parsing raises on a bad
+        # CRC; only the values are wrong
+        rx = m2.MAVLink(None, 255, 190)
+        msgs = rx.parse_buffer(data) or []
+        assert rx.total_receive_errors == 0 and rx.buf_len() == 0 and len(msgs) == 2
+        assert bytes(msgs[0].get_msgbuf()) + bytes(msgs[1].get_msgbuf()) == data  # every byte is in a frame
         bad = [(m.get_type(), n) for m in msgs for n in m.fieldnames
                if isinstance(getattr(m, n), float) and not math.isfinite(getattr(m, n))]
         assert len(bad) == 1
-        assert [m.get_seq() for m in msgs] == [0, 1]
+        assert [m.get_type() for m in msgs] == ["ATTITUDE", "LOCAL_POSITION_NED"]
+        assert [(m.get_seq(), m.get_srcSystem(), m.get_srcComponent()) for m in msgs] == [(0, 1, 1), (1, 1, 1)]
