@@ -47,9 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle-timeout", type=positive, default=5.0, metavar="S",
                    help="end the flight after S s without anything from the vehicle (default 5; it is reported after 1 s)")
     p.add_argument("--wait-for-vehicle", action="store_true", help="never give up on a silent vehicle")
-    p.add_argument("--inject-gain-fault", metavar="GAME:SCALE",
-                   help="failure injection: multiply GAME's (position|attitude) learned gain by SCALE once it is "
-                        "validated, e.g. attitude:-1 (exercises the in-flight watch; never for real flights)")
+    p.add_argument("--inject-gain-fault", metavar="GAME[.AXIS]:SCALE",
+                   help="failure injection: multiply GAME's (position|attitude) learned gain, or one input axis's row "
+                        "of it (x|y|z, roll|pitch|yaw), by SCALE once it is validated, e.g. attitude:-1 or "
+                        "position.x:-1 (exercises the in-flight watch; never for real flights)")
     p.add_argument("--json", metavar="FILE", help="write the flight summary here")
     p.add_argument("--log", metavar="FILE.mcap", help="log every frame and the controller's internals (MCAP)")
     z = p.add_argument_group("Zenoh telemetry (an embedded peer; multicast scouting off unless asked)")

@@ -8,31 +8,40 @@ from __future__ import annotations
 import numpy as np
 
 GAMES = ("position", "attitude")
+AXES = (("x", "y", "z"), ("roll", "pitch", "yaw"))  # the rows of each game's gain: its inputs (ENU, FLU)
 
 
-def parse_gain_fault(text: str) -> tuple[int, float]:
-    """'GAME:SCALE' (e.g. 'attitude:-1') -> (game index, scale), with an error that says what is wanted."""
-    game, _, scale = text.partition(":")
+def parse_gain_fault(text: str) -> tuple[int, float, int | None]:
+    """'GAME[.AXIS]:SCALE' (e.g. 'attitude:-1', 'position.x:-1') -> (game, scale, input row or None
+    for the whole gain), with an error that says what is wanted."""
+    want = ("--inject-gain-fault wants GAME[.AXIS]:SCALE with GAME one of position, attitude and AXIS one of "
+            "x, y, z (position) or roll, pitch, yaw (attitude)")
+    name, _, scale = text.partition(":")
+    game, dot, axis = name.partition(".")
     if game not in GAMES:
-        raise ValueError(f"--inject-gain-fault wants GAME:SCALE with GAME one of {', '.join(GAMES)}; got {text!r}")
+        raise ValueError(f"{want}; got {text!r}")
+    i = GAMES.index(game)
+    if dot and axis not in AXES[i]:
+        raise ValueError(f"{want}; got axis {axis!r} in {text!r}")
     try:
         k = float(scale)
     except ValueError:
         raise ValueError(f"--inject-gain-fault {text!r}: SCALE must be a number, e.g. attitude:-1") from None
     if not np.isfinite(k):
         raise ValueError(f"--inject-gain-fault {text!r}: SCALE must be finite")
-    return GAMES.index(game), k
+    return i, k, AXES[i].index(axis) if axis else None
 
 
 class LearnedGainFault:
     """Wraps a game-theoretic controller: the moment game ``game``'s learner validates a gain, that
-    gain is multiplied by ``scale`` behind validation's back (a solver bug, or a plant the nominal
-    model does not describe). Everything else is the wrapped controller's."""
+    gain (or only its row ``row``: one input axis) is multiplied by ``scale`` behind validation's back
+    (a solver bug, or a plant the nominal model does not describe). Everything else is the wrapped
+    controller's."""
 
-    def __init__(self, ctrl, game: int, scale: float) -> None:  # noqa: ANN001 - a GameTheoreticController
+    def __init__(self, ctrl, game: int, scale: float, row: int | None = None) -> None:  # noqa: ANN001
         if not hasattr(ctrl, "learners"):
             raise ValueError("--inject-gain-fault needs a learning controller (r3f2-irl, ls-irl, gd-rl, ...)")
-        self.ctrl, self.game, self.scale = ctrl, game, scale
+        self.ctrl, self.game, self.scale, self.row = ctrl, game, scale, row
         self.t_injected: float | None = None
 
     def __getattr__(self, name: str):  # noqa: ANN204 - delegate games, learners, events, bases, ...
@@ -42,8 +51,11 @@ class LearnedGainFault:
         out = self.ctrl.tick(tel)
         lr = self.ctrl.learners[self.game]
         if self.t_injected is None and lr.gain is not None and self.ctrl.K[self.game] is lr.gain:
-            lr.gain = lr.gain * self.scale
+            k = np.array(lr.gain, dtype=float)
+            k[slice(None) if self.row is None else self.row] *= self.scale
+            lr.gain = k
             self.ctrl.K[self.game] = lr.gain
             self.t_injected = tel.t
-            self.ctrl.events.append(f"{GAMES[self.game]}: fault injected, learned gain x {self.scale:g}")
+            where = "" if self.row is None else f" ({AXES[self.game][self.row]} row)"
+            self.ctrl.events.append(f"{GAMES[self.game]}: fault injected, learned gain{where} x {self.scale:g}")
         return out

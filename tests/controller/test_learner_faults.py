@@ -28,40 +28,78 @@ def _controller(**kw) -> GameTheoreticController:
 class _Tamper(LearnedGainFault):
     """The injected fault of ``uav-ctl --inject-gain-fault``, with a record of what followed."""
 
-    def __init__(self, ctrl: GameTheoreticController, game: int, scale: float) -> None:
-        super().__init__(ctrl, game, scale)
+    def __init__(self, ctrl: GameTheoreticController, game: int, scale: float, row: int | None) -> None:
+        super().__init__(ctrl, game, scale, row)
         self.t_reverted = None
         self.events: list[tuple[float, str]] = []
-        self.max_tilt_after = 0.0
 
     def tick(self, tel):  # noqa: ANN001, ANN201
         out = super().tick(tel)
         self.events += [(tel.t, e) for e in self.ctrl.events]
-        if self.t_injected is not None:
-            self.max_tilt_after = max(self.max_tilt_after, float(np.max(np.abs(tel.euler[:2]))))
-            if self.t_reverted is None and self.ctrl.learners[self.game].status is LearnerStatus.REVERTED:
+        if self.t_injected is not None and self.t_reverted is None:
+            if self.ctrl.learners[self.game].status is LearnerStatus.REVERTED:
                 self.t_reverted = tel.t
         return out
 
 
-@pytest.mark.parametrize("game,scale", [(1, -1.0), (1, 30.0), (0, -1.0)],
-                         ids=["attitude-sign-flipped", "attitude-30x", "position-sign-flipped"])
-def test_a_learned_gain_that_misbehaves_in_flight_is_replaced_by_the_behaviour_gain(game, scale):
+@pytest.fixture(scope="module")
+def clean_flight():
     ctrl = _controller()
-    tamper = _Tamper(ctrl, game, scale)
+    return ctrl, fly(ctrl, duration=45.0)
+
+
+def test_a_clean_flight_keeps_its_learned_gains_and_the_watch_measures_a_real_ratio(clean_flight):
+    ctrl, log = clean_flight
+    assert all(lr.status is LearnerStatus.LEARNED for lr in ctrl.learners)
+    # the ratio is measured, not 1 by construction (measured 1.8 position, 0.75 attitude; the limit is 4;
+    # 150-s flights of r3f2-irl, -ff, model-free, paper and rigid plants: at most 1.94 and 1.51)
+    peaks = [m.peak_ratio for m in ctrl.monitors]
+    assert 1.2 < peaks[0] < 2.5 and 0.5 < peaks[1] < 1.0, peaks
+    # the baseline is the behaviour policy's worst second after the opening transient and before the
+    # switch, recomputed here from the log: 1-s blocks of its stage cost from 10 s on
+    for i, (xi, u) in enumerate(((log.xi1, log.u1), (log.xi2, log.u2))):
+        Q, R = ctrl.games[i].costs.Q, ctrl.games[i].costs.R
+        before = ~log.learned[:, i]
+        cost = np.einsum("ti,ij,tj->t", xi, Q, xi) + np.einsum("ti,ij,tj->t", u, R, u)
+        blocks = [cost[k:k + 100].mean() for k in range(0, int(before.sum()) - 99, 100) if log.t[k] >= 10.0 - 1e-9]
+        assert ctrl.monitors[i].baseline == pytest.approx(max(blocks), rel=1e-9)
+    # the opening climb is left out: the position baseline is far below the first 5 s (the old mean
+    # from t = 0 held them: 28x too loose)
+    assert ctrl.monitors[0].baseline < 0.2 * (np.einsum("ti,ij,tj->t", log.xi1, ctrl.games[0].costs.Q, log.xi1)
+                                              [log.t < 5.0].mean())
+
+
+# (fault, revert within [s], the vehicle's largest departure from the clean flight until 2 s after the
+# revert [m]), measured (paper flight, injected at 21.7 s, inside the paper's disturbance window):
+# 0.12 s / 0.55 m, 0.01 / 0.15, 0.59 / 1.95, 0.01 / 0.35, 0.01 / 0.14, 0.90 / 1.85, 0.14 / 0.70, 1.48 / 1.30
+FAULTS = [("attitude:-1", 0.2, 0.8), ("attitude:30", 0.05, 0.25), ("position:-1", 0.8, 2.5), ("position:3", 0.05, 0.5),
+          ("attitude:3", 0.05, 0.25), ("position.x:-1", 1.2, 2.5), ("attitude.roll:-1", 0.2, 1.0),
+          ("position.z:-1", 1.8, 1.8)]
+
+
+@pytest.mark.parametrize("fault,t_bound,box", FAULTS, ids=[f[0] for f in FAULTS])
+def test_a_learned_gain_that_misbehaves_in_flight_is_replaced_by_the_behaviour_gain(clean_flight, fault, t_bound, box):
+    game, scale, row = parse_gain_fault(fault)
+    ctrl = _controller()
+    tamper = _Tamper(ctrl, game, scale, row)
     log = fly(tamper, duration=45.0)
     lr = ctrl.learners[game]
     assert tamper.t_injected is not None and 20.0 < tamper.t_injected < 30.0
     assert lr.status is LearnerStatus.REVERTED and lr.gain is None
-    assert tamper.t_reverted - tamper.t_injected < 2.0
+    assert tamper.t_reverted - tamper.t_injected < t_bound
     assert np.array_equal(ctrl.K[game], ctrl.K_behaviour[game])
     assert "running cost" in lr.describe() and "behaviour policy restored" in lr.describe()
     assert any("restored" in e for _, e in tamper.events)  # said once, at the tick it happened
+    # the excursion: the vehicle's departure from where the clean flight was, until 2 s after the revert
+    _, clean = clean_flight
+    span = (log.t >= tamper.t_injected) & (log.t <= tamper.t_reverted + 2.0)
+    departure = np.linalg.norm(log.xi1[span, :3] - clean.xi1[span, :3], axis=1).max()
+    print(f"{fault}: reverted {tamper.t_reverted - tamper.t_injected:.2f} s after, departure {departure:.2f} m")
+    assert departure < box, departure
     # the flight goes on: back on the figure eight under the behaviour gain, between the paper's
     # disturbance windows (18.75-25 s and from 37.5 s on; the behaviour policy alone is within 4 cm there)
     late = (log.t > 33.0) & (log.t < 37.5)
-    assert np.sqrt(np.mean(np.sum(log.xi1[late, :3] ** 2, axis=1))) < 0.25
-    assert tamper.max_tilt_after < 1.2
+    assert np.sqrt(np.mean(np.sum(log.xi1[late, :3] ** 2, axis=1))) < 0.05
 
 
 def test_samples_that_are_not_finite_are_refused_and_learning_still_reaches_the_gare_solution():
@@ -104,22 +142,27 @@ def test_a_huge_disturbance_leaves_the_gare_gain_or_the_behaviour_gain_in_use(tm
         assert exact == (lr.status is LearnerStatus.LEARNED)
 
 
-def test_the_monitor_counts_only_the_behaviour_policy_in_its_baseline_and_reverts_on_nan():
-    m = GainMonitor(0.01, MonitorConfig(factor=3.0, tau=0.1))
+def test_the_monitor_baseline_is_the_behaviour_policys_recent_cost_and_the_running_cost_starts_at_the_switch():
+    m = GainMonitor(0.01, MonitorConfig(factor=3.0, tau=0.1, window=10.0, block=1.0, settle=5.0))
+    for k in range(2000):  # 20 s: a costly opening transient (5 s), 2.0, a 1-s gust of 4.0 at 8 s (out of the
+        t = k * 0.01  # last 10 s by the switch) and one of 3.0 at 15 s
+        c = 100.0 if t < 5.0 else 4.0 if 8.0 <= t < 9.0 else 3.0 if 15.0 <= t < 16.0 else 2.0
+        assert m.observe(c, learned=False) is None
+    assert m.baseline == pytest.approx(3.0)  # the worst second of the last 10 s; the transient is left out
     for _ in range(100):
-        assert m.observe(2.0, learned=False) is None
-    assert m.baseline == 2.0
-    for _ in range(100):
-        assert m.observe(1.0, learned=True) is None  # better than the behaviour policy
-    assert m.peak_ratio == 1.0
+        assert m.observe(1.5, learned=True) is None  # better than the behaviour policy
+    assert m.running == pytest.approx(1.5) and m.peak_ratio == pytest.approx(0.5)  # measured, not set to 1
     assert m.observe(float("nan"), learned=True) is not None
     reasons = [m.observe(50.0, learned=True) for _ in range(100)]
     assert any(r is not None and "limit 3x" in r for r in reasons)
     assert GainMonitor(0.01, MonitorConfig(factor=0.0)).observe(1e9, learned=True) is None  # switched off
+    with pytest.raises(ValueError, match="window"):
+        MonitorConfig(window=0.5, block=1.0)
 
 
 def test_the_injected_fault_is_parsed_with_errors_that_say_what_is_wanted():
-    assert parse_gain_fault("attitude:-1") == (1, -1.0) and parse_gain_fault("position:30") == (0, 30.0)
-    for bad in ("yaw:-1", "attitude", "attitude:x", "attitude:nan"):
-        with pytest.raises(ValueError, match="GAME:SCALE|SCALE"):
+    assert parse_gain_fault("attitude:-1") == (1, -1.0, None) and parse_gain_fault("position:30") == (0, 30.0, None)
+    assert parse_gain_fault("position.y:-1") == (0, -1.0, 1) and parse_gain_fault("attitude.yaw:2") == (1, 2.0, 2)
+    for bad in ("yaw:-1", "attitude", "attitude:x", "attitude:nan", "position.roll:-1", "attitude.:1"):
+        with pytest.raises(ValueError, match="GAME|SCALE"):
             parse_gain_fault(bad)
