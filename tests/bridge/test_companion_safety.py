@@ -1,0 +1,96 @@
+"""The companion's two safety paths, driven and read back frame by frame: a controller output that is
+not finite never reaches the vehicle (a level, hover-thrust command goes instead, yaw kept), and
+telemetry that stops is answered by a held level command until it returns.
+
+The expected commands are built here from the telemetry sent and the vehicle's hover parameter (the
+oracle), not by the companion's own helpers."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import common as m2
+
+from bridge.companion import Phase
+from tests.bridge.test_fuzz_companion import PARAMS, Rig, wire
+
+YAW_NED = 0.7  # [rad] the heading the vehicle reports (NED/FRD): any safe command must keep it
+
+
+def _flying_rig() -> Rig:
+    rig = Rig()
+    rig.connect()
+    rig.drive_to(Phase.FLY)
+    return rig
+
+
+def _tick(rig: Rig, roll: float = 0.2, pitch: float = -0.1) -> None:
+    """One telemetry sample (a tilted vehicle heading YAW_NED), then whatever the companion sends."""
+    rig.ms += 10
+    rig.comp._handle(wire(m2.MAVLink_attitude_message(rig.ms, roll, pitch, YAW_NED, 0.0, 0.0, 0.0)))
+    rig.handle(wire(m2.MAVLink_local_position_ned_message(rig.ms, 0.5, -0.3, -2.0, 0.1, 0.0, 0.0)))
+
+
+def _sent_since(rig: Rig, k: int) -> list:
+    return rig.link.sent[k:]
+
+
+def _level_with_yaw(q) -> bool:  # noqa: ANN001
+    """q (w, x, y, z; NED/FRD) is level and heads YAW_NED (float32 on the wire)."""
+    want = np.array([math.cos(YAW_NED / 2), 0.0, 0.0, math.sin(YAW_NED / 2)])
+    q = np.asarray(q, dtype=float)
+    return bool(np.allclose(q, want, atol=1e-6) or np.allclose(q, -want, atol=1e-6))
+
+
+def _hover() -> float:
+    return float(np.float32(PARAMS["MPC_THR_HOVER"]))
+
+
+def test_a_controller_output_that_is_not_finite_is_replaced_by_a_level_hover_command_with_the_yaw_kept():
+    rig = _flying_rig()
+    _tick(rig)
+    assert rig.comp.unsafe_outputs == 0
+    real_tick = rig.comp.ctrl.tick
+    rig.comp.ctrl.tick = lambda tel: dataclasses.replace(real_tick(tel), thrust=math.nan)
+    k = len(rig.link.sent)
+    _tick(rig)
+    sent = _sent_since(rig, k)
+    assert rig.comp.unsafe_outputs == 1
+    # exactly one setpoint went, and it is the neutral one: level, the reported yaw, hover thrust,
+    # attitude only (no actuator controls: the torque path is not fed from a broken output)
+    assert [m.get_msgId() for m in sent] == [m2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET], sent
+    sp = sent[0]
+    assert _level_with_yaw(sp.q), sp.q
+    assert sp.thrust == _hover() and sp.time_boot_ms == rig.ms
+    assert sp.type_mask == 0b00000111  # body rates ignored, attitude and thrust used
+    # the next finite output flies again; the counter counts episodes of ticks, not messages
+    rig.comp.ctrl.tick = real_tick
+    k = len(rig.link.sent)
+    _tick(rig)
+    assert rig.comp.unsafe_outputs == 1
+    assert any(m.get_msgId() == m2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET and m.thrust != _hover()
+               for m in _sent_since(rig, k))
+
+
+def test_stale_telemetry_holds_a_level_hover_command_and_pauses_the_controller_until_it_returns():
+    rig = _flying_rig()
+    _tick(rig)
+    calls = []
+    real_tick = rig.comp.ctrl.tick
+    rig.comp.ctrl.tick = lambda tel: calls.append(tel.t) or real_tick(tel)
+    last = rig.ms
+    later = time.monotonic() + 2 * rig.comp.cfg.telemetry_timeout  # no sample for twice the timeout
+    k = len(rig.link.sent)
+    for j in range(3):
+        rig.comp._maybe_tick(later + 0.01 * j)
+    sent = _sent_since(rig, k)
+    assert rig.comp.telemetry_timeouts == 1 and rig.comp._safe
+    assert len(sent) == 3 and all(m.get_msgId() == m2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET for m in sent)
+    for sp in sent:  # level (not the reported 0.2 rad roll), the last yaw, hover thrust, the last stamp
+        assert _level_with_yaw(sp.q) and sp.thrust == _hover() and sp.time_boot_ms == last
+    assert calls == []  # neither the controller nor its learners saw anything while it was stale
+    _tick(rig)  # telemetry is back: the controller flies the next sample
+    assert not rig.comp._safe and len(calls) == 1 and rig.comp.telemetry_timeouts == 1
