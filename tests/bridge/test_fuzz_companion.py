@@ -27,7 +27,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m2
 
@@ -490,10 +490,41 @@ def _flip(frame: bytes, i: int, bit: int) -> bytes:
     return bytes(b)
 
 
+_STOCK = m2.MAVLink(None, OUR_SYS, OUR_COMP)  # stock pymavlink's decoder, not bridge.framing
+
+
+def _decodes_at(data: bytes, i: int) -> bool:
+    """Whether stock pymavlink decodes a frame of a known message starting at byte i (length from
+    the MAVLink header: v2 12 + len (+13 signed), v1 8 + len)."""
+    if data[i] == 0xFD and i + 3 <= len(data):
+        total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+    elif data[i] == 0xFE and i + 2 <= len(data):
+        total = 8 + data[i + 1]
+    else:
+        return False
+    if i + total > len(data):
+        return False
+    try:
+        msg = _STOCK.decode(bytearray(data[i : i + total]))
+    except Exception:  # noqa: BLE001 - not a frame
+        return False
+    return not isinstance(msg, m2.MAVLink_unknown)
+
+
 @st.composite
-def datagrams(draw: st.DrawFn) -> tuple[str, int, bytes]:
-    """(who sends, the sysid in its frames, datagram): the vehicle, or an intruder (another sysid or
-    spoofing the vehicle's); random bytes, valid frames (with NaN fields too), mutated frames."""
+def garbage(draw: st.DrawFn) -> bytes:
+    """Bytes between frames: random, or starting like a frame (a magic byte, a length)."""
+    head = draw(st.sampled_from((b"", b"\xfd", b"\xfe")))
+    return head + draw(st.binary(max_size=40))
+
+
+@st.composite
+def datagrams(draw: st.DrawFn) -> tuple[str, int, bytes, list[bytes]]:
+    """(who sends, the sysid in its frames, datagram, the frames it carries intact, in order): the
+    vehicle, or an intruder (another sysid or spoofing the vehicle's); random bytes, valid frames
+    (with NaN fields too), mutated frames, garbage between frames. The intact frames are known by
+    construction; a datagram in which any other byte starts a frame that stock pymavlink decodes (a
+    CRC collision in random or mutated bytes, odds ~1e-5) is not used."""
     who = draw(st.sampled_from(("vehicle", "intruder")))
     sysid = draw(st.one_of(st.just(VSYS), u(8)))
     mav = m2.MAVLink(None, sysid, draw(st.sampled_from((VCOMP, 0, 200))))
@@ -505,18 +536,36 @@ def datagrams(draw: st.DrawFn) -> tuple[str, int, bytes]:
         m2.MAVLink_param_value_message(b"MPC_THR_HOVER", draw(f32()), 9, 12, 0),
     ]
     frames = [draw(st.sampled_from(msgs)).pack(mav) for _ in range(draw(st.integers(1, 3)))]
-    kind = draw(st.sampled_from(("valid", "valid", "random", "mutated", "truncated", "garbage+valid")))
+    kind = draw(st.sampled_from(("valid", "valid", "random", "mutated", "one mutated", "truncated",
+                                 "garbage+valid")))
+    parts: list[tuple[bytes, bool]] = []  # (bytes, an intact frame?) in datagram order
     if kind == "random":
-        data = draw(st.binary(min_size=1, max_size=300))
-    elif kind == "mutated":
-        data = b"".join(_flip(f, draw(st.integers(0, 500)), draw(st.integers(0, 7))) for f in frames)
-    elif kind == "truncated":
-        data = b"".join(frames)[: draw(st.integers(1, sum(map(len, frames)) - 1))]
+        parts = [(draw(st.binary(min_size=1, max_size=300)), False)]
+    elif kind == "mutated":  # one bit of every frame flipped: CRC-16 sees every single-bit error
+        parts = [(_flip(f, draw(st.integers(0, 500)), draw(st.integers(0, 7))), False) for f in frames]
+    elif kind == "one mutated":  # ... of one frame: the frames around it must still come out
+        k = draw(st.integers(0, len(frames) - 1))
+        parts = [(_flip(f, draw(st.integers(0, 500)), draw(st.integers(0, 7))), False) if i == k else (f, True)
+                 for i, f in enumerate(frames)]
+    elif kind == "truncated":  # the frames wholly before the cut are intact
+        cut = draw(st.integers(1, sum(map(len, frames)) - 1))
+        at = 0
+        for f in frames:
+            if at + len(f) <= cut:
+                parts.append((f, True))
+            elif at < cut:
+                parts.append((f[: cut - at], False))
+            at += len(f)
     elif kind == "garbage+valid":
-        data = draw(st.binary(max_size=40)) + b"".join(frames) + draw(st.binary(max_size=40))
+        parts = [(draw(garbage()), False)]
+        for f in frames:
+            parts += [(f, True), (draw(garbage()), False)]
     else:
-        data = b"".join(frames)
-    return who, sysid, data
+        parts = [(f, True) for f in frames]
+    data = b"".join(p for p, _ in parts)
+    starts = {sum(len(q) for q, _ in parts[:k]) for k, (_, ok) in enumerate(parts) if ok}
+    assume(not any(_decodes_at(data, i) for i in range(len(data)) if i not in starts))
+    return who, sysid, data, [p for p, ok in parts if ok]
 
 
 @settings(max_examples=60, deadline=None)
@@ -530,21 +579,18 @@ def test_the_link_returns_only_the_locked_vehicle_and_counts_everything_else(sen
         assert deliver(link, [(vsock, hb.pack(m2.MAVLink(None, VSYS, VCOMP)))])
         assert link.vehicle is not None and link.vehicle.address == vsock.getsockname()
         before = ConnStats(**link.stats.as_dict())
-        ref = make_mav(OUR_SYS, OUR_COMP)  # a reference parse of what was sent
-        expect_in = expect_foreign = 0
-        for who, _, data in sends:
-            for m in parse_datagram(ref, data, FrameStats()):
-                if who == "vehicle" and m.get_srcSystem() == VSYS:
-                    expect_in += 1
-                else:
-                    expect_foreign += 1
-        got = deliver(link, [(vsock if who == "vehicle" else intruder, data) for who, _, data in sends])
+        # what was sent, from the generator: the vehicle's own intact frames come out, every other
+        # intact frame is foreign
+        expect_in = [f for who, sysid, _, intact in sends if who == "vehicle" and sysid == VSYS for f in intact]
+        expect_foreign = sum(len(intact) for _, _, _, intact in sends) - len(expect_in)
+        got = deliver(link, [(vsock if who == "vehicle" else intruder, data) for who, _, data, _ in sends])
         st_ = link.stats
         assert all(m.get_srcSystem() == VSYS for m in got)
-        assert len(got) == expect_in and st_.foreign - before.foreign == expect_foreign
+        assert [bytes(m.get_msgbuf()) for m in got] == expect_in  # byte for byte, in order
+        assert st_.foreign - before.foreign == expect_foreign
         assert st_.accepted - before.accepted == len(got) and st_.unlocked == before.unlocked
         assert st_.frames - before.frames == len(got) + expect_foreign  # every valid frame: taken or foreign
-        assert st_.bytes - before.bytes == sum(len(d) for _, _, d in sends)
+        assert st_.bytes - before.bytes == sum(len(d) for _, _, d, _ in sends)
         event(f"foreign {expect_foreign > 0}, kept {len(got) > 0}")
 
 
