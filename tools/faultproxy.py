@@ -66,6 +66,7 @@ class ProxyStats:
     reordered: int = 0
     corrupted: int = 0
     nan_injected: int = 0
+    nan_fields: dict[str, int] = field(default_factory=dict)  # "MESSAGE.field" -> frames poisoned there
     replayed: int = 0
     garbage_sent: int = 0
 
@@ -133,8 +134,9 @@ class FaultProxy:
         if f.nan > 0 and self.rng.random() < f.nan:
             poisoned = self._poison(data)
             if poisoned is not None:
-                data = poisoned
+                data, where = poisoned
                 st.nan_injected += 1
+                st.nan_fields[where] = st.nan_fields.get(where, 0) + 1
         if self.rng.random() < f.reorder and self._held[direction] is None:
             self._held[direction] = (data, dest, sock)  # goes out after the next datagram
             st.reordered += 1
@@ -152,9 +154,10 @@ class FaultProxy:
             self._held[direction] = None
             self._schedule(now + max(0.0, f.delay) + 1e-4, held[2], held[0], held[1])
 
-    def _poison(self, data: bytes) -> bytes | None:
+    def _poison(self, data: bytes) -> tuple[bytes, str] | None:
         """The datagram with one float field of one frame set to NaN/±Inf, re-packed with its own
-        ids and sequence number (a valid CRC); None if no unsigned frame has a float field."""
+        ids and sequence number (a valid CRC), and which field ("ATTITUDE.roll"); None if no unsigned
+        frame has a float field."""
         try:
             msgs = self._parser.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - garbage in, nothing to poison
@@ -170,7 +173,7 @@ class FaultProxy:
         mav.seq = msg.get_seq()
         parts = [m.get_msgbuf() for m in msgs]
         parts[i] = msg.pack(mav)
-        return b"".join(bytes(p) for p in parts)
+        return b"".join(bytes(p) for p in parts), f"{msg.get_type()}.{name}"
 
     def run(self, duration: float | None = None) -> dict:
         next_garbage = time.monotonic()

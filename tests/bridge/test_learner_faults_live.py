@@ -48,9 +48,15 @@ def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path
     assert res.returncode == 0, res.stderr
     s = json.loads(out.read_text())
     assert s["exit_reason"] == "duration reached" and s["scenario_s"] >= 29.9  # the flight went on
-    assert json.loads((tmp_path / "proxy.json").read_text())["up"]["nan_injected"] > 50
-    # refused at the MAVLink boundary (the other poisoned frames hit fields the companion does not read)
-    assert s["telemetry_dropped"] > 5 and s["unsafe_outputs"] == 0
+    poisoned = json.loads((tmp_path / "proxy.json").read_text())["up"]["nan_fields"]
+    read = {f"ATTITUDE.{f}" for f in ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")} | \
+        {f"LOCAL_POSITION_NED.{f}" for f in ("x", "y", "z", "vx", "vy", "vz")}
+    in_read = sum(n for k, n in poisoned.items() if k in read)
+    assert sum(poisoned.values()) > 50 and in_read > 10
+    # refused at the MAVLink boundary: the samples poisoned in a field the companion reads, and only
+    # those (the other poisoned frames hit fields it does not read); measured 38 of 39: a sample can
+    # arrive while the companion is not yet (or no longer) reading telemetry, so up to 2 may be missing
+    assert in_read - 2 <= s["telemetry_dropped"] <= in_read and s["unsafe_outputs"] == 0
     events = [e["event"] for e in s["learner_events"]]
     assert any(e.startswith("position: learned policy validated") for e in events)
     assert any(e.startswith("attitude: fault injected") for e in events)

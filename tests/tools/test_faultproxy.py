@@ -89,12 +89,12 @@ def test_nan_injection_repacks_one_float_field_with_a_valid_crc_and_leaves_signe
                     m2.MAVLink_local_position_ned_message(10, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0))
     proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", 0), ("127.0.0.1", 9), ("127.0.0.1", 9), LinkFaults(), LinkFaults())
     try:
-        poisoned = [proxy._poison(datagram) for _ in range(20)]
+        results = [proxy._poison(datagram) for _ in range(20)]
         signed = pack(make_mav(1, 1, b"k" * 32), m2.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
         assert proxy._poison(signed) is None
     finally:
         proxy.close()
-    for data in poisoned:
+    for data, where in results:
         # still valid MAVLink, by stock pymavlink's decoder (not ours): strict parsing raises on a bad
         # CRC; only the values are wrong
         rx = m2.MAVLink(None, 255, 190)
@@ -103,6 +103,6 @@ def test_nan_injection_repacks_one_float_field_with_a_valid_crc_and_leaves_signe
         assert bytes(msgs[0].get_msgbuf()) + bytes(msgs[1].get_msgbuf()) == data  # every byte is in a frame
         bad = [(m.get_type(), n) for m in msgs for n in m.fieldnames
                if isinstance(getattr(m, n), float) and not math.isfinite(getattr(m, n))]
-        assert len(bad) == 1
+        assert len(bad) == 1 and where == ".".join(bad[0])  # the proxy says which field it poisoned
         assert [m.get_type() for m in msgs] == ["ATTITUDE", "LOCAL_POSITION_NED"]
         assert [(m.get_seq(), m.get_srcSystem(), m.get_srcComponent()) for m in msgs] == [(0, 1, 1), (1, 1, 1)]

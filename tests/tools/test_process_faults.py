@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -64,28 +65,38 @@ def test_killing_the_companion_makes_the_vehicle_fail_safe_and_land(tmp_path):
     assert s["failsafes"] == 1 and 0.0 < s["touchdown_speed_max"] < 1.0
 
 
-def test_killing_the_vehicle_is_reported_within_a_second(tmp_path):
+def test_killing_the_vehicle_is_reported_within_a_second(tmp_path):  # and given up after --vehicle-timeout
     vport, cport = free_udp_port(), free_udp_port()
     log = tmp_path / "flight.mcap"
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--quiet"])
     ctl = subprocess.Popen([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "60", "--log",
                             str(log), "--no-zenoh", "--vehicle-timeout", "2"], stderr=subprocess.PIPE, text=True)
+    lines: list[tuple[float, str]] = []  # uav-ctl's terminal, each line with the moment it arrived
+    reader = threading.Thread(target=lambda: lines.extend((time.monotonic(), ln) for ln in ctl.stderr), daemon=True)
+    reader.start()
     try:
         time.sleep(5.0)
         os.kill(sitl.pid, signal.SIGKILL)
         killed = time.monotonic()
-        _, err = ctl.communicate(timeout=20)
+        ctl.wait(timeout=20)
         took = time.monotonic() - killed
+        reader.join(timeout=5)
     finally:
         for p in (sitl, ctl):
             if p.poll() is None:
                 p.kill()
             p.wait(timeout=10)
     assert ctl.returncode == 1
-    assert "nothing from the vehicle for 1 s: learning paused" in err  # reported after 1 s of silence
-    assert "error: nothing from the vehicle for 2 s" in err
-    assert took < 2.0 + 1.5  # gave up after --vehicle-timeout; the rest is closing the log
+
+    def said(text: str) -> float:
+        return next(t for t, ln in lines if text in ln) - killed
+
+    # reported after 1 s of silence (+ the loop's poll and the pipe), gave up after --vehicle-timeout 2 s
+    assert 0.9 < said("nothing from the vehicle for 1 s: learning paused") < 1.0 + 0.3
+    assert 1.9 < said("error: nothing from the vehicle for 2 s") < 2.0 + 0.3
+    print(f"said after {said('nothing from the vehicle for 1 s'):.3f} s, gave up after {said('error:'):.3f} s, exited after {took:.3f} s")
+    assert took < 2.0 + 1.5  # the rest is closing the log
     with open(log, "rb") as fh:  # the log was closed cleanly: a summary, readable
         reader = make_reader(fh)
         assert reader.get_summary() is not None
