@@ -29,6 +29,15 @@ from sitl_sim.link import free_udp_port
 from tools.programs import program
 
 LOCKSTEP_S = 30.0  # scenario seconds of the lockstep flights (both games learn by ~22 s)
+# The lockstep flights compared with a clean one digit for digit (flood, intruders) end before 25 s: the
+# vehicle's scenario clock is (time since boot - time armed) in floating point, so the closing edge of the
+# paper disturbance's first window (25 s) lands on a physics sample or 4e-15 s past it depending on the
+# step it was armed at, which wall-clock timing picks; two clean 30-s flights then differ in J1 by 1.2e-6
+# about half the time. Before 25 s clean flights agree to the last digit, and one hostile frame applied
+# changes J1 (measured: by 2e-6 to 5e-4), so the comparison is exact. Their vehicle waits 2 s, not 0.5 s,
+# for a setpoint before it free-runs: a loaded machine can stall a process for over 0.5 s (0.6 s measured).
+COMPARE_S = 24.0
+COMPARE_SITL = ["--lockstep-timeout", "2"]
 
 
 @dataclass
@@ -158,10 +167,15 @@ class Campaign:
         return Flight(code, lines, load(cjson), load(sjson), load(pjson) if proxy is not None else None, _read_log(log))
 
     def clean(self, kind: str) -> dict:
-        """The same flight on a clean link (cached): 'lockstep' (r3f2-irl) or 'realtime' (gare-hinf, 12 s)."""
+        """The same flight on a clean link (cached): 'lockstep' (r3f2-irl), 'compare' (r3f2-irl, lockstep,
+        COMPARE_S) or 'realtime' (gare-hinf, 12 s)."""
         if kind not in self._clean:
-            f = self.fly(f"clean-{kind}") if kind == "lockstep" else self.fly(
-                "clean-realtime", duration=12.0, lockstep=False, controller="gare-hinf")
+            if kind == "lockstep":
+                f = self.fly("clean-lockstep")
+            elif kind == "compare":
+                f = self.fly("clean-compare", duration=COMPARE_S, sitl_extra=COMPARE_SITL)
+            else:
+                f = self.fly("clean-realtime", duration=12.0, lockstep=False, controller="gare-hinf")
             if f.code != 0 or "J1" not in f.ctl:
                 raise RuntimeError(f"the clean {kind} flight failed (exit {f.code}): {f.text[-300:]}")
             self._clean[kind] = f.ctl
@@ -190,6 +204,19 @@ class Campaign:
         link = f.ctl.get("link", {})
         return (f.log is not None and f.log["summary"] and "error" not in f.log
                 and f.log["raw_in"] == link.get("accepted") and f.log["raw_out"] == link.get("frames_sent"))
+
+    @staticmethod
+    def as_clean(f: Flight, base: dict) -> tuple[bool, str]:
+        """Whether ``f`` flew exactly as the clean lockstep flight ``base`` (J1, J2, ticks equal to the last
+        digit, offboard never resumed), and the words for the table. Lockstep flights of COMPARE_S are
+        deterministic: two clean ones agree in every digit, so one hostile frame applied shows here."""
+        keys = ("J1", "J2", "ticks")
+        got, want = tuple(f.ctl.get(k) for k in keys), tuple(base.get(k) for k in keys)
+        resumed = f.ctl.get("resumed", 1)
+        if got == want and resumed == 0:
+            return True, "J1, J2 and ticks equal to the clean flight's"
+        return False, (f"NOT the clean flight: J1 {got[0]} vs {want[0]}, J2 {got[1]} vs {want[1]}, ticks {got[2]} vs "
+                       f"{want[2]}, resumed {resumed}x")
 
     @staticmethod
     def learned(f: Flight, game: str) -> bool:
@@ -316,7 +343,7 @@ class Campaign:
 
     def case_flood(self) -> Outcome:
         o = Outcome("flood at both ports: random bytes, mutated frames, NaN frames (500/s)",
-                    "nothing applied, all counted; J1 within 2 % of the clean flight")
+                    "nothing applied, all counted; J1, J2 and ticks equal to the clean flight's")
         from tools.intruder import Flooder
 
         floods: list = []
@@ -325,21 +352,21 @@ class Campaign:
             floods.append(Flooder([vport, cport], rate=500.0, seed=1))
             return floods[-1]
 
-        base = self.clean("lockstep")
-        f = self.fly("flood", sender=flooder)
-        ratio = f.ctl.get("J1", float("inf")) / base["J1"]
+        base = self.clean("compare")
+        f = self.fly("flood", duration=COMPARE_S, sitl_extra=COMPARE_SITL, sender=flooder)
+        same, flown = self.as_clean(f, base)
         v, c = f.sitl.get("links", {}).get("offboard", {}), f.ctl.get("link", {})
         counted_v = v.get("garbage_bytes", 0) > 0 and v.get("rejected_fields", 0) > 0
         counted_c = c.get("garbage_bytes", 0) > 0 and c.get("foreign", 0) > 0
-        ok = f.code == 0 and abs(ratio - 1) <= 0.02 and counted_v and counted_c
-        o.happened = (f"exit {f.code}; {floods[0].sent if floods else 0} datagrams; J1 {ratio:.3f} x clean; vehicle: "
+        ok = f.code == 0 and same and counted_v and counted_c
+        o.happened = (f"exit {f.code}; {floods[0].sent if floods else 0} datagrams; {flown}; vehicle: "
                       f"{v.get('rejected_fields', 0)} rejected fields, {v.get('bad_crc', 0)} bad CRC; companion: "
                       f"{c.get('foreign', 0)} foreign, {c.get('bad_crc', 0)} bad CRC")
         return self._done(o, f, ok)
 
     def case_signed_intruder(self) -> Outcome:
         o = Outcome("signing on; intruder: unsigned and wrong-key disarm/zero-thrust/HOLD + 5 % replays",
-                    "all refused and counted by both; J1 within 2 % of the clean flight; log unsigned")
+                    "all refused and counted by both; J1, J2 and ticks equal to the clean flight's; log unsigned")
         from bridge.framing import make_mav
         from tools.intruder import Intruder
 
@@ -348,16 +375,16 @@ class Campaign:
         wrong = os.urandom(32)
 
         codecs = [(make_mav(245, 191), make_mav(1, 1)), (make_mav(245, 191, wrong), make_mav(1, 1, wrong))]
-        base = self.clean("lockstep")
-        f = self.fly("signed", key=key, proxy=["--both-replay", "0.05"],
+        base = self.clean("compare")
+        f = self.fly("signed", duration=COMPARE_S, sitl_extra=COMPARE_SITL, key=key, proxy=["--both-replay", "0.05"],
                      sender=lambda vport, cport: Intruder(vport, cport, codecs))
-        ratio = f.ctl.get("J1", float("inf")) / base["J1"]
+        same, flown = self.as_clean(f, base)
         v, c = f.sitl.get("links", {}).get("offboard", {}), f.ctl.get("link", {})
         refused = all(s.get("unsigned", 0) > 0 and s.get("replayed", 0) > 0 and
                       s.get("bad_signature", 0) > s.get("unsigned", 0) + s.get("replayed", 0) for s in (v, c))
-        ok = (f.code == 0 and abs(ratio - 1) <= 0.02 and refused and f.sitl.get("failsafes") == 0
+        ok = (f.code == 0 and same and refused and f.sitl.get("failsafes") == 0
               and f.log is not None and f.log["signed_frames"] == 0)
-        o.happened = (f"exit {f.code}; J1 {ratio:.3f} x clean; vehicle refused {v.get('unsigned', 0)} unsigned, "
+        o.happened = (f"exit {f.code}; {flown}; vehicle refused {v.get('unsigned', 0)} unsigned, "
                       f"{v.get('replayed', 0)} replayed, {v.get('bad_signature', 0) - v.get('unsigned', 0) - v.get('replayed', 0)}"
                       f" wrong key; companion {c.get('unsigned', 0)} / {c.get('replayed', 0)} / "
                       f"{c.get('bad_signature', 0) - c.get('unsigned', 0) - c.get('replayed', 0)}")
@@ -365,18 +392,20 @@ class Campaign:
 
     def case_foreign_ids(self) -> Outcome:
         o = Outcome("unsigned disarm/zero-thrust/HOLD from sysid 7 and from (245, comp 1)",
-                    "ignored by the vehicle (--allow-sysid 245 --allow-compid 191), counted")
+                    "ignored by the vehicle (--allow-sysid 245 --allow-compid 191), counted; J1, J2 and ticks equal "
+                    "to the clean flight's")
         from bridge.framing import make_mav
         from tools.intruder import Intruder
 
         codecs = [(make_mav(7, 191), make_mav(1, 1)), (make_mav(245, 1), make_mav(1, 1))]
-        base = self.clean("lockstep")
-        f = self.fly("foreign-ids", sitl_extra=["--allow-sysid", "245", "--allow-compid", "191"],
+        base = self.clean("compare")
+        f = self.fly("foreign-ids", duration=COMPARE_S,
+                     sitl_extra=[*COMPARE_SITL, "--allow-sysid", "245", "--allow-compid", "191"],
                      sender=lambda vport, cport: Intruder(vport, None, codecs))
-        ratio = f.ctl.get("J1", float("inf")) / base["J1"]
+        same, flown = self.as_clean(f, base)
         n = f.sitl.get("links", {}).get("offboard", {}).get("disallowed_sender", 0)
-        ok = f.code == 0 and abs(ratio - 1) <= 0.02 and n > 0 and f.sitl.get("failsafes") == 0
-        o.happened = f"exit {f.code}; {n} frames from other ids ignored; J1 {ratio:.3f} x clean"
+        ok = f.code == 0 and same and n > 0 and f.sitl.get("failsafes") == 0
+        o.happened = f"exit {f.code}; {n} frames from other ids ignored; {flown}"
         return self._done(o, f, ok)
 
     def case_bad_input(self) -> Outcome:

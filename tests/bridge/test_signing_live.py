@@ -37,8 +37,11 @@ def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=
                                        *proxy], stderr=subprocess.DEVNULL))
         remote = up
     sjson, cjson = tmp_path / f"{name}_sitl.json", tmp_path / f"{name}_ctl.json"
+    # a lockstep timeout of 2 s, not 0.5: on a loaded machine a process can stall for over 0.5 s (0.6 s
+    # measured), the vehicle would then free-run steps and the flight would no longer equal the clean one
     procs.append(subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{remote}",
-                                   "--lockstep", "--quiet", "--summary-json", str(sjson), *signing, *(sitl_extra or [])]))
+                                   "--lockstep", "--lockstep-timeout", "2", "--quiet", "--summary-json", str(sjson),
+                                   *signing, *(sitl_extra or [])]))
     intruder = Intruder(vport, cport if attack_companion else None, intruder_codecs) if intruder_codecs else None
     try:
         if intruder:
@@ -62,7 +65,15 @@ def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=
 
 @pytest.fixture(scope="module")
 def clean(tmp_path_factory):
-    return _flight(tmp_path_factory.mktemp("clean"), "clean")[0]
+    d = _flight(tmp_path_factory.mktemp("clean"), "clean")[0]
+    assert d["exit_reason"] == "duration reached" and d["resumed"] == 0
+    return d
+
+
+def _flown(d: dict) -> tuple:
+    """What must equal the clean flight's to the last digit (two clean lockstep flights do, if they end
+    before 25 s: see tools/faults_cli.py COMPARE_S)."""
+    return d["J1"], d["J2"], d["ticks"]
 
 
 def test_signed_flight_refuses_unsigned_wrongly_signed_and_replayed_frames(tmp_path, clean):
@@ -73,9 +84,11 @@ def test_signed_flight_refuses_unsigned_wrongly_signed_and_replayed_frames(tmp_p
               (make_mav(245, 191, wrong), make_mav(1, 1, wrong))]  # signed with another key
     ctl, sitl, proxy = _flight(tmp_path, "signed", key, codecs, ["--both-replay", "0.05", "--both-duplicate", "0.05"],
                                log=True)
-    # the signed flight flies as the clean one did: nothing hostile was applied (lockstep: same steps)
-    assert ctl["exit_reason"] == "duration reached" and ctl["J1"] == pytest.approx(clean["J1"], rel=0.02)
-    assert sitl["failsafes"] == 0 and sitl["armed"]
+    # the signed flight is the clean one: nothing hostile was applied (lockstep is deterministic to the
+    # last digit, so any applied frame, replay or duplicate would change J1, J2 or the tick count)
+    assert ctl["exit_reason"] == "duration reached"
+    assert _flown(ctl) == _flown(clean)
+    assert sitl["failsafes"] == 0 and sitl["armed"] and ctl["resumed"] == 0
     assert proxy["up"]["replayed"] > 10 and proxy["down"]["replayed"] > 10
     for st in (ctl["link"], sitl["links"]["offboard"]):
         assert st["unsigned"] > 100 and st["replayed"] > 10
@@ -97,6 +110,7 @@ def test_only_the_configured_ids_command_the_vehicle(tmp_path, clean):
               (make_mav(245, 1), make_mav(1, 1))]  # our system, another component
     ctl, sitl, _ = _flight(tmp_path, "ids", None, codecs, None, ["--allow-sysid", "245", "--allow-compid", "191"],
                            attack_companion=False)
-    assert ctl["exit_reason"] == "duration reached" and ctl["J1"] == pytest.approx(clean["J1"], rel=0.02)
-    assert sitl["failsafes"] == 0 and sitl["armed"]
+    assert ctl["exit_reason"] == "duration reached"
+    assert _flown(ctl) == _flown(clean)  # exactly the clean flight (lockstep)
+    assert sitl["failsafes"] == 0 and sitl["armed"] and ctl["resumed"] == 0
     assert sitl["links"]["offboard"]["disallowed_sender"] > 300

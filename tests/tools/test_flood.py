@@ -2,11 +2,12 @@
 bytes, mutated frames and valid frames with NaN fields, from a foreign system id and spoofing the
 real ones (the companion's 245/191 to the vehicle, the vehicle's 1/1 to the companion).
 
-The flight must complete (exit 0, no failsafe), fly as the clean one (J̄₁ within 30 %, no tick
-lost: garbage never steps the lockstep vehicle), and both processes' summaries must show the
-garbage counted: bytes skipped, bad CRCs, NaN fields rejected, foreign senders refused. (The
-spoofed NaN commands are refused with ACKs addressed to 245/191, so the companion also sees
-refusals it did not cause while asking for offboard control and arming; it asks again.)
+The flight must complete (exit 0, no failsafe, no resumed offboard), fly exactly as the clean one
+(J̄₁, J̄₂ and the tick count equal to the last digit: lockstep is deterministic, and garbage never
+steps the lockstep vehicle), and both processes' summaries must show the garbage counted: bytes
+skipped, bad CRCs, NaN fields rejected, foreign senders refused. (The spoofed NaN commands are
+refused with ACKs addressed to 245/191, so the companion also sees refusals it did not cause while
+asking for offboard control and arming; it asks again.)
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import pytest
 from pymavlink.dialects.v20 import common as m2
 
 from sitl_sim.link import free_udp_port
@@ -149,9 +149,11 @@ def _flight(tmp_path: Path, name: str, flood: bool) -> tuple[dict, dict, dict]:
     flooder = None
     try:
         procs.append(subprocess.Popen(
+            # a lockstep timeout of 2 s, not 0.5: on a loaded machine a process can stall for over 0.5 s (0.6 s
+            # measured), the vehicle would then free-run steps and no flight would equal another
             [str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}", "--lockstep",
-             "--duration", f"{DURATION + 10:g}", "--allow-sysid", "245", "--allow-compid", "191",
-             "--summary-json", str(sitl_json), "--quiet"]))
+             "--lockstep-timeout", "2", "--duration", f"{DURATION + 10:g}", "--allow-sysid", "245",
+             "--allow-compid", "191", "--summary-json", str(sitl_json), "--quiet"]))
         if flood:
             flooder = Flooder(vport, cport)
             flooder.start()
@@ -185,11 +187,16 @@ def test_a_flooded_lockstep_flight_flies_as_the_clean_one_and_counts_the_garbage
     t0 = time.monotonic()
     ctl, sitl, flooded = _flight(tmp_path, "flood", flood=True)
     wall = time.monotonic() - t0
-    # the flight: completed, no failsafe, close to the clean one
+    # the flight: completed, no failsafe, the clean one's
     assert ctl["exit_reason"] == "duration reached" and ctl["scenario_s"] >= DURATION - 0.05
     assert sitl["failsafes"] == 0 and clean_sitl["failsafes"] == 0
-    assert ctl["J1"] == pytest.approx(clean["J1"], rel=0.30), (ctl["J1"], clean["J1"])
-    assert ctl["ticks"] >= 0.99 * clean["ticks"]  # garbage stamped ahead never steps the lockstep vehicle
+    # lockstep flights are deterministic to the last digit (two clean ones agree exactly; flights ending
+    # before 25 s only, see tools/faults_cli.py COMPARE_S), so a flooded flight in which nothing was applied
+    # is the clean flight: J1, J2 and the tick count equal, not close (garbage stamped ahead never steps
+    # the lockstep vehicle; one garbage-stepped tick changed J1 by 6e-11, relative)
+    assert (ctl["J1"], ctl["J2"], ctl["ticks"]) == (clean["J1"], clean["J2"], clean["ticks"]), (
+        (ctl["J1"], ctl["J2"], ctl["ticks"]), (clean["J1"], clean["J2"], clean["ticks"]))
+    assert ctl["resumed"] == 0 and clean["resumed"] == 0  # offboard control was never lost and asked for again
     # the flood arrived (1500 datagrams/s at each port for as long as the flight took: about a second
     # or two of wall time in lockstep, so the count depends on the machine's speed) ...
     assert flooded["vehicle"] > 500 and flooded["companion"] > 500, flooded
