@@ -180,8 +180,10 @@ class SitlServer:
 
     @property
     def scenario_time(self) -> float:
+        """[s] since the scenario started; rounded like ``t``, so the same scenario step has the same
+        clock whichever step the vehicle was armed on (the disturbance's edges fall on it exactly)."""
         s = self.commander.scenario_started_at
-        return 0.0 if s is None else self.t - s
+        return 0.0 if s is None else round(self.t - s, 9)
 
     @property
     def state(self):

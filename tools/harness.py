@@ -107,7 +107,7 @@ def fly(
     tick_s = np.empty(n)
     cmd = out = None
     for k in range(n):
-        t = k * dt
+        t = round(k * dt, 9)  # the clock of the vehicle and of MAVLink stamps (ms): the same disturbance samples
         st = plant.state()
         meas = meter.measure(st, int(round(t * 1000)))
         tick_s[k] = 0.0
