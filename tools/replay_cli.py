@@ -80,6 +80,31 @@ def recover(src: str, dst: str) -> dict:
     return {"recovered_messages": n, "end": reason, "out": dst}
 
 
+def _bit_equal(a, b) -> bool:
+    """JSON values equal bit for bit: same keys, same lengths, numbers equal with their sign (-0.0 is
+    not 0.0), NaN equal to NaN."""
+    import math
+
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_bit_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_bit_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        if math.isnan(a) or math.isnan(b):
+            return math.isnan(a) and math.isnan(b)
+        return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+    return a == b
+
+
+def _same_iteration(relearned: dict, flown: dict) -> bool:
+    """One iteration relearned from the log equals the one the flight logged: every quantity the
+    iteration record holds (P, K, L = W_dᵀ, W_c, the model-free learner's further unknowns, the step,
+    the residual, the windows), bit for bit; a quantity only one of them has makes them differ."""
+    return _bit_equal(relearned, {k: v for k, v in flown.items() if k != "game"})
+
+
 def relearn(path: str, solver: str | None = None, vehicle_file: str | None = None) -> dict:
     """Re-run the learners of a flight on exactly what they ingested; compare with the flight.
 
@@ -167,7 +192,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
         hist = [it.as_dict(bases) for it in learners[i].history]
         same = solver is None or solver == json.loads(flight["learner_config"]).get("solver")
         rep["identical_to_flight"] = len(hist) == len(flown[name]) and all(
-            a["P"] == b["P"] and a["K"] == b["K"] and a["Wc"] == b["Wc"] for a, b in zip(hist, flown[name])) if same else None
+            _same_iteration(a, b) for a, b in zip(hist, flown[name])) if same else None
         out[name] = rep
     return out
 
