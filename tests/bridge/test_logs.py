@@ -4,6 +4,7 @@ implementation (pymcap-cli doctor), recoverable after SIGKILL."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -17,6 +18,14 @@ from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as m2
 
 from sitl_sim.link import free_udp_port
+from sitl_sim.vehicle import load_vehicle
+from tests.oracles import (
+    gare,
+    logged_iterations,
+    matrices,
+    relative_error,
+    same_iterations,
+)
 
 BIN = Path(sys.executable).parent
 
@@ -32,7 +41,7 @@ def logged_flight(tmp_path_factory):
     return log, json.loads(summary.read_text())
 
 
-def test_the_log_has_every_frame_and_reads_back_in_log_time_order(logged_flight):
+def test_the_log_has_every_frame_and_is_written_in_log_time_order(logged_flight):
     log, summary = logged_flight
     raw = {"in": 0, "out": 0}
     decoded = {"in": 0, "out": 0}
@@ -40,7 +49,8 @@ def test_the_log_has_every_frame_and_reads_back_in_log_time_order(logged_flight)
     parser = m2.MAVLink(None)
     parser.robust_parsing = True
     with open(log, "rb") as fh:
-        for schema, channel, message in make_reader(fh).iter_messages(log_time_order=True):
+        # the file's own order (chunk by chunk, record by record; not sorted by the reader)
+        for schema, channel, message in make_reader(fh).iter_messages(log_time_order=False):
             assert message.log_time >= last_t
             last_t = message.log_time
             parts = channel.topic.split("/")
@@ -62,9 +72,9 @@ def test_the_log_has_every_frame_and_reads_back_in_log_time_order(logged_flight)
                 assert schema.name == "foxglove.FrameTransform"
                 tf = json.loads(message.data)
                 assert tf["parent_frame_id"] == "world" and set(tf["rotation"]) == set("xyzw")
-    link = summary["link"]
+    link = summary["link"]  # the companion's own counters: every frame it sent, every vehicle frame it took
     assert raw["out"] == decoded["out"] == link["frames_sent"]
-    assert raw["in"] == decoded["in"] > 0
+    assert raw["in"] == decoded["in"] == link["accepted"] > 0
     assert ticks == summary["ticks"] and v_est == ticks - 1
 
 
@@ -131,17 +141,67 @@ def test_a_sigkilled_flight_is_recovered(tmp_path):
                 pass
     size = log.stat().st_size
     assert size > 10_000
-    with open(log, "rb") as fh:
-        assert make_reader(fh).get_summary() is not None  # finished by the writer: a complete MCAP file
+    summary, chunks = _chunks(log)
+    assert summary is not None  # finished by the writer: a complete MCAP file
+    everything = [m for c in chunks for m in c]
+    assert len(everything) > 1000 and sum(m[0] == "/controller/tick" for m in everything) > 100
+    # --recover on the complete file: every message, and it says the file was complete
     out = tmp_path / "recovered.mcap"
-    res = subprocess.run([str(BIN / "uav-replay"), "--recover", str(log), str(out)], capture_output=True, text=True,
+    meta = _recover(log, out, len(everything))
+    assert meta["end"] == "complete" and _messages(out) == everything
+    # cut the file in the middle of a chunk: recovered are exactly the messages of the chunks wholly
+    # before the cut (a compressed chunk cut short is lost whole), and it says it stopped early
+    index = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(index) == len(chunks) >= 3
+    k = len(index) // 2
+    cut = index[k].chunk_start_offset + index[k].chunk_length // 2
+    cut_log = tmp_path / "cut.mcap"
+    cut_log.write_bytes(log.read_bytes()[:cut])
+    kept = [m for c in chunks[:k] for m in c]
+    assert 0 < len(kept) < len(everything)
+    out = tmp_path / "recovered_cut.mcap"
+    meta = _recover(cut_log, out, len(kept))
+    assert meta["end"] != "complete" and "stopped at the first damaged or missing record" in meta["end"]
+    assert _messages(out) == kept
+
+
+def _chunks(path: Path) -> tuple:
+    """(summary, per chunk in file order its messages (topic, log_time, sequence, data)), read by the
+    mcap library itself (its stream reader, chunk by chunk), not by uav-replay."""
+    from mcap.reader import breakup_chunk
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader
+
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+        fh.seek(0)
+        topics = {c.id: c.topic for c in summary.channels.values()}
+        chunks = [[(topics[m.channel_id], m.log_time, m.sequence, m.data)
+                   for m in breakup_chunk(rec, validate_crc=True) if isinstance(m, Message)]
+                  for rec in StreamReader(fh, emit_chunks=True, validate_crcs=True).records if isinstance(rec, Chunk)]
+    return summary, chunks
+
+
+def _messages(path: Path) -> list[tuple]:
+    """Every message of a (well-formed) file in its own order: (topic, log_time, sequence, data)."""
+    with open(path, "rb") as fh:
+        return [(ch.topic, m.log_time, m.sequence, m.data)
+                for _, ch, m in make_reader(fh).iter_messages(log_time_order=False)]
+
+
+def _recover(src: Path, dst: Path, n: int) -> dict:
+    """uav-replay --recover SRC DST: it must say it recovered n messages, in its output and in DST's
+    metadata; returns that metadata."""
+    res = subprocess.run([str(BIN / "uav-replay"), "--recover", str(src), str(dst)], capture_output=True, text=True,
                          timeout=60)
     assert res.returncode == 0, res.stderr
-    with open(out, "rb") as fh:
+    assert f"recovered {n} messages into {dst}" in res.stdout, res.stdout
+    with open(dst, "rb") as fh:
         reader = make_reader(fh)
-        stats = reader.get_summary().statistics
-        ticks = sum(1 for _ in reader.iter_messages(topics=["/controller/tick"]))
-    assert stats.message_count > 1000 and ticks > 100  # all but the last (≤ 1 s) chunk
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}["recovered"]
+        assert reader.get_summary().statistics.message_count == n
+    assert meta["messages"] == str(n) and meta["from"] == str(src) and f"({meta['end']})" in res.stdout
+    return meta
 
 
 def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(tmp_path):
@@ -154,9 +214,29 @@ def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(tmp_path)
                          text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     d = json.loads(out.read_text())
+    flown = logged_iterations(log)
+    v = load_vehicle()  # the vehicle file flown (the default), the plant and the companion's belief alike
     for game in ("position", "attitude"):
-        assert d[game]["iterations"] >= 2 and d[game]["identical_to_flight"] is True
-        assert d[game]["error_vs_nominal"]["P"] < 0.02  # the nominal plant: nominal = flown
+        hist = d[game]["history"]
+        assert d[game]["iterations"] == len(hist) >= 2 and d[game]["P"] == hist[-1]["P"]
+        # relearned = flown: every quantity of every iteration the flight logged (P, K, L, W_c, step,
+        # residual, windows), bit for bit, read from the log here; and the tool says so
+        assert same_iterations(hist, flown[game])
+        assert d[game]["identical_to_flight"] is True
+        # the nominal plant: nominal = flown; its GARE solved here, and the tool reports that error
+        P, _, _ = gare(*matrices(v.body, game))
+        err = relative_error(d[game]["P"], P)
+        assert err < 0.02 and d[game]["error_vs_nominal"]["P"] == pytest.approx(err, abs=1e-9)
+    # a log whose last attitude iteration differs from what the data give in one bit of L = W_dᵀ alone:
+    # the tool must not call that identical
+    tampered = tmp_path / "tampered.mcap"
+    copy_learner_log(log, tampered, tamper=("attitude", "L"))
+    res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(tampered), "--json", str(out)], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    t = json.loads(out.read_text())
+    assert t["attitude"]["identical_to_flight"] is False and t["position"]["identical_to_flight"] is True
+    assert not same_iterations(t["attitude"]["history"], logged_iterations(tampered)["attitude"])
     res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--solver", "ls", "--json", str(out)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and json.loads(out.read_text())["solver"] == "ls"
@@ -166,6 +246,40 @@ def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(tmp_path)
     assert res.returncode == 0, res.stderr
     for name in ("xy.png", "path3d.png", "errors.png", "states_learn.png", "convergence_learn.png"):
         assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def copy_learner_log(src: Path, dst: Path, tamper: tuple[str, str] | None = None) -> None:
+    """What uav-replay relearn reads of a log (metadata, attachments, /learner/ records), copied; with
+    ``tamper`` = (game, key), the first number of that key of the game's last iteration moved by one ulp."""
+    from mcap.writer import Writer
+
+    with open(src, "rb") as fin, open(dst, "wb") as fout:
+        reader = make_reader(fin)
+        records = [r for r in reader.iter_messages(log_time_order=False) if r[1].topic.startswith("/learner/")]
+        last = max(i for i, r in enumerate(records) if tamper and r[1].topic == f"/learner/{tamper[0]}/iteration") \
+            if tamper else -1
+        w = Writer(fout)
+        w.start(profile="", library=reader.get_header().library + " (copied by test_logs)")
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, dict(m.metadata))
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for i, (schema, ch, msg) in enumerate(records):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if ch.id not in channels:
+                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, schemas.get(ch.schema_id, 0),
+                                                     dict(ch.metadata))
+            data = msg.data
+            if i == last:
+                rec = json.loads(data)
+                row = rec[tamper[1]][0]
+                row[0] = math.nextafter(row[0], math.inf)
+                data = json.dumps(rec).encode()
+            w.add_message(channels[ch.id], msg.log_time, data, msg.publish_time, msg.sequence)
+        w.finish()
 
 
 def test_tlog_round_trip_and_pymavlinks_own_tlog_reader(logged_flight, tmp_path):
@@ -215,14 +329,21 @@ def test_send_replays_the_vehicle_stream(logged_flight):
     assert sent == expected and got >= 0.9 * expected  # UDP: a loaded machine may drop a few
 
 
+def _paper_disturbance(t: float) -> list[float]:
+    """SPEC §3's d_ζ: a(t) = [0.2 sin(0.1 t), 0.2 cos(0.1 t), 0.1] in its first window, 18.75..25 s (T = 150 s)."""
+    return [0.2 * math.sin(0.1 * t), 0.2 * math.cos(0.1 * t), 0.1] if 18.75 <= t <= 25.0 else [0.0, 0.0, 0.0]
+
+
 def test_the_sitl_logs_its_ground_truth_and_the_companion_sees_the_same_vehicle(tmp_path):
+    """22 s of the paper scenario: into its first disturbance window (18.75..25 s). Every controller
+    tick's measurement is the truth of that step, before and while the disturbance acts."""
     vport, cport = free_udp_port(), free_udp_port()
     truth, flight = tmp_path / "truth.mcap", tmp_path / "flight.mcap"
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--lockstep", "--duration", "30", "--log", str(truth), "--quiet"])
     try:
-        res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "5",
-                              "--log", str(flight), "--quiet", "--no-zenoh"], capture_output=True, text=True, timeout=60)
+        res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "22",
+                              "--log", str(flight), "--quiet", "--no-zenoh"], capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, res.stderr
     finally:
         sitl.send_signal(signal.SIGTERM)
@@ -232,15 +353,19 @@ def test_the_sitl_logs_its_ground_truth_and_the_companion_sees_the_same_vehicle(
                   for _, _, m in make_reader(fh).iter_messages(topics=["/truth/state"])}
     with open(flight, "rb") as fh:
         ticks = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/controller/tick"])]
-    assert len(ticks) >= 500
-    matched = 0
-    for tk in ticks[::50]:
-        st = states.get(tk["time_boot_ms"])
-        if st is None:
-            continue
-        matched += 1
+    # the disturbance the SITL logged is SPEC §3's, at every step: none before 18.75 s, a(t) after
+    disturbed = 0
+    for st in states.values():
+        t = st["scenario_t"]
+        assert st["d_force"] == pytest.approx(_paper_disturbance(t) if t is not None else [0.0] * 3, abs=1e-12), t
+        disturbed += st["d_force"] != [0.0, 0.0, 0.0]
+    assert disturbed >= 300  # 18.75..22 s at 100 Hz
+    assert len(ticks) >= 2200
+    in_window = 0
+    for tk in ticks:  # every tick
+        st = states[tk["time_boot_ms"]]  # (each tick's sample is a step the SITL logged)
         # what the controller measured (float32 over MAVLink, NED -> ENU) is the truth of that step
-        assert tk["position"] == pytest.approx(st["position"], abs=1e-5)
-        assert tk["euler"] == pytest.approx(st["euler"], abs=1e-5)
-    assert matched >= 8
-    assert any(s["d_force"] != [0.0, 0.0, 0.0] for s in states.values()) is False  # no disturbance before 18.75 s
+        assert tk["position"] == pytest.approx(st["position"], abs=1e-5), tk["time_boot_ms"]
+        assert tk["euler"] == pytest.approx(st["euler"], abs=1e-5), tk["time_boot_ms"]
+        in_window += st["d_force"] != [0.0, 0.0, 0.0]
+    assert in_window >= 300  # ... and the comparison covers the disturbed steps
