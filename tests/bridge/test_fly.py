@@ -15,6 +15,7 @@ from bridge.link import UdpLink
 from controller.factory import make_controller
 from controller.games import NominalModel
 from sitl_sim.vehicle import load_vehicle
+from tests.oracles import gare, matrices, relative_error
 from tools.harness import fly
 
 BIN = Path(sys.executable).parent
@@ -33,13 +34,23 @@ def test_lockstep_flight_over_mavlink_equals_the_in_process_harness_and_learns(t
     v = load_vehicle()
     ctrl = make_controller("r3f2-irl", NominalModel.from_vehicle(v), thrust_max=v.thrust_max,
                            torque_max=tuple(v.torque_max))
-    ref = fly(ctrl, duration=25.0, vehicle=v).metrics
-    assert d["ticks"] >= 2500 and d["telemetry_dropped"] == 0 and d["link"]["bad_crc"] == 0
-    assert d["J1"] == pytest.approx(ref.J1, rel=0.02) and d["J2"] == pytest.approx(ref.J2, rel=0.02)
+    # uav-ctl flies t = 0 ... 25.00 s inclusive (2501 ticks; 3e-4 off a 2500-tick harness flight), so the harness
+    # flies one period more; the rest (J1 1.6e-8, J2 3.9e-8, measured) is the thrust/torque scales reaching
+    # uav-ctl as float32 parameters (UAV_THR_MAX, UAV_TRQ_MAX_*) where the harness normalises with float64 ones.
+    # 5e-7 is 13x that rest; one tick's thrust off by 0.1 % moves J2 by 8e-7
+    ref = fly(ctrl, duration=25.0 + 0.01, vehicle=v).metrics
+    assert d["ticks"] == 2501 and d["telemetry_dropped"] == 0 and d["link"]["bad_crc"] == 0
+    assert d["J1"] == pytest.approx(ref.J1, rel=5e-7) and d["J2"] == pytest.approx(ref.J2, rel=5e-7)
     for game in ("position", "attitude"):
         g = d[game]
         assert g["status"] == "learned" and g["iterations"] <= 10
-        assert g["error_vs_nominal"]["P"] < 0.02 and g["error_vs_nominal"]["K"] < 0.02  # the nominal plant: nominal = flown
+        # the learned P and K against the GARE of the plant flown (the nominal plant: nominal = flown),
+        # solved here (tests/oracles.py); the error the tool reports must be that error
+        P, K, _ = gare(*matrices(v.body, game))
+        err = {"P": relative_error(g["P"], P), "K": relative_error(g["K"], K)}
+        assert err["P"] < 0.02 and err["K"] < 0.02, err
+        assert g["error_vs_nominal"]["P"] == pytest.approx(err["P"], abs=1e-9)
+        assert g["error_vs_nominal"]["K"] == pytest.approx(err["K"], abs=1e-9)
     assert 20.0 < d["switched_at_s"][0] < 25.0 and 20.0 < d["switched_at_s"][1] < 25.0  # mid-flight
     assert d["torque_path"] and d["dialect"] == "uav-sitl"
 

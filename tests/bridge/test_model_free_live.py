@@ -11,8 +11,16 @@ from pathlib import Path
 import pytest
 
 from sitl_sim.vehicle import load_vehicle
+from tests.oracles import (
+    gare,
+    logged_iterations,
+    matrices,
+    relative_error,
+    same_iterations,
+)
 
 BIN = Path(sys.executable).parent
+NOMINAL = Path(__file__).resolve().parents[2] / "sitl_sim" / "vehicles" / "paper_quad.toml"
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +37,7 @@ def flight(tmp_path_factory):
     (tmp / "wrong.toml").write_text(wrong)
     log, out = tmp / "mf.mcap", tmp / "fly.json"
     res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--scenario", "calm", "--duration", "80",
-                          "--vehicle", str(tmp / "plant.toml"), "--nominal", str(Path("sitl_sim/vehicles/paper_quad.toml")),
+                          "--vehicle", str(tmp / "plant.toml"), "--nominal", str(NOMINAL),
                           "--v-estimate", "model-free", "--log", str(log), "--json", str(out)],
                          capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr
@@ -37,16 +45,29 @@ def flight(tmp_path_factory):
 
 
 def test_both_games_learned_over_mavlink_to_the_flown_plants_gare(flight):
-    _, _, d = flight
+    tmp, _, d = flight
+    plant, nominal = load_vehicle(tmp / "plant.toml"), load_vehicle(NOMINAL)
+    # the plant differs from the nominal file only in inertia and rotational drag: the companion's
+    # normalised thrust and torque mean the same newtons on both (β = 1, s_τ = 1 in tests/oracles.py)
+    assert (plant.body.mass, plant.thrust_max, list(plant.torque_max)) == \
+        (nominal.body.mass, nominal.thrust_max, list(nominal.torque_max))
     for g in ("position", "attitude"):
         assert d[g]["status"] == "learned" and d[g]["v_estimate"] == "model-free", d[g]["status_text"]
-        assert d[g]["error_vs_flown"]["P"] < 0.002 and d[g]["error_vs_flown"]["K"] < 0.002
+        # against the flown plant's GARE, solved here; the tool reports that error
+        P, K, _ = gare(*matrices(plant.body, g))
+        err = {"P": relative_error(d[g]["P"], P), "K": relative_error(d[g]["K"], K)}
+        assert err["P"] < 0.002 and err["K"] < 0.002, (g, err)
+        assert d[g]["error_vs_flown"]["P"] == pytest.approx(err["P"], abs=1e-9)
+        assert d[g]["error_vs_flown"]["K"] == pytest.approx(err["K"], abs=1e-9)
     # the nominal model's attitude game is 12 % from the plant's: what the nominal estimate returns
-    assert d["attitude"]["error_vs_nominal"]["P"] > 0.10
+    P_nominal, _, _ = gare(*matrices(nominal.body, "attitude"))
+    err = relative_error(d["attitude"]["P"], P_nominal)
+    assert err > 0.10 and d["attitude"]["error_vs_nominal"]["P"] == pytest.approx(err, abs=1e-9)
 
 
 def test_the_same_data_and_a_wildly_wrong_vehicle_file_give_the_same_weights(flight):
     tmp, log, _ = flight
+    flown = logged_iterations(log)
     for extra in ([], ["--vehicle", str(tmp / "wrong.toml")]):
         out = tmp / "relearn.json"
         res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(out), *extra],
@@ -54,7 +75,10 @@ def test_the_same_data_and_a_wildly_wrong_vehicle_file_give_the_same_weights(fli
         assert res.returncode == 0, res.stderr
         r = json.loads(out.read_text())
         for g in ("position", "attitude"):
-            assert r[g]["identical_to_flight"] is True, (extra, g)  # bit for bit, every iteration
+            # bit for bit, every iteration and every quantity of it (P, K, L, W_c, the nuisance weights
+            # N and b, step, residual, windows), compared here with what the flight logged
+            assert len(flown[g]) >= 2 and same_iterations(r[g]["history"], flown[g]), (extra, g)
+            assert r[g]["identical_to_flight"] is True, (extra, g)  # and the tool says so
             assert r[g]["v_estimate"] == "model-free"
 
 
@@ -70,4 +94,6 @@ def test_the_check_would_see_a_learner_that_reads_the_vehicle_file(tmp_path, fli
                           str(tmp / "wrong.toml")], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     r = json.loads(out.read_text())
+    flown = logged_iterations(log)
+    assert len(flown["attitude"]) >= 2 and not same_iterations(r["attitude"]["history"], flown["attitude"])
     assert r["attitude"]["identical_to_flight"] is False and r["attitude"]["v_estimate"] == "nominal"

@@ -18,6 +18,8 @@ from controller.learner import LearnerConfig, LearnerStatus
 from controller.reference import FigureEight
 from controller.tracking import ControllerConfig, GameTheoreticController
 from sitl_sim.vehicle import load_vehicle
+from tests.oracles import gare, matrices
+from tests.oracles import relative_error as oracle_error
 from tools.harness import fly
 
 VEHICLE = load_vehicle()
@@ -109,7 +111,13 @@ def test_uav_learn_writes_the_per_game_layout(tmp_path):
         g = d[game]
         assert np.array(g["P"]).shape == (6, 6) and np.array(g["K"]).shape == (3, 6) and np.array(g["L"]).shape == (3, 6)
         assert 1 <= g["iterations"] <= 10 and len(g["history"]) == g["iterations"]
-        assert g["error_vs_gare"]["P"] < 0.02 and g["learning_s"] > 0
+        # against the GARE of the plant flown (in process: the vehicle file's own), solved here; the
+        # error the tool reports must be that error
+        P, K, _ = gare(*matrices(VEHICLE.body, game))
+        err = {"P": oracle_error(g["P"], P), "K": oracle_error(g["K"], K)}
+        assert err["P"] < 0.02 and err["K"] < 0.02 and g["learning_s"] > 0, err
+        assert g["error_vs_gare"]["P"] == pytest.approx(err["P"], abs=1e-9)
+        assert g["error_vs_gare"]["K"] == pytest.approx(err["K"], abs=1e-9)
     assert d["metrics"]["J1"] > 0
 
 
