@@ -29,15 +29,10 @@ from sitl_sim.link import free_udp_port
 from tools.programs import program
 
 LOCKSTEP_S = 30.0  # scenario seconds of the lockstep flights (both games learn by ~22 s)
-# The lockstep flights compared with a clean one digit for digit (flood, intruders) end before 25 s: the
-# vehicle's scenario clock is (time since boot - time armed) in floating point, so the closing edge of the
-# paper disturbance's first window (25 s) lands on a physics sample or 4e-15 s past it depending on the
-# step it was armed at, which wall-clock timing picks; two clean 30-s flights then differ in J1 by 1.2e-6
-# about half the time. Before 25 s clean flights agree to the last digit, and one hostile frame applied
-# changes J1 (measured: by 2e-6 to 5e-4), so the comparison is exact. Their vehicle waits 2 s, not 0.5 s,
-# for a setpoint before it free-runs: a loaded machine can stall a process for over 0.5 s (0.6 s measured).
-COMPARE_S = 24.0
-COMPARE_SITL = ["--lockstep-timeout", "2"]
+# A lockstep vehicle waits this long [s] for a setpoint before it free-runs (uav-sitl's default is 0.5): a
+# loaded machine can stall a process for over 0.5 s (0.6 s measured), and a flight whose vehicle free-ran
+# steps is no longer the clean flight to the last digit (flood and intruder cases compare exactly)
+LOCKSTEP_TIMEOUT_S = 2.0
 
 
 @dataclass
@@ -129,7 +124,8 @@ class Campaign:
             procs["sitl"] = subprocess.Popen(
                 [*program("uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{remote}", "--model", model,
                  "--scenario", scenario, "--quiet", "--summary-json", str(sjson), "--gcs",
-                 f"127.0.0.1:{gcs.getsockname()[1]}", *(["--lockstep"] if lockstep else []), *signing,
+                 f"127.0.0.1:{gcs.getsockname()[1]}",
+                 *(["--lockstep", "--lockstep-timeout", f"{LOCKSTEP_TIMEOUT_S:g}"] if lockstep else []), *signing,
                  *(sitl_extra or [])])
             procs["ctl"] = subprocess.Popen(
                 [*program("uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{duration:g}",
@@ -167,15 +163,10 @@ class Campaign:
         return Flight(code, lines, load(cjson), load(sjson), load(pjson) if proxy is not None else None, _read_log(log))
 
     def clean(self, kind: str) -> dict:
-        """The same flight on a clean link (cached): 'lockstep' (r3f2-irl), 'compare' (r3f2-irl, lockstep,
-        COMPARE_S) or 'realtime' (gare-hinf, 12 s)."""
+        """The same flight on a clean link (cached): 'lockstep' (r3f2-irl) or 'realtime' (gare-hinf, 12 s)."""
         if kind not in self._clean:
-            if kind == "lockstep":
-                f = self.fly("clean-lockstep")
-            elif kind == "compare":
-                f = self.fly("clean-compare", duration=COMPARE_S, sitl_extra=COMPARE_SITL)
-            else:
-                f = self.fly("clean-realtime", duration=12.0, lockstep=False, controller="gare-hinf")
+            f = self.fly(f"clean-{kind}") if kind == "lockstep" else self.fly(
+                "clean-realtime", duration=12.0, lockstep=False, controller="gare-hinf")
             if f.code != 0 or "J1" not in f.ctl:
                 raise RuntimeError(f"the clean {kind} flight failed (exit {f.code}): {f.text[-300:]}")
             self._clean[kind] = f.ctl
@@ -208,8 +199,9 @@ class Campaign:
     @staticmethod
     def as_clean(f: Flight, base: dict) -> tuple[bool, str]:
         """Whether ``f`` flew exactly as the clean lockstep flight ``base`` (J1, J2, ticks equal to the last
-        digit, offboard never resumed), and the words for the table. Lockstep flights of COMPARE_S are
-        deterministic: two clean ones agree in every digit, so one hostile frame applied shows here."""
+        digit, offboard never resumed), and the words for the table. Lockstep flights are deterministic:
+        two clean ones agree in every digit, so one hostile frame applied shows here (it moved J1 by 2e-6
+        to 4e-4, measured)."""
         keys = ("J1", "J2", "ticks")
         got, want = tuple(f.ctl.get(k) for k in keys), tuple(base.get(k) for k in keys)
         resumed = f.ctl.get("resumed", 1)
@@ -352,8 +344,8 @@ class Campaign:
             floods.append(Flooder([vport, cport], rate=500.0, seed=1))
             return floods[-1]
 
-        base = self.clean("compare")
-        f = self.fly("flood", duration=COMPARE_S, sitl_extra=COMPARE_SITL, sender=flooder)
+        base = self.clean("lockstep")
+        f = self.fly("flood", sender=flooder)
         same, flown = self.as_clean(f, base)
         v, c = f.sitl.get("links", {}).get("offboard", {}), f.ctl.get("link", {})
         counted_v = v.get("garbage_bytes", 0) > 0 and v.get("rejected_fields", 0) > 0
@@ -375,8 +367,8 @@ class Campaign:
         wrong = os.urandom(32)
 
         codecs = [(make_mav(245, 191), make_mav(1, 1)), (make_mav(245, 191, wrong), make_mav(1, 1, wrong))]
-        base = self.clean("compare")
-        f = self.fly("signed", duration=COMPARE_S, sitl_extra=COMPARE_SITL, key=key, proxy=["--both-replay", "0.05"],
+        base = self.clean("lockstep")
+        f = self.fly("signed", key=key, proxy=["--both-replay", "0.05"],
                      sender=lambda vport, cport: Intruder(vport, cport, codecs))
         same, flown = self.as_clean(f, base)
         v, c = f.sitl.get("links", {}).get("offboard", {}), f.ctl.get("link", {})
@@ -398,9 +390,8 @@ class Campaign:
         from tools.intruder import Intruder
 
         codecs = [(make_mav(7, 191), make_mav(1, 1)), (make_mav(245, 1), make_mav(1, 1))]
-        base = self.clean("compare")
-        f = self.fly("foreign-ids", duration=COMPARE_S,
-                     sitl_extra=[*COMPARE_SITL, "--allow-sysid", "245", "--allow-compid", "191"],
+        base = self.clean("lockstep")
+        f = self.fly("foreign-ids", sitl_extra=["--allow-sysid", "245", "--allow-compid", "191"],
                      sender=lambda vport, cport: Intruder(vport, None, codecs))
         same, flown = self.as_clean(f, base)
         n = f.sitl.get("links", {}).get("offboard", {}).get("disallowed_sender", 0)

@@ -71,8 +71,7 @@ def clean(tmp_path_factory):
 
 
 def _flown(d: dict) -> tuple:
-    """What must equal the clean flight's to the last digit (two clean lockstep flights do, if they end
-    before 25 s: see tools/faults_cli.py COMPARE_S)."""
+    """What must equal the clean flight's to the last digit (two clean lockstep flights do)."""
     return d["J1"], d["J2"], d["ticks"]
 
 

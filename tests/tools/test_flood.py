@@ -190,10 +190,9 @@ def test_a_flooded_lockstep_flight_flies_as_the_clean_one_and_counts_the_garbage
     # the flight: completed, no failsafe, the clean one's
     assert ctl["exit_reason"] == "duration reached" and ctl["scenario_s"] >= DURATION - 0.05
     assert sitl["failsafes"] == 0 and clean_sitl["failsafes"] == 0
-    # lockstep flights are deterministic to the last digit (two clean ones agree exactly; flights ending
-    # before 25 s only, see tools/faults_cli.py COMPARE_S), so a flooded flight in which nothing was applied
-    # is the clean flight: J1, J2 and the tick count equal, not close (garbage stamped ahead never steps
-    # the lockstep vehicle; one garbage-stepped tick changed J1 by 6e-11, relative)
+    # lockstep flights are deterministic to the last digit (two clean ones agree exactly), so a flooded
+    # flight in which nothing was applied is the clean flight: J1, J2 and the tick count equal, not close
+    # (garbage stamped ahead never steps the lockstep vehicle; one garbage-stepped tick moved J1 by 6e-11)
     assert (ctl["J1"], ctl["J2"], ctl["ticks"]) == (clean["J1"], clean["J2"], clean["ticks"]), (
         (ctl["J1"], ctl["J2"], ctl["ticks"]), (clean["J1"], clean["J2"], clean["ticks"]))
     assert ctl["resumed"] == 0 and clean["resumed"] == 0  # offboard control was never lost and asked for again
