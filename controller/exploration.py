@@ -26,8 +26,10 @@ class Exploration:
     band: tuple[float, float] = (0.5, 10.0)
     terms: int = 6
     seed: int = 0
-    fade_time: float = 2.0  # [s] ramp to zero after stop()
+    fade_time: float = 2.0  # [s] ramp to zero after stop(), and to a new scale after boost()
     _stop_t: float | None = field(default=None, init=False)
+    scale: float = field(default=1.0, init=False)  # the amplitude's multiple now asked for
+    _ramp: tuple[float, float, float] = field(default=(-math.inf, 1.0, 1.0), init=False)  # (t, from, to)
 
     def __post_init__(self) -> None:
         if self.amplitude < 0 or self.terms < 1 or not 0 < self.band[0] < self.band[1]:
@@ -43,6 +45,21 @@ class Exploration:
         if self._stop_t is None:
             self._stop_t = t
 
+    def boost(self, factor: float, t: float, cap: float) -> float:
+        """Raise the amplitude by ``factor`` from time t [s] (ramped over fade_time), to at most ``cap``
+        times the configured one; returns the new scale."""
+        now = self.scale_at(t)
+        self.scale = min(self.scale * factor, cap)
+        self._ramp = (t, now, self.scale)
+        return self.scale
+
+    def scale_at(self, t: float) -> float:
+        """The amplitude's multiple at time t [s] (the boost ramped in)."""
+        t0, a, b = self._ramp
+        if self.fade_time <= 0 or t >= t0 + self.fade_time:
+            return b
+        return a + (b - a) * max(0.0, t - t0) / self.fade_time
+
     def restart(self) -> None:
         self._stop_t = None
 
@@ -56,4 +73,4 @@ class Exploration:
             fade = max(0.0, 1.0 - (t - self._stop_t) / self.fade_time) if self.fade_time > 0 else 0.0
             if fade == 0.0:
                 return np.zeros(self.channels)
-        return fade * self._a * np.sin(self._w * t + self._phi).sum(axis=1)
+        return fade * self.scale_at(t) * self._a * np.sin(self._w * t + self._phi).sum(axis=1)

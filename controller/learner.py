@@ -60,6 +60,8 @@ class ModelFreeSettings:
     max_residual: float = 0.2  # validation: relative Bellman residual
     max_uncertainty: float = 0.02  # validation: P as learned from either half of the data within this of P
     max_retries: int = 3  # collect half as much data again, this often, while the halves disagree
+    explore_boost: float = 1.0  # and multiply the game's exploration by this at each retry (1: off; see docs/model-free.md)
+    max_explore_scale: float = 4.0  # up to this multiple of the configured exploration
 
 
 @dataclass(frozen=True)

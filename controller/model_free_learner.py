@@ -86,18 +86,25 @@ def validate_model_free(it: Iteration, Xi: np.ndarray, C: np.ndarray, costs: Cos
 
 
 def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, costs: Costs, bias: NoiseBias,
-                      P: np.ndarray) -> float:
-    """Half the relative distance between the P learned from the first and from the second half of the
-    windows (in time) at the converged gains: a data-based estimate of how well the data determine P.
+                      P: np.ndarray, scales: np.ndarray | None = None) -> float:
+    """Half the relative distance between the P learned from the earlier and from the later part of
+    the windows at the converged gains: a data-based estimate of how well the data determine P.
 
-    Measurement noise that is slow (an estimator's drift) or a disturbance the gate let through makes
-    the two halves disagree although each fits its own data well; no residual shows that.
+    The parts keep the time order, so measurement noise that is slow (an estimator's drift) or a
+    disturbance the gate let through makes them disagree although each fits its own data well (no
+    residual shows that). They hold equal shares of the exploration's energy (``scales``: each
+    window's exploration multiple; equal halves of the windows when it never changed): after the
+    exploration was raised, the weakly excited start would otherwise be weighed against the rest.
     """
     n = len(mom)
     if n < 20:
         return float("inf")
+    k = n // 2
+    if scales is not None and len(scales) == n and np.ptp(scales) > 0:
+        energy = np.cumsum(np.asarray(scales, dtype=float) ** 2)
+        k = int(np.clip(np.searchsorted(energy, 0.5 * energy[-1]), 10, n - 10))
     Ps = []
-    for part in (mom[: n // 2], mom[n // 2:]):
+    for part in (mom[:k], mom[k:]):
         Xi, C = layout.rows(part, K, L, costs, bias)
         cs = np.sqrt(np.mean(Xi * Xi, axis=0))
         cs = np.where(cs > 1e-12 * max(float(cs.max()), 1e-300), cs, 1.0)
@@ -153,9 +160,11 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._xi = np.zeros((len(GAUSS_NODES), n))
         self.gate = gate
         self.gate_index = gate_index
+        self.gate_scale = 1.0  # the exploration's multiple now: the gate sees the error divided by it
         self.noise = SampleNoise(n, m, wrap=self.wrap)
         self._parts: list[MFMoments] = []  # accepted windows
-        self._pending: list[MFMoments] = []  # complete windows waiting for the gate's verdict
+        self._pending: list[tuple[MFMoments, float]] = []  # complete windows (and gate_scale) awaiting the gate
+        self._scales: list[float] = []  # the exploration's multiple each accepted window was flown with
         self._moments: MFMoments | None = None
         self._n_stacked = 0
         self._prev: tuple | None = None  # (t, y, yd, ref_nodes) of the previous tick
@@ -211,7 +220,8 @@ class ModelFreeLearner(PolicyIterationLearner):
         if not v.ok:
             return v
         mom = self.moments()[: it.windows]
-        u = split_uncertainty(self.layout, mom, it.K, it.L, self.costs, self.bias(), it.P(_Critic(self.basis)))
+        u = split_uncertainty(self.layout, mom, it.K, it.L, self.costs, self.bias(), it.P(_Critic(self.basis)),
+                              np.array(self._scales[: it.windows]))
         v.uncertainty = u
         limit = self.cfg.model_free.max_uncertainty
         if not u <= limit:
@@ -259,7 +269,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         for i in self.wrap:
             e[i] = wrap_pi(e[i])
         if self.gate is not None:
-            self.gate.observe(self.gate_index, float(t), e)
+            self.gate.observe(self.gate_index, float(t), e / self.gate_scale)
         prev = self._prev
         if prev is not None:
             h = t - prev[0]
@@ -300,20 +310,22 @@ class ModelFreeLearner(PolicyIterationLearner):
             if a.wrapped[slot]:
                 self.dropped_windows += 1
                 continue
-            self._pending.append(MFMoments(a.crit[slot][None].copy(), a.Sxx[slot][None].copy(), a.Sux[slot][None].copy(),
-                                           a.Sx[slot][None].copy(), a.Sxa[slot][None].copy(), a.Sxv[slot][None].copy(),
-                                           np.array([a.t0[slot]]), np.array([prev[0] + h])))
+            w = MFMoments(a.crit[slot][None].copy(), a.Sxx[slot][None].copy(), a.Sux[slot][None].copy(),
+                          a.Sx[slot][None].copy(), a.Sxa[slot][None].copy(), a.Sxv[slot][None].copy(),
+                          np.array([a.t0[slot]]), np.array([prev[0] + h]))
+            self._pending.append((w, self.gate_scale))
 
     def _decide(self) -> None:
         """Move complete windows the gate has judged: accepted ones into the data, the others counted."""
         while self._pending:
-            w = self._pending[0]
+            w, scale = self._pending[0]
             verdict = True if self.gate is None else self.gate.verdict(float(w.t0[0]), float(w.t1[0]))
             if verdict is None:
                 return
             self._pending.pop(0)
             if verdict:
                 self._parts.append(w)
+                self._scales.append(scale)
             else:
                 self.gated_windows += 1
 

@@ -171,6 +171,7 @@ class GameTheoreticController:
         self._prev: dict | None = None  # last tick's reference and commands (for the observers)
         self.learner_inputs: list = []
         self.monitors = tuple(GainMonitor(c.dt, c.monitor) for _ in self.games)
+        self._boosts = [0, 0]  # retries of each game's learner already answered with more exploration
         self.events: list[str] = []  # what happened to the learners this tick (switches, reverts), for the caller
         self._Kz = np.array(model.drag_translational) / model.mass
         self._Kt = np.array(model.drag_rotational)
@@ -258,12 +259,17 @@ class GameTheoreticController:
                     else:
                         args = (tel.t, tel.euler, euler_rates, u2 - extra2, ref_t, ref_n, (2,))
                 if self.model_free:
+                    # the calm gate judges the error per unit of exploration: a raised exploration is
+                    # not a disturbance
+                    lr.gate_scale = self.exploration[i].scale_at(tel.t)
                     lr.ingest(*args[:6])
                 else:
                     lr.ingest_tick(*args)
                 self.learner_inputs.append((i, args, (self._ticks + i) % (2 * c.work_every) == 0))
                 if (self._ticks + i) % (2 * c.work_every) == 0:  # the two games take turns
                     lr.work()
+                    if self.model_free and lr.retries > self._boosts[i]:
+                        self._boost_exploration(i, lr, tel.t)
                     if lr.status is LearnerStatus.LEARNED and lr.gain is not None:
                         self.K[i] = lr.gain
                         self.exploration[i].stop(tel.t)
@@ -277,6 +283,20 @@ class GameTheoreticController:
             self._last = (tel.t, float(np.linalg.norm(a)), tel.euler.copy(), euler_rates.copy(), np.array(u2, dtype=float))
         return ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
                              vc.u1_applied, u2, ref, self.learned)
+
+    def _boost_exploration(self, i: int, lr, t: float) -> None:  # noqa: ANN001
+        """The halves of the data disagree: the learner collects more, and more excitation makes the
+        new data count more (the spread scales as measurement noise over excitation). Not while another
+        game flies its learned gain: the extra excitation would shake that game too, beyond what its
+        in-flight watch measured the behaviour policy at."""
+        self._boosts[i] = lr.retries
+        if any(other.status is LearnerStatus.LEARNED for j, other in enumerate(self.learners) if j != i):
+            return
+        mf = self.cfg.learner.model_free
+        before = self.exploration[i].scale
+        after = self.exploration[i].boost(mf.explore_boost, t, mf.max_explore_scale)
+        if after > before:
+            self.events.append(f"{lr.name}: {lr.waiting}; exploration raised to x{after:g}")
 
     def _compensating(self, i: int) -> bool:
         """Compensation of game i applied this tick. The observer estimates through the nominal model

@@ -98,6 +98,8 @@ def fly(
     plant = make_plant(model, vehicle, ground=scn.ground)
     plant.reset(scn.initial)
     fmax, tmax, g = vehicle.thrust_max, vehicle.torque_max, vehicle.body.gravity
+    # the companion normalises by the maxima it read as float32 parameters (UAV_THR_MAX, UAV_TRQ_MAX_*)
+    fmax32, tmax32 = float(np.float32(fmax)), np.asarray(tmax, dtype=np.float32).astype(float)
     n = int(round(duration / dt))
     rec = {k: [] for k in ("pos", "ref", "eul", "refeul", "xi1", "xi2", "u1", "u2", "F", "learned",
                            "t_pos", "t_vel", "t_eul", "t_eulr")}
@@ -120,8 +122,8 @@ def fly(
             out = controller.tick(tel)
             tick_s[k] = time.perf_counter() - c0
             ctrl_s += tick_s[k]
-            thrust = float(np.float32(min(max(out.thrust / fmax, 0.0), 1.0)))
-            tq = np.clip(frames.flu_to_frd(out.torque) / tmax, -1.0, 1.0).astype(np.float32).astype(float)
+            thrust = float(np.float32(min(max(out.thrust / fmax32, 0.0), 1.0)))
+            tq = np.clip(frames.flu_to_frd(out.torque) / tmax32, -1.0, 1.0).astype(np.float32).astype(float)
             cmd = ActuatorCommand(ActuatorMode.DIRECT, thrust=thrust * fmax, torque=frames.frd_to_flu(tq) * tmax)
         plant.advance(dt, cmd, scn.disturbance, t)
         rec["pos"].append(tel.position)

@@ -46,11 +46,11 @@ def make_plant(nominal, inertia: float, rot_drag: float, mass: float, lag: float
 
 
 def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duration: float, sensors: str = "none",
-             sensor_scale: float = 1.0) -> dict:
+             sensor_scale: float = 1.0, explore_boost: float = 1.0) -> dict:
     """One flight; the row of the study (runs in a worker process)."""
     from controller.games import NominalModel
     from controller.gare import relative_error, solve_gare
-    from controller.learner import LearnerConfig
+    from controller.learner import LearnerConfig, ModelFreeSettings
     from controller.reference import FigureEight
     from controller.tracking import ControllerConfig, GameTheoreticController
     from sitl_sim.sensors import load_sensors
@@ -67,12 +67,13 @@ def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duratio
                                         if f.name in ("rate_white", "rate_bias", "attitude_white", "attitude_drift",
                                                       "velocity_white", "velocity_gm", "position_white")})
     cfg = ControllerConfig(seed=seed, thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
-                           learner=LearnerConfig(v_estimate=v_estimate))
+                           learner=LearnerConfig(v_estimate=v_estimate,
+                                                 model_free=ModelFreeSettings(explore_boost=explore_boost)))
     ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
     log = fly(ctrl, model=model, scenario=scenario, duration=duration, vehicle=veh, sensors=sm, sensor_seed=seed)
     truth = flown_games(veh, nominal) if model == "paper" else tuple(i.game for i in log.identified_games(veh, nominal))
     row = {"plant": plant_name, "model": model, "v_estimate": v_estimate, "seed": seed, "scenario": scenario,
-           "sensors": sensors, "sensor_scale": sensor_scale, "J1": log.metrics.J1, "J2": log.metrics.J2,
+           "sensors": sensors, "sensor_scale": sensor_scale, "explore_boost": explore_boost, "J1": log.metrics.J1, "J2": log.metrics.J2,
            "rms_pos_after_10s": log.metrics.rms_pos_after_10s}
     for i, lr in enumerate(ctrl.learners):
         sol, nom = solve_gare(truth[i]), solve_gare(ctrl.games[i])
@@ -189,6 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--plant", default="paper J x1.3, K_th x5", choices=list(PLANTS))
     b.add_argument("--duration", type=float, default=150.0)
     b.add_argument("--png", metavar="FILE", default="out/study/error_vs_noise.png")
+    b.add_argument("--explore-boost", type=float, default=1.0, metavar="X",
+                   help="multiply a game's exploration by X each time the halves of its data disagree (up to x4; "
+                        "default 1: off)")
     for s in (a, b, c):
         s.add_argument("--json", metavar="FILE")
         s.add_argument("--jobs", type=count, default=os.cpu_count() or 1)
@@ -213,8 +217,8 @@ def main(argv: list[str] | None = None) -> int:
                                                                        "rigid J x1.3, K_th x5")
                 for ff in (False, True) for w in ("nominal GARE", "flown plant's GARE")]
     else:
-        jobs = [(args.plant, "model-free", s, "calm", args.duration, args.preset, x) for x in scales
-                for s in range(args.seeds)]
+        jobs = [(args.plant, "model-free", s, "calm", args.duration, args.preset, x, args.explore_boost)
+                for x in scales for s in range(args.seeds)]
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         for k, row in enumerate(pool.map(fn, *zip(*jobs)), 1):

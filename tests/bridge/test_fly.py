@@ -34,13 +34,12 @@ def test_lockstep_flight_over_mavlink_equals_the_in_process_harness_and_learns(t
     v = load_vehicle()
     ctrl = make_controller("r3f2-irl", NominalModel.from_vehicle(v), thrust_max=v.thrust_max,
                            torque_max=tuple(v.torque_max))
-    # uav-ctl flies t = 0 ... 25.00 s inclusive (2501 ticks; 3e-4 off a 2500-tick harness flight), so the harness
-    # flies one period more; the rest (J1 1.6e-8, J2 3.9e-8, measured) is the thrust/torque scales reaching
-    # uav-ctl as float32 parameters (UAV_THR_MAX, UAV_TRQ_MAX_*) where the harness normalises with float64 ones.
-    # 5e-7 is 13x that rest; one tick's thrust off by 0.1 % moves J2 by 8e-7
+    # uav-ctl flies t = 0 ... 25.00 s inclusive (2501 ticks), so the harness flies one period more; both
+    # normalise thrust and torque by the float32 maxima the vehicle's parameters carry: the same flight,
+    # J summed in another order (uav-ctl a running sum, the harness numpy's pairwise sum): 1 ulp measured
     ref = fly(ctrl, duration=25.0 + 0.01, vehicle=v).metrics
     assert d["ticks"] == 2501 and d["telemetry_dropped"] == 0 and d["link"]["bad_crc"] == 0
-    assert d["J1"] == pytest.approx(ref.J1, rel=5e-7) and d["J2"] == pytest.approx(ref.J2, rel=5e-7)
+    assert d["J1"] == pytest.approx(ref.J1, rel=1e-13) and d["J2"] == pytest.approx(ref.J2, rel=1e-13)
     for game in ("position", "attitude"):
         g = d[game]
         assert g["status"] == "learned" and g["iterations"] <= 10

@@ -140,3 +140,20 @@ def test_waypoint_files_and_named_references(tmp_path):
             make_trajectory(str(f))
     with pytest.raises(ValueError, match="hover, circle, step"):
         make_trajectory("spiral")
+
+
+def test_exploration_boost_ramps_to_a_capped_multiple_and_the_fade_still_ends_it():
+    from controller.exploration import Exploration
+
+    plain, boosted = Exploration(0.5, seed=3), Exploration(0.5, seed=3)
+    ratio = {}
+    for t in np.linspace(0.0, 40.0, 4001):  # in time order, as a flight asks for it
+        if t == 10.0:
+            assert boosted.boost(2.0, t, cap=4.0) == 2.0
+        if t == 20.0:
+            assert boosted.boost(3.0, t, cap=4.0) == 4.0  # capped
+        ratio[round(t, 2)] = boosted(t)[0] / plain(t)[0]
+    for t, want in ((5.0, 1.0), (11.0, 1.5), (15.0, 2.0), (21.0, 3.0), (30.0, 4.0)):  # ramps over fade_time (2 s)
+        assert ratio[t] == pytest.approx(want, rel=1e-9)
+    boosted.stop(35.0)
+    assert np.all(boosted(37.0) == 0.0) and boosted.scale_at(37.0) == 4.0
