@@ -107,6 +107,7 @@ class Companion:
         self._t0_ms: int | None = None
         self._pending: tuple[int, float] | None = None  # (command, wall deadline)
         self._deferred = None  # telemetry tick waiting for the arm ACK
+        self._arm_stamp: int | None = None  # [ms] the tick the (last) arm command went out at
         self._last_rx = time.monotonic()
         self._last_tel = time.monotonic()
         self._last_hb_sent = 0.0
@@ -236,10 +237,25 @@ class Companion:
                 self._on_ack(msg.command, msg.result)
 
     def _check_mode(self, hb) -> None:  # noqa: ANN001
-        """(3) While flying, the vehicle must stay armed and in offboard; otherwise the flight ends."""
-        if self.phase is not Phase.FLY or self.dialect is None:
+        """(3) While flying, the vehicle must stay armed and in offboard; otherwise the flight ends.
+        While arming, a heartbeat that says armed in offboard is the answer if the ACK was lost: the
+        vehicle's scenario clock started when it armed, so the companion's starts at the tick the arm
+        command went out, not at a retry seconds later."""
+        if self.dialect is None:
             return
         armed = bool(hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        if self.phase is Phase.ARM:
+            if armed and self.dialect.in_offboard(hb) and self._arm_stamp is not None:
+                self._pending, self._deferred = None, None
+                if self._t0_ms is None:
+                    self._t0_ms = self._arm_stamp
+                self.phase = Phase.FLY
+                self.say(f"the vehicle's heartbeat says armed in offboard (its ACK was lost): scenario clock "
+                         f"started at the arm command, {(self._last_tick_ms - self._t0_ms) / 1000.0:.2f} s ago")
+                self._fly_tick(self._last_tick_ms, self._att, self._pos, time.monotonic())
+            return
+        if self.phase is not Phase.FLY:
+            return
         if not armed or not self.dialect.in_offboard(hb):
             self._left_offboard = True
 
@@ -438,6 +454,7 @@ class Companion:
                 # the arm goes out alone: this tick's setpoint waits for the ACK, so the first setpoint
                 # of the flight is the controller's at scenario time 0 (lockstep vehicles wait for it)
                 self._deferred = (stamp, euler)
+                self._arm_stamp = stamp
                 self._command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
             else:
                 self._neutral(stamp, euler)

@@ -94,3 +94,23 @@ def test_stale_telemetry_holds_a_level_hover_command_and_pauses_the_controller_u
     assert calls == []  # neither the controller nor its learners saw anything while it was stale
     _tick(rig)  # telemetry is back: the controller flies the next sample
     assert not rig.comp._safe and len(calls) == 1 and rig.comp.telemetry_timeouts == 1
+
+
+def test_a_lost_arm_ack_is_answered_by_the_heartbeat_and_the_clock_starts_at_the_arm_command():
+    from bridge.companion import Phase as P
+    from tests.bridge.test_fuzz_companion import vehicle_heartbeat
+
+    rig = Rig()
+    rig.connect()
+    rig.drive_to(P.ARM)
+    while rig.pending() != m2.MAV_CMD_COMPONENT_ARM_DISARM:
+        rig.clean_tick()
+    armed_at = rig.comp._arm_stamp
+    for _ in range(30):  # the ACK never comes; 0.3 s of telemetry go by
+        rig.clean_tick()
+    assert rig.comp.phase is P.ARM
+    rig.handle(vehicle_heartbeat(armed=True, main_mode=6, sub=0))  # armed, in offboard
+    assert rig.comp.phase is P.FLY and rig.comp._t0_ms == armed_at and rig.comp.ticks == 1
+    assert rig.comp.record.t[0] == (rig.ms - armed_at) / 1000.0 == 0.3  # the controller flies the present
+    rig.handle(vehicle_heartbeat(armed=True, main_mode=6, sub=0))  # later heartbeats change nothing
+    assert rig.comp.ticks == 1 and rig.comp._t0_ms == armed_at
