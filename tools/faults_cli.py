@@ -44,6 +44,7 @@ class Outcome:
     happened: str = ""
     data_lost: str = "-"
     passed: bool = False
+    guarded_by: str = ""  # the test that holds the same behaviour in CI (which cannot run the whole campaign)
     wall_s: float = 0.0
     details: dict = field(default_factory=dict)
 
@@ -163,10 +164,10 @@ class Campaign:
         return Flight(code, lines, load(cjson), load(sjson), load(pjson) if proxy is not None else None, _read_log(log))
 
     def clean(self, kind: str) -> dict:
-        """The same flight on a clean link (cached): 'lockstep' (r3f2-irl) or 'realtime' (gare-hinf, 12 s)."""
+        """The same flight on a clean link (cached): 'lockstep' (r3f2-irl) or 'realtime' (gare-hinf, 20 s)."""
         if kind not in self._clean:
             f = self.fly(f"clean-{kind}") if kind == "lockstep" else self.fly(
-                "clean-realtime", duration=12.0, lockstep=False, controller="gare-hinf")
+                "clean-realtime", duration=20.0, lockstep=False, controller="gare-hinf")
             if f.code != 0 or "J1" not in f.ctl:
                 raise RuntimeError(f"the clean {kind} flight failed (exit {f.code}): {f.text[-300:]}")
             self._clean[kind] = f.ctl
@@ -227,13 +228,16 @@ class Campaign:
 
     def case_lossy_link(self) -> Outcome:
         o = Outcome("10 % loss, 20 ± 10 ms delay both ways, 50 garbage datagrams/s (real time)",
-                    "completes; J1 within 30 % of the clean link")
+                    "completes; RMS position error after 10 s within 25 % of the clean link's; never resumed")
         base = self.clean("realtime")
-        f = self.fly("lossy", duration=12.0, lockstep=False, controller="gare-hinf",
+        f = self.fly("lossy", duration=20.0, lockstep=False, controller="gare-hinf",
                      proxy=["--both-loss", "0.1", "--both-delay", "0.02", "--both-jitter", "0.01", "--garbage-rate", "50"])
-        ratio = f.ctl.get("J1", float("inf")) / base["J1"]
-        ok = f.code == 0 and f.ctl.get("exit_reason") == "duration reached" and abs(ratio - 1) <= 0.3
-        o.happened = f"exit {f.code}; J1 {f.ctl.get('J1', float('nan')):.3f} = {ratio:.2f} x clean {base['J1']:.3f}"
+        # J1 over a short flight is ~95 % its first 3 s: the error after the transient is what a fault moves
+        ratio = f.ctl.get("rms_pos_after_10s", float("inf")) / base["rms_pos_after_10s"]
+        ok = (f.code == 0 and f.ctl.get("exit_reason") == "duration reached" and ratio <= 1.25
+              and f.ctl.get("resumed", 1) == 0)
+        o.happened = (f"exit {f.code}; RMS > 10 s {f.ctl.get('rms_pos_after_10s', float('nan')):.4f} m = {ratio:.2f} x "
+                      f"clean {base['rms_pos_after_10s']:.4f} m")
         return self._done(o, f, ok)
 
     def case_blackout(self) -> Outcome:
@@ -473,6 +477,22 @@ class Campaign:
         return o
 
 
+#: case -> the tests that check the same behaviour on every `make test` (the campaign runs by hand)
+GUARDED_BY: dict[str, str] = {
+    "clean": "tests/bridge/test_fly.py",
+    "lossy-link": "tests/tools/test_link_faults.py",
+    "blackout": "tests/tools/test_link_faults.py",
+    "kill-companion": "tests/tools/test_process_faults.py",
+    "kill-sitl": "tests/tools/test_process_faults.py",
+    "nan-telemetry": "tests/bridge/test_learner_faults_live.py",
+    "bad-gain": "tests/bridge/test_learner_faults_live.py, tests/controller/test_learner_faults.py",
+    "no-excitation": "tests/controller/test_flight_learning.py",
+    "flood": "tests/tools/test_flood.py",
+    "signed-intruder": "tests/bridge/test_signing_live.py",
+    "foreign-ids": "tests/bridge/test_signing_live.py, tests/tools/test_fault_campaign.py",
+    "bad-input": "tests/tools/test_fault_campaign.py",
+}
+
 CASES: dict[str, str] = {  # name -> method, in the order of the table
     "clean": "case_clean",
     "lossy-link": "case_lossy_link",
@@ -491,9 +511,11 @@ CASES: dict[str, str] = {  # name -> method, in the order of the table
 
 def table(rows: list[Outcome]) -> str:
     """A Markdown table (it pastes into README as it is)."""
-    out = ["| fault | expected | happened | data lost | result |", "|---|---|---|---|---|"]
+    out = ["| fault | expected | happened | data lost | result | in `make test` |", "|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r.fault} | {r.expected} | {r.happened} | {r.data_lost} | {'PASS' if r.passed else 'FAIL'} |")
+        tests = ", ".join(f"`{t.strip().removeprefix('tests/')}`" for t in r.guarded_by.split(",") if t.strip()) or "-"
+        out.append(f"| {r.fault} | {r.expected} | {r.happened} | {r.data_lost} | {'PASS' if r.passed else 'FAIL'} "
+                   f"| {tests} |")
     return "\n".join(out)
 
 
@@ -528,6 +550,7 @@ def main(argv: list[str] | None = None) -> int:
             except Exception as exc:  # noqa: BLE001 - one broken case must not hide the others
                 row = Outcome(name, "-", f"campaign error: {type(exc).__name__}: {exc}")
             row.wall_s = time.monotonic() - t0
+            row.guarded_by = GUARDED_BY.get(name, "")
             rows.append(row)
             say(f"[{i}/{len(names)}] {name}: {'PASS' if row.passed else 'FAIL'} ({row.wall_s:.1f} s) - {row.happened}")
     except KeyboardInterrupt:
