@@ -207,6 +207,9 @@ def load_vehicle(path: str | Path | None = None) -> VehicleParams:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise VehicleFileError(f"vehicle file {source} is not valid TOML: {exc}") from None
+    if not data:  # an empty file (or /dev/null) would silently be the paper quadrotor
+        raise VehicleFileError(f"vehicle file {source} is empty: nothing in it describes a vehicle; start from the "
+                               "output of uav-sitl --print-vehicle")
     try:
         return vehicle_from_dict(data, source)
     except VehicleFileError as exc:

@@ -107,6 +107,8 @@ BASE = VehicleParams().to_toml()
     "label, text, must_name",
     [
         ("bad toml", BASE + "\nmass = = 3\n", ["not valid TOML"]),
+        ("empty", "", ["is empty", "--print-vehicle"]),
+        ("only a comment", "# my airframe\n", ["is empty"]),
         ("unclosed table", "[body\nmass = 2.0\n", ["not valid TOML"]),
         ("unknown key", _edit(BASE, "mass = 2.33", "masss = 2.33"), ["masss", "[body]"]),
         ("unknown section", BASE + "\n[motors]\nx = 1.0\n", ["motors"]),
