@@ -3,6 +3,7 @@
 Phases (a small state machine, driven by each telemetry tick, never blocking it):
 
     CONNECT   wait for the vehicle's heartbeat (clear time-out), lock onto it, learn its dialect
+              and ask for ATTITUDE and LOCAL_POSITION_NED at the rate wanted (bridge.streams)
     PARAMS    read the hover thrust and airframe parameters it has
     STREAM    stream neutral setpoints (hold the attitude, hover thrust) for > 1 s
     OFFBOARD  ask for offboard control (PX4/our SITL: OFFBOARD; ArduPilot: GUIDED_NOGPS)
@@ -28,6 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.dialects import ArduPilot, Dialect, UavSim, detect
 from bridge.link import LinkError, MavLink
+from bridge.streams import NEEDED, RESULTS, RateMeter, StreamState, data_stream_requests, interval_command
 from bridge.telemetry import telemetry_from_ned
 from controller import frames
 from controller.gain_monitor import stage_cost
@@ -61,6 +63,8 @@ class CompanionConfig:
     vehicle_silent_report: float = 1.0  # [s] wall without anything from the vehicle: say so, pause learning
     vehicle_lost_timeout: float = 5.0  # [s] wall of silence after which the flight ends (inf: wait for it)
     param_timeout: float = 5.0  # [s] wall
+    telemetry_rate: float = 100.0  # [Hz] asked of ATTITUDE and LOCAL_POSITION_NED (bridge.streams)
+    ready_timeout: float = 120.0  # [s] wall the vehicle may take to send both (an EKF origin, a GPS fix)
     stream_before_offboard: float = 1.2  # [s] of telemetry time (PX4 wants > 2 Hz for 1 s)
     hover_thrust: float | None = None  # normalised; None: read it from the vehicle
     mass: float = 2.33  # nominal [kg] for thrust normalisation when the vehicle has no UAV_THR_MAX
@@ -101,6 +105,8 @@ class Companion:
         self.unsafe_outputs = 0  # controller outputs that were not finite: a neutral command went instead
         self.learner_events: list[tuple[float, str]] = []  # (scenario time, what the learners did)
         self.statustext: deque[str] = deque(maxlen=1000)  # the vehicle's latest STATUSTEXTs (all are logged)
+        self.streams: dict[int, StreamState] = {}  # what was asked of each needed message, what arrives
+        self._meters = {mid: RateMeter() for mid in NEEDED}
         self._att = self._pos = None
         self._last_tick_ms = -1
         self._stream_start_ms: int | None = None
@@ -121,6 +127,7 @@ class Companion:
         self._left_offboard = False
         self._vehicle_lost = False
         self._silent_reported = False
+        self._ready_said = 0.0  # [s] since lock-on when "waiting for ..." was last said
         self.resumed = 0
         self.hold_result = "not needed"
         self._jsum = [0.0, 0.0]
@@ -214,10 +221,12 @@ class Companion:
                            {"roll": math.pi, "pitch": math.pi / 2, "yaw": 2 * math.pi}):
                 self._att = msg
                 self._att_wall = time.monotonic()
+                self._meters[mid].add(msg.time_boot_ms)
         elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if self._fresh(self._pos, msg, ("x", "y", "z", "vx", "vy", "vz")):
                 self._pos = msg
                 self._pos_wall = time.monotonic()
+                self._meters[mid].add(msg.time_boot_ms)
         elif mid == mavlink2.MAVLINK_MSG_ID_PARAM_VALUE:
             # thrust and torque are scaled by these: a non-finite value, a hover thrust outside (0, 1]
             # or a scale <= 0 would make setpoints NaN or out of range (or divide by zero); dropped, counted
@@ -247,10 +256,12 @@ class Companion:
         if self.phase is Phase.ARM:
             if armed and self.dialect.in_offboard(hb) and self._arm_stamp is not None:
                 self._pending, self._deferred = None, None
-                if self._t0_ms is None:
+                resuming = self._t0_ms is not None
+                if not resuming:
                     self._t0_ms = self._arm_stamp
                 self.phase = Phase.FLY
-                self.say(f"the vehicle's heartbeat says armed in offboard (its ACK was lost): scenario clock "
+                self.say("offboard control resumed (the vehicle's heartbeat says armed in offboard)" if resuming else
+                         f"the vehicle's heartbeat says armed in offboard (its ACK was lost): scenario clock "
                          f"started at the arm command, {(self._last_tick_ms - self._t0_ms) / 1000.0:.2f} s ago")
                 self._fly_tick(self._last_tick_ms, self._att, self._pos, time.monotonic())
             return
@@ -287,6 +298,7 @@ class Companion:
         flight (the end, Ctrl-C, an error), the vehicle is asked to hold if offboard was requested."""
         try:
             self._connect()
+            self._request_streams()
             self._read_params()
             self.phase = Phase.STREAM
             self._last_tel = time.monotonic()
@@ -323,10 +335,18 @@ class Companion:
                     self._deferred = None
                     self.say("the vehicle left offboard control (failsafe?): streaming and asking for it again")
                 if self._att is None or self._pos is None:
-                    if now - self._locked_at > self.cfg.param_timeout + 5.0:
-                        missing = [n for n, m in (("ATTITUDE", self._att), ("LOCAL_POSITION_NED", self._pos)) if m is None]
-                        raise CompanionError(f"the vehicle sends no {' and no '.join(missing)}: without attitude and "
-                                             "a local position estimate there is nothing to control")
+                    missing = [n for n, m in (("ATTITUDE", self._att), ("LOCAL_POSITION_NED", self._pos)) if m is None]
+                    waited = now - self._locked_at
+                    if waited > self.cfg.ready_timeout:
+                        last = f"; its last words: {self.statustext[-1]!r}" if self.statustext else ""
+                        raise CompanionError(f"the vehicle sent no {' and no '.join(missing)} in "
+                                             f"{self.cfg.ready_timeout:g} s: without attitude and a local position "
+                                             f"estimate there is nothing to control (an estimator without an origin "
+                                             f"or a GPS fix sends no local position){last}; --ready-timeout waits longer")
+                    if waited - self._ready_said >= 5.0:
+                        self._ready_said = waited
+                        self.say(f"waiting for {' and '.join(missing)} ({waited:.0f}/{self.cfg.ready_timeout:g} s; the "
+                                 "vehicle's estimator is not ready yet)")
                 self._heartbeat()
                 self._maybe_tick(now)
                 if self._pending and now > self._pending[1]:
@@ -355,6 +375,40 @@ class Companion:
         v = self.link.vehicle
         self._locked_at = time.monotonic()
         self.say(f"locked onto system {v.sysid} component {v.compid} (autopilot {v.autopilot})")
+
+    def _request_streams(self) -> None:
+        """Ask for each needed message at ``telemetry_rate`` with SET_MESSAGE_INTERVAL, one at a time
+        (each ACK names only the command); where it is refused or not answered within a second, ask
+        for its stream group with REQUEST_DATA_STREAM (never acknowledged). What arrives is measured
+        and reported when offboard control is requested."""
+        target = self._target()
+        refused = False
+        for mid, (name, _) in NEEDED.items():
+            st = self.streams[mid] = StreamState(name, self.cfg.telemetry_rate)
+            self.link.send(interval_command(target, mid, self.cfg.telemetry_rate))
+            end = time.monotonic() + 1.0
+            while st.ack is None and time.monotonic() < end:
+                for msg in self.link.recv(0.05):
+                    if (msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK
+                            and msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+                            and getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem)):
+                        st.ack = RESULTS.get(msg.result, f"result {msg.result}")
+                    else:
+                        self._handle(msg)  # no setpoints yet: a lockstep vehicle waits (same steps every run)
+                self._heartbeat()
+            refused |= st.ack != "accepted"
+        if refused:
+            self.link.send(*data_stream_requests(target, self.cfg.telemetry_rate))
+            for st in self.streams.values():
+                st.fallback = st.ack != "accepted"
+        self.say("streams asked: " + "; ".join(f"{st.name} {st.asked_hz:g} Hz, SET_MESSAGE_INTERVAL "
+                                               f"{st.ack or 'not answered'}" for st in self.streams.values())
+                 + ("; REQUEST_DATA_STREAM sent" if refused else ""))
+
+    def _report_streams(self) -> None:
+        for mid, st in self.streams.items():
+            st.measured_hz = self._meters[mid].rate_hz
+            self.say(st.describe())
 
     def _read_params(self) -> None:
         self.phase = Phase.PARAMS
@@ -444,6 +498,7 @@ class Companion:
             self._stream_start_ms = stamp if self._stream_start_ms is None else self._stream_start_ms
             self._neutral(stamp, euler)
             if (stamp - self._stream_start_ms) / 1000.0 >= self.cfg.stream_before_offboard and self._pending is None:
+                self._report_streams()
                 self.phase = Phase.OFFBOARD
                 self.say(Phase.OFFBOARD.value)
                 self._command(mavlink2.MAV_CMD_DO_SET_MODE, *self.dialect.offboard_custom())
@@ -598,6 +653,10 @@ class Companion:
                      "dialect": self.dialect.name if self.dialect else None, "torque_path": self.torque_path,
                      "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason, "hold": self.hold_result,
                      "resumed": self.resumed, "unsafe_outputs": self.unsafe_outputs,
+                     "streams": {st.name: {"asked_hz": st.asked_hz, "set_message_interval": st.ack,
+                                           "request_data_stream": st.fallback,
+                                           "measured_hz": self._meters[mid].rate_hz}
+                                 for mid, st in self.streams.items()},
                      "learner_events": [{"t": t, "event": e} for t, e in self.learner_events]}
         if r.t:
             dt = float(np.median(np.diff(r.t))) if len(r.t) > 1 else 0.01

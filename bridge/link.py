@@ -188,8 +188,8 @@ class MavutilLink(MavLink):
         while True:
             msg = self.conn.recv_msg()
             if msg is None:
-                if time.monotonic() >= end:
-                    break
+                if out or time.monotonic() >= end:
+                    break  # what has arrived goes now: waiting out the timeout would cap the loop at 1/timeout
                 time.sleep(0.0005)
                 continue
             if isinstance(msg, mavlink2.MAVLink_bad_data):
@@ -201,8 +201,6 @@ class MavutilLink(MavLink):
                 self.stats.accepted += 1
                 if self.tap is not None:
                     self.tap("in", msg, msg.get_msgbuf())
-            if time.monotonic() >= end and out:
-                break
         return out
 
     def send(self, *msgs: mavlink2.MAVLink_message) -> None:

@@ -42,6 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 raw bytes or 64 hex digits)")
     p.add_argument("--heartbeat-timeout", type=positive, default=10.0, metavar="S",
                    help="give up after S s without an autopilot heartbeat (default 10)")
+    p.add_argument("--telemetry-rate", type=positive, default=100.0, metavar="HZ",
+                   help="ask the vehicle for ATTITUDE and LOCAL_POSITION_NED at HZ (SET_MESSAGE_INTERVAL, else "
+                        "REQUEST_DATA_STREAM; default 100); what arrives is reported")
+    p.add_argument("--ready-timeout", type=positive, default=120.0, metavar="S",
+                   help="wait up to S s for the vehicle to send both (an estimator origin, a GPS fix; default 120)")
     p.add_argument("--hover-thrust", type=fraction, help="normalised hover thrust, if the vehicle has no parameter for it")
     p.add_argument("--no-resume", action="store_true", help="end the flight if a failsafe takes offboard control away")
     p.add_argument("--vehicle-timeout", type=positive, default=5.0, metavar="S",
@@ -130,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = CompanionConfig(duration=args.duration, attitude_loop=args.attitude_loop,
                           heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
                           gravity=vehicle.body.gravity, progress=say, log=log, hover_thrust=args.hover_thrust,
-                          zenoh=zt, resume=not args.no_resume,
+                          zenoh=zt, resume=not args.no_resume, telemetry_rate=args.telemetry_rate,
+                          ready_timeout=args.ready_timeout,
                           vehicle_lost_timeout=float("inf") if args.wait_for_vehicle else args.vehicle_timeout)
     comp = Companion(link, ctrl, cfg)
     code = 0

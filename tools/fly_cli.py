@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", default=True, help="lockstep (default)")
     mode.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
+    p.add_argument("--lockstep-timeout", type=positive, default=0.5, metavar="S",
+                   help="the vehicle free-runs after S s of wall time without a setpoint (default 0.5; more keeps a "
+                        "flight on a loaded machine deterministic)")
     p.add_argument("--duration", type=positive, default=150.0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto")
     p.add_argument("--reference", default="paper", help="paper, hover, circle, step or a CSV file (see uav-ctl)")
@@ -75,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
                                    "--sensors", args.sensors, "--sensor-seed", str(args.seed),
                                    *(["--vehicle", args.vehicle] if args.vehicle else [])]
         if not args.realtime:
-            sitl.append("--lockstep")
+            sitl += ["--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}"]
         ctl = program("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
                                  "--controller", args.controller, "--attitude-loop", args.attitude_loop,
                                  "--reference", args.reference, *(["--log", log_path] if log_path else []),

@@ -30,7 +30,7 @@ def _fly(tmp_path, *args: str, timeout: float = 180.0) -> dict:
 
 
 def test_lockstep_flight_over_mavlink_equals_the_in_process_harness_and_learns(tmp_path):
-    d = _fly(tmp_path, "--duration", "25")
+    d = _fly(tmp_path, "--duration", "25", "--lockstep-timeout", "2")  # a stall must not free-run the vehicle
     v = load_vehicle()
     ctrl = make_controller("r3f2-irl", NominalModel.from_vehicle(v), thrust_max=v.thrust_max,
                            torque_max=tuple(v.torque_max))

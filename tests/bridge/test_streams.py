@@ -1,0 +1,75 @@
+"""Asking for telemetry streams and measuring what arrives (bridge.streams), and a stream link
+(tcp:, as ArduPilot's SITL serves) that hands over what has arrived at once."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as m2
+
+from bridge.link import MavutilLink
+from bridge.streams import NEEDED, RateMeter, StreamState, data_stream_requests, interval_command
+
+
+def test_the_requests_are_the_standard_messages_with_their_units():
+    cmd = interval_command((1, 1), m2.MAVLINK_MSG_ID_ATTITUDE, 250.0)
+    assert cmd.command == m2.MAV_CMD_SET_MESSAGE_INTERVAL and (cmd.target_system, cmd.target_component) == (1, 1)
+    assert cmd.param1 == m2.MAVLINK_MSG_ID_ATTITUDE and cmd.param2 == 4000.0  # µs between messages
+    groups = {r.req_stream_id for r in data_stream_requests((1, 1), 99.6)}
+    assert groups == {m2.MAV_DATA_STREAM_EXTRA1, m2.MAV_DATA_STREAM_POSITION}  # where ArduPilot puts each message
+    assert all(r.req_message_rate == 100 and r.start_stop == 1 for r in data_stream_requests((1, 1), 99.6))
+    assert set(NEEDED) == {m2.MAVLINK_MSG_ID_ATTITUDE, m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
+    with pytest.raises(ValueError, match="> 0 Hz"):
+        interval_command((1, 1), 30, 0.0)
+
+
+def test_the_rate_is_measured_on_the_vehicles_clock_and_ignores_repeats():
+    m = RateMeter(span=50)
+    assert m.rate_hz is None
+    for k in range(200):
+        m.add(1000 + 8 * k)  # 125 Hz
+        m.add(1000 + 8 * k)  # a duplicate
+        m.add(900)  # a stamp from the past
+    assert m.rate_hz == pytest.approx(125.0)
+    st = StreamState("ATTITUDE", 100.0, ack="unsupported", fallback=True, measured_hz=m.rate_hz)
+    assert st.describe() == ("ATTITUDE: asked 100 Hz (SET_MESSAGE_INTERVAL unsupported, REQUEST_DATA_STREAM sent); "
+                             "125 Hz arriving")
+
+
+def test_a_tcp_link_hands_over_what_arrived_without_waiting_out_its_timeout():
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    vehicle = m2.MAVLink(None, 1, 1)
+    hb = m2.MAVLink_heartbeat_message(m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 3, 3).pack(vehicle)
+
+    def serve() -> None:
+        conn, _ = srv.accept()
+        with conn:
+            try:
+                for _ in range(20):
+                    conn.sendall(hb)
+                    time.sleep(0.02)
+            except OSError:  # the link closed first
+                pass
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    link = MavutilLink(f"tcp:127.0.0.1:{port}", 245, 191)
+    try:
+        got = []
+        t0 = time.monotonic()
+        while not got and time.monotonic() - t0 < 5.0:
+            got = link.recv(3.0)
+        took = time.monotonic() - t0
+        # it returned with the first heartbeat, long before its 3-s timeout (it used to wait the timeout out,
+        # capping the control loop at 20 Hz on ArduPilot's SITL)
+        assert got and got[0].get_type() == "HEARTBEAT" and took < 1.5, took
+    finally:
+        link.close()
+        t.join(timeout=5)
+        srv.close()
