@@ -3,6 +3,8 @@ has them. Build them outside this repository and point at them:
 
     UAV_ARDUPILOT_SITL=/path/to/ardupilot/build/sitl/bin/arducopter
     UAV_ARDUPILOT_DEFAULTS=/path/to/ardupilot/Tools/autotest/default_params/copter.parm
+    UAV_PX4_SITL=/path/to/PX4-Autopilot/build/px4_sitl_default/bin/px4   (run with the SIH quadrotor;
+    UAV_PX4_ETC=/path/to/PX4-Autopilot/build/px4_sitl_default/etc         its ROMFS)
 
 Each SITL runs with its stock defaults inside a private network namespace (``unshare -n``, loopback
 up: ArduPilot's SITL binds 0.0.0.0 and nothing may leave 127.0.0.1), uav-ctl beside it in the same
@@ -24,6 +26,8 @@ import pytest
 BIN = Path(sys.executable).parent
 ARDUPILOT = os.environ.get("UAV_ARDUPILOT_SITL")
 ARDUPILOT_DEFAULTS = os.environ.get("UAV_ARDUPILOT_DEFAULTS")
+PX4 = os.environ.get("UAV_PX4_SITL")
+PX4_ETC = os.environ.get("UAV_PX4_ETC")
 
 
 def _netns_available() -> bool:
@@ -45,22 +49,52 @@ requires_ardupilot = pytest.mark.skipif(
            "UAV_ARDUPILOT_DEFAULTS (Tools/autotest/default_params/copter.parm), and run where unshare -n works")
 
 
-@requires_ardupilot
-def test_uav_ctl_asks_arducopter_for_its_streams_waits_for_it_and_flies(tmp_path):
+requires_px4 = pytest.mark.skipif(
+    not (PX4 and PX4_ETC and Path(PX4).is_file() and Path(PX4_ETC).is_dir() and _netns_available()),
+    reason="the real PX4 SITL is not configured: set UAV_PX4_SITL (build/px4_sitl_default/bin/px4) and UAV_PX4_ETC "
+           "(build/px4_sitl_default/etc), and run where unshare -n works")
+
+
+def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0) -> dict:
+    """The SITL started in its own working directory, uav-ctl beside it; both stopped by their ids."""
     out, err, pid = tmp_path / "ctl.json", tmp_path / "ctl.err", tmp_path / "sitl.pid"
-    sitl = (f"cd {shlex.quote(str(tmp_path))} && {shlex.quote(ARDUPILOT)} --model quad --speedup 1 "
-            f"--defaults {shlex.quote(ARDUPILOT_DEFAULTS)} -w > sitl.out 2>&1 & echo $! > {pid}")
-    ctl = (f"{BIN / 'uav-ctl'} --connect tcp:127.0.0.1:5760 --duration 30 --controller r3f2-irl-ff --no-zenoh "
+    # exec: the id recorded is the SITL's own, not a subshell's (killing that would leave the SITL running)
+    sitl = f"(cd {shlex.quote(str(tmp_path))} && exec env {sitl_cmd} > sitl.out 2>&1) & echo $! > {pid}"
+    ctl = (f"{BIN / 'uav-ctl'} --connect {connect} --duration {duration:g} --controller r3f2-irl-ff --no-zenoh "
            f"--json {out} 2> {err}")
-    script = f"{sitl}\nsleep 1\n{ctl}\necho ctl=$?\nkill $(cat {pid}); wait $(cat {pid}) 2>/dev/null; true"
+    stop = (f"p=$(cat {pid}); kill $p; for i in $(seq 50); do kill -0 $p 2>/dev/null || break; sleep 0.2; done; "
+            f"kill -9 $p 2>/dev/null; wait $p 2>/dev/null; sleep 0.5; kill -0 $p 2>/dev/null && echo sitl_left=$p; true")
+    script = f"{sitl}\nsleep 1\n{ctl}\necho ctl=$?\n{stop}"
     res = _in_netns(script, timeout=400)
     text = err.read_text() if err.exists() else ""
+    assert "sitl_left" not in res.stdout, res.stdout  # stopped by its id
     assert "ctl=0" in res.stdout, text[-3000:]
     s = json.loads(out.read_text())
+    print(json.dumps({k: s[k] for k in ("ticks", "scenario_s", "rms_pos_after_10s", "J1", "J2", "streams")}, indent=1))
+    return s
+
+
+@requires_px4
+def test_uav_ctl_asks_px4_for_its_streams_and_flies(tmp_path):
+    env = "PX4_SIM_MODEL=sihsim_quadx PX4_SIMULATOR=sihsim"
+    s = _fly(tmp_path, f"{env} {shlex.quote(PX4)} -d -w {shlex.quote(str(tmp_path / 'px4'))} {shlex.quote(PX4_ETC)}",
+             "udpin:0.0.0.0:14540")
     att, pos = s["streams"]["ATTITUDE"], s["streams"]["LOCAL_POSITION_NED"]
-    # asked with SET_MESSAGE_INTERVAL, acknowledged, and delivered at the rate asked for (>= 80 Hz control)
+    assert att["set_message_interval"] == "accepted" and pos["set_message_interval"] == "accepted", s["streams"]
+    assert pos["measured_hz"] >= 80, s["streams"]  # PX4's default is 30 Hz: it was asked for more
+    assert s["dialect"] == "px4" and s["exit_reason"] == "duration reached"
+    assert s["ticks"] / s["scenario_s"] >= 80, (s["ticks"], s["scenario_s"])
+
+
+@requires_ardupilot
+def test_uav_ctl_asks_arducopter_for_its_streams_waits_for_it_and_flies(tmp_path):
+    # stock SITL defaults (copter.parm, as sim_vehicle.py loads them), -w: no parameters left from a previous run
+    s = _fly(tmp_path, f"{shlex.quote(ARDUPILOT)} --model quad --speedup 1 --defaults {shlex.quote(ARDUPILOT_DEFAULTS)} -w",
+             "tcp:127.0.0.1:5760")
+    att, pos = s["streams"]["ATTITUDE"], s["streams"]["LOCAL_POSITION_NED"]
+    # it sends only HEARTBEAT until asked: asked with SET_MESSAGE_INTERVAL, acknowledged, delivered at >= 80 Hz
     assert att["set_message_interval"] == "accepted" and pos["set_message_interval"] == "accepted", s["streams"]
     assert att["measured_hz"] >= 80 and pos["measured_hz"] >= 80, s["streams"]
     assert s["dialect"] == "ardupilot" and s["exit_reason"] == "duration reached"
     assert s["ticks"] / s["scenario_s"] >= 80, (s["ticks"], s["scenario_s"])  # control at the rate delivered
-    print(json.dumps({k: s[k] for k in ("ticks", "scenario_s", "rms_pos_after_10s", "J1", "J2", "streams")}, indent=1))
+    assert s["rms_pos_after_10s"] <= 0.10  # the figure eight with feedforward + compensation (measured 0.089 m)
