@@ -73,3 +73,26 @@ def test_a_tcp_link_hands_over_what_arrived_without_waiting_out_its_timeout():
         link.close()
         t.join(timeout=5)
         srv.close()
+
+
+def test_a_vehicle_that_never_sends_a_position_is_given_up_after_the_ready_timeout_with_what_is_missing():
+    import copy
+
+    from bridge.companion import Companion, CompanionConfig, CompanionError
+    from bridge.link import Vehicle
+    from tests.bridge.test_fuzz_companion import _CTRL, PARAMS, V, FakeLink, vehicle_heartbeat
+
+    link = FakeLink({n: PARAMS[n] for n in PARAMS.names()})
+    link.vehicle = Vehicle(1, 1, m2.MAV_AUTOPILOT_PX4, m2.MAV_TYPE_QUADROTOR, ("127.0.0.1", 14580))
+    link.inbox.append(vehicle_heartbeat())  # a heartbeat, parameters, and never any telemetry
+    said: list[str] = []
+    comp = Companion(link, copy.deepcopy(_CTRL), CompanionConfig(
+        mass=V.body.mass, gravity=V.body.gravity, param_timeout=0.5, ready_timeout=1.0, progress=said.append))
+    with pytest.raises(CompanionError, match=r"sent no ATTITUDE and no LOCAL_POSITION_NED in 1 s.*--ready-timeout"):
+        comp.run()
+    # it asked for both streams first (SET_MESSAGE_INTERVAL; unanswered here, so REQUEST_DATA_STREAM too)
+    asked = [m for m in link.sent if m.get_msgId() == m2.MAVLINK_MSG_ID_COMMAND_LONG
+             and m.command == m2.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert sorted(int(m.param1) for m in asked) == sorted(NEEDED)
+    assert any(m.get_msgId() == m2.MAVLINK_MSG_ID_REQUEST_DATA_STREAM for m in link.sent)
+    assert comp.summary()["streams"]["ATTITUDE"]["set_message_interval"] is None
