@@ -109,6 +109,7 @@ class Companion:
         self._meters = {mid: RateMeter() for mid in NEEDED}
         self._att = self._pos = None
         self._last_tick_ms = -1
+        self._used = (-1, -1)  # [ms] the ATTITUDE and LOCAL_POSITION_NED stamps the last tick used
         self._stream_start_ms: int | None = None
         self._t0_ms: int | None = None
         self._pending: tuple[int, float] | None = None  # (command, wall deadline)
@@ -468,6 +469,7 @@ class Companion:
         att = self._att
         stamp = max(att.time_boot_ms, self._pos.time_boot_ms)
         self._last_tick_ms = stamp
+        self._used = (att.time_boot_ms, self._pos.time_boot_ms)
         euler = frames.euler_ned_frd_to_enu_flu(np.array([att.roll, att.pitch, att.yaw]))
         self._neutral(stamp, euler)
 
@@ -477,7 +479,10 @@ class Companion:
             return
         stamp = max(att.time_boot_ms, pos.time_boot_ms)
         stale = now - min(self._att_wall, self._pos_wall) > self.cfg.telemetry_timeout
-        if stamp <= self._last_tick_ms or stale:
+        # a tick needs a new sample of both: a vehicle that sends the two at their own instants (PX4) would
+        # otherwise tick twice per period, once on a stale position and once on a stale attitude
+        fresh = att.time_boot_ms > self._used[0] and pos.time_boot_ms > self._used[1]
+        if stamp <= self._last_tick_ms or not fresh or stale:
             if (stale or now - self._last_tel > self.cfg.telemetry_timeout) and not self._safe:
                 self._safe = True
                 self.telemetry_timeouts += 1
@@ -493,6 +498,7 @@ class Companion:
             self.say("telemetry is back: resynchronised")
         self._last_tel = now
         self._last_tick_ms = stamp
+        self._used = (att.time_boot_ms, pos.time_boot_ms)
         euler = frames.euler_ned_frd_to_enu_flu(np.array([att.roll, att.pitch, att.yaw]))
         if self.phase is Phase.STREAM:
             self._stream_start_ms = stamp if self._stream_start_ms is None else self._stream_start_ms

@@ -114,3 +114,19 @@ def test_a_lost_arm_ack_is_answered_by_the_heartbeat_and_the_clock_starts_at_the
     assert rig.comp.record.t[0] == (rig.ms - armed_at) / 1000.0 == 0.3  # the controller flies the present
     rig.handle(vehicle_heartbeat(armed=True, main_mode=6, sub=0))  # later heartbeats change nothing
     assert rig.comp.ticks == 1 and rig.comp._t0_ms == armed_at
+
+
+def test_a_tick_needs_a_new_sample_of_both_messages_not_one_of_either():
+    # PX4 sends ATTITUDE and LOCAL_POSITION_NED at their own instants: ticking on each would fly every
+    # other tick on a stale sample and make the periods uneven (its learner dropped every window)
+    rig = _flying_rig()
+    ticks0 = rig.comp.ticks
+    for k in range(50):
+        rig.ms += 10
+        rig.handle(wire(m2.MAVLink_attitude_message(rig.ms, 0.0, 0.0, YAW_NED, 0.0, 0.0, 0.0)))
+        rig.handle(wire(m2.MAVLink_local_position_ned_message(rig.ms + 4, 0.5, -0.3, -2.0, 0.0, 0.0, 0.0)))
+        if k == 10:  # a repeated position: the next attitude alone is no tick
+            rig.ms += 10
+            rig.handle(wire(m2.MAVLink_attitude_message(rig.ms, 0.0, 0.0, YAW_NED, 0.0, 0.0, 0.0)))
+    assert rig.comp.ticks - ticks0 == 50  # one tick per pair, at the later stamp (+4 ms)
+    assert np.allclose(np.diff(rig.comp.record.t[-38:]), 0.01)  # even periods
