@@ -98,3 +98,27 @@ def test_uav_ctl_asks_arducopter_for_its_streams_waits_for_it_and_flies(tmp_path
     assert s["dialect"] == "ardupilot" and s["exit_reason"] == "duration reached"
     assert s["ticks"] / s["scenario_s"] >= 80, (s["ticks"], s["scenario_s"])  # control at the rate delivered
     assert s["rms_pos_after_10s"] <= 0.10  # the figure eight with feedforward + compensation (measured 0.089 m)
+
+
+def _kill_in_flight(kind: str, tmp_path: Path) -> dict:
+    root = Path(__file__).resolve().parents[2]
+    res = subprocess.run(["unshare", "-n", "bash", "-c", f"ip link set lo up; cd {shlex.quote(str(root))} && "
+                          f"{shlex.quote(sys.executable)} -m tests.bridge.real_sitl_kill {kind} {shlex.quote(str(tmp_path))}"],
+                         capture_output=True, text=True, timeout=400)
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    print(json.dumps(out, indent=1))
+    assert "error" not in out, out
+    return out
+
+
+@requires_ardupilot
+def test_killing_uav_ctl_over_arducopter_leaves_the_vehicle_to_its_own_failsafe(tmp_path):
+    out = _kill_in_flight("ardupilot", tmp_path)
+    assert out["max_distance_from_kill_point"] < 10.0 and out["max_climb_rate"] < 3.0  # nothing flies away
+
+
+@requires_px4
+def test_killing_uav_ctl_over_px4_leaves_the_vehicle_to_its_own_failsafe(tmp_path):
+    out = _kill_in_flight("px4", tmp_path)
+    assert out["max_distance_from_kill_point"] < 10.0 and out["max_climb_rate"] < 3.0
