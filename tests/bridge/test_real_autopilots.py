@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 
 BIN = Path(sys.executable).parent
+VEHICLES = Path(__file__).resolve().parents[2] / "sitl_sim" / "vehicles"  # the SITL airframes' vehicle files
 ARDUPILOT = os.environ.get("UAV_ARDUPILOT_SITL")
 ARDUPILOT_DEFAULTS = os.environ.get("UAV_ARDUPILOT_DEFAULTS")
 PX4 = os.environ.get("UAV_PX4_SITL")
@@ -55,13 +56,13 @@ requires_px4 = pytest.mark.skipif(
            "(build/px4_sitl_default/etc), and run where unshare -n works")
 
 
-def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0) -> dict:
+def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0, extra: str = "") -> dict:
     """The SITL started in its own working directory, uav-ctl beside it; both stopped by their ids."""
     out, err, pid = tmp_path / "ctl.json", tmp_path / "ctl.err", tmp_path / "sitl.pid"
     # exec: the id recorded is the SITL's own, not a subshell's (killing that would leave the SITL running)
     sitl = f"(cd {shlex.quote(str(tmp_path))} && exec env {sitl_cmd} > sitl.out 2>&1) & echo $! > {pid}"
     ctl = (f"{BIN / 'uav-ctl'} --connect {connect} --duration {duration:g} --controller r3f2-irl-ff --no-zenoh "
-           f"--json {out} 2> {err}")
+           f"{extra} --json {out} 2> {err}")
     stop = (f"p=$(cat {pid}); kill $p; for i in $(seq 50); do kill -0 $p 2>/dev/null || break; sleep 0.2; done; "
             f"kill -9 $p 2>/dev/null; wait $p 2>/dev/null; sleep 0.5; kill -0 $p 2>/dev/null && echo sitl_left=$p; true")
     script = f"{sitl}\nsleep 1\n{ctl}\necho ctl=$?\n{stop}"
@@ -78,7 +79,7 @@ def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0) ->
 def test_uav_ctl_asks_px4_for_its_streams_and_flies(tmp_path):
     env = "PX4_SIM_MODEL=sihsim_quadx PX4_SIMULATOR=sihsim"
     s = _fly(tmp_path, f"{env} {shlex.quote(PX4)} -d -w {shlex.quote(str(tmp_path / 'px4'))} {shlex.quote(PX4_ETC)}",
-             "udpin:0.0.0.0:14540")
+             "udpin:0.0.0.0:14540", extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'}")
     att, pos = s["streams"]["ATTITUDE"], s["streams"]["LOCAL_POSITION_NED"]
     assert att["set_message_interval"] == "accepted" and pos["set_message_interval"] == "accepted", s["streams"]
     assert pos["measured_hz"] >= 80, s["streams"]  # PX4's default is 30 Hz: it was asked for more
