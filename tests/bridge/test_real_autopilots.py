@@ -91,7 +91,7 @@ def test_uav_ctl_asks_px4_for_its_streams_and_flies(tmp_path):
 def test_uav_ctl_asks_arducopter_for_its_streams_waits_for_it_and_flies(tmp_path):
     # stock SITL defaults (copter.parm, as sim_vehicle.py loads them), -w: no parameters left from a previous run
     s = _fly(tmp_path, f"{shlex.quote(ARDUPILOT)} --model quad --speedup 1 --defaults {shlex.quote(ARDUPILOT_DEFAULTS)} -w",
-             "tcp:127.0.0.1:5760")
+             "tcp:127.0.0.1:5760", extra=f"--vehicle {VEHICLES / 'ardupilot_quad.toml'}")
     att, pos = s["streams"]["ATTITUDE"], s["streams"]["LOCAL_POSITION_NED"]
     # it sends only HEARTBEAT until asked: asked with SET_MESSAGE_INTERVAL, acknowledged, delivered at >= 80 Hz
     assert att["set_message_interval"] == "accepted" and pos["set_message_interval"] == "accepted", s["streams"]

@@ -194,3 +194,13 @@ def test_json_vehicle_file_reads_like_toml(tmp_path):
     p.write_text("{not json")
     with pytest.raises(VehicleFileError, match="not valid JSON"):
         load_vehicle(p)
+
+
+def test_every_packaged_vehicle_file_loads_and_hovers_within_its_thrust():
+    from importlib import resources
+
+    files = sorted(p.name for p in resources.files("sitl_sim.vehicles").iterdir() if p.name.endswith(".toml"))
+    assert {"paper_quad.toml", "px4_sih_quadx.toml", "ardupilot_quad.toml"} <= set(files)
+    for name in files:
+        v = load_vehicle(str(resources.files("sitl_sim.vehicles").joinpath(name)))
+        assert 0.2 < v.body.mass * v.body.gravity / v.thrust_max < 0.7, name  # hovers with margin both ways
