@@ -96,6 +96,8 @@ class CalmGate:
                 pad = np.zeros(n, dtype=bool)
             good = np.all(np.isfinite(a), axis=1)
             if good.sum() < 3:
+                if retired is not None:
+                    continue  # retired before it had blocks to judge by (e.g. disabled from the start)
                 return np.zeros(n, dtype=bool)
             med = np.median(a[good], axis=0)
             mad = 1.4826 * np.median(np.abs(a[good] - med), axis=0)

@@ -239,6 +239,8 @@ class GameTheoreticController:
             for i, lr in enumerate(self.learners):
                 if lr.done:
                     self.exploration[i].stop(tel.t)  # learned, or gave up: exploring further is only cost
+                    if self.gate is not None:  # e.g. disabled from outside (the autopilot closes that loop):
+                        self.gate.retire(i)  # the other game's windows must not wait for its blocks
                     continue
                 if i == 0:
                     ref_t = np.stack([ref.pos, ref.vel])

@@ -130,3 +130,15 @@ def test_the_rigid_body_is_learned_to_its_linearisation(shape):
         assert lr.status is LearnerStatus.LEARNED, lr.describe()
         sol = solve_gare(ident[i].game)
         assert relative_error(lr.history[-1].P(ctrl.bases), sol.P) < 0.02
+
+
+def test_with_the_attitude_learner_disabled_the_position_game_is_still_learned():
+    # uav-ctl disables the attitude learner when the autopilot closes that loop (ArduPilot, PX4): the calm
+    # gate then judges on the position game alone (it waited for attitude blocks that never came: 0 windows)
+    veh = plant(1.3, 5.0)
+    ctrl = controller(veh)
+    ctrl.learners[1].status = LearnerStatus.DISABLED
+    fly(ctrl, scenario="calm", duration=90.0, vehicle=veh)
+    lr = ctrl.learners[0]
+    assert lr.status is LearnerStatus.LEARNED, lr.describe()
+    assert relative_error(lr.history[-1].P(ctrl.bases), solve_gare(flown_games(veh, NOMINAL)[0]).P) < 0.02
