@@ -26,6 +26,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_sim.link import free_udp_port
+from tools.processes import stop
 from tools.programs import program
 
 LOCKSTEP_S = 30.0  # scenario seconds of the lockstep flights (both games learn by ~22 s)
@@ -151,14 +152,7 @@ class Campaign:
         finally:
             if hostile is not None:
                 hostile.close()
-            for p in procs.values():
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-                    try:
-                        p.wait(timeout=10)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
-                        p.wait()
+            stop(*procs.values())
             gcs.close()
         load = lambda p: json.loads(p.read_text()) if p.exists() and p.stat().st_size else {}  # noqa: E731
         return Flight(code, lines, load(cjson), load(sjson), load(pjson) if proxy is not None else None, _read_log(log))

@@ -18,6 +18,8 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from tools.processes import stop
+
 BIN = Path(sys.executable).parent
 
 
@@ -89,14 +91,7 @@ def main() -> int:
             out["max_climb_rate"] = max(-p[6] for p in pos)
         return _report(out)
     finally:
-        for p in (ctl, sitl):
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        stop(ctl, sitl)
         err.close()
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as m2
 
 from sitl_sim.link import free_udp_port
+from tools.processes import stop
 
 BIN = Path(sys.executable).parent
 DURATION = 20.0  # [s] of scenario time
@@ -170,14 +171,7 @@ def _flight(tmp_path: Path, name: str, flood: bool) -> tuple[dict, dict, dict]:
     finally:
         if flooder is not None and flooder.is_alive():
             flooder.stop()
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        stop(*procs, timeout=5)
     flooded = {"vehicle": flooder.sent[vport], "companion": flooder.sent[cport]} if flooder else {}
     return json.loads(ctl_json.read_text()), json.loads(sitl_json.read_text()), flooded
 
