@@ -26,7 +26,9 @@ def _status_records(path: Path) -> list[dict]:
 def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path):
     vport, cport, up, down = free_udp_port(), free_udp_port(), free_udp_port(), free_udp_port()
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "25"],
+    # the watcher is stopped after the flight (SIGINT below); its own limit is only a backstop. A wall-clock
+    # limit shorter than the flight cut the watch before the revert on a loaded CI machine (2 cores)
+    watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "300"],
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     proxy = subprocess.Popen([str(BIN / "uav-faultproxy"), "--up", str(up), "--down", str(down), "--vehicle", str(vport),
                               "--companion", str(cport), "--up-nan", "0.03", "--seed", "5",
