@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -32,6 +32,7 @@ from bridge.link import LinkError, MavLink
 from bridge.streams import NEEDED, RESULTS, RateMeter, StreamState, data_stream_requests, interval_command
 from bridge.telemetry import telemetry_from_ned
 from controller import frames
+from controller.consistent_velocity import ConsistentVelocity
 from controller.gain_monitor import stage_cost
 from controller.metrics import flight_metrics
 
@@ -75,6 +76,8 @@ class CompanionConfig:
     log: object = None  # a bridge.mcap_log.FlightLog, or None
     zenoh: object = None  # a bridge.zenoh_telemetry.ZenohTelemetry, or None
     resume: bool = True  # after a failsafe took offboard control away: ask for it again
+    velocity_bandwidth: float | None = None  # [rad/s] fly on a velocity consistent with the position
+    #   (controller.consistent_velocity) below this bandwidth; None: the dialect's choice; 0: off
 
 
 @dataclass
@@ -133,6 +136,8 @@ class Companion:
         self.hold_result = "not needed"
         self._jsum = [0.0, 0.0]
         self._published_iterations = [0, 0]
+        self._velocity: ConsistentVelocity | None = None  # made at the start of the flight (the dialect decides)
+        self._bias_sq = np.zeros(3)  # Σ b² of the consistent-velocity filter over the flight's ticks [m²/s²]
         if cfg.log is not None:
             link.tap = cfg.log.frame
 
@@ -522,9 +527,19 @@ class Companion:
         elif self.phase is Phase.FLY:
             self._fly_tick(stamp, att, pos, now)
 
+    def velocity_bandwidth(self) -> float | None:
+        """[rad/s] of the consistent-velocity filter flown with, or None (the estimator's velocity as sent)."""
+        bw = self.cfg.velocity_bandwidth
+        if bw is None:
+            bw = self.dialect.velocity_bandwidth if self.dialect is not None else None
+        return bw if bw else None
+
     def _start_flight(self) -> None:
         stamp, _ = self._deferred if self._deferred is not None else (self._last_tick_ms, None)
         self._deferred = None
+        bw = self.velocity_bandwidth()
+        # (again after a resume: the filter starts from the position it is given, nothing from before the gap)
+        self._velocity = ConsistentVelocity(omega=bw) if bw is not None else None
         if self._t0_ms is not None:  # resuming after a failsafe: the scenario clock keeps running
             self.phase = Phase.FLY
             self.say("offboard control resumed")
@@ -533,6 +548,9 @@ class Companion:
         self._t0_ms = stamp
         self.phase = Phase.FLY
         self.say("armed in offboard: scenario clock started, the controller flies")
+        if bw is not None:
+            self.say(f"flying on the vehicle's velocity made consistent with its position below {bw:g} rad/s "
+                     "(--velocity-bandwidth 0: as sent)")
         self._fly_tick(stamp, self._att, self._pos, time.monotonic())
 
     def _fly_tick(self, stamp: int, att, pos, now: float) -> None:  # noqa: ANN001
@@ -543,6 +561,9 @@ class Companion:
             return
         tel = telemetry_from_ned(t, [pos.x, pos.y, pos.z], [pos.vx, pos.vy, pos.vz], [att.roll, att.pitch, att.yaw],
                                  [att.rollspeed, att.pitchspeed, att.yawspeed])
+        if self._velocity is not None:
+            tel = replace(tel, velocity=self._velocity.update(t, tel.position, tel.velocity))
+            self._bias_sq += self._velocity.bias ** 2
         out = self.ctrl.tick(tel)
         for text in getattr(self.ctrl, "events", ()):
             self._learner_event(t, text)
@@ -664,6 +685,10 @@ class Companion:
                                            "measured_hz": self._meters[mid].rate_hz}
                                  for mid, st in self.streams.items()},
                      "learner_events": [{"t": t, "event": e} for t, e in self.learner_events]}
+        bw = self.velocity_bandwidth()
+        out["velocity"] = {"source": "estimator" if bw is None else "consistent with position", "bandwidth_rad_s": bw,
+                           "correction_rms_m_s": (np.sqrt(self._bias_sq / self.ticks).tolist()
+                                                  if bw is not None and self.ticks else None)}
         if r.t:
             dt = float(np.median(np.diff(r.t))) if len(r.t) > 1 else 0.01
             t = np.array(r.t)

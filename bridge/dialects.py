@@ -1,6 +1,9 @@
 """Autopilot dialects: how each autopilot is asked for offboard control, hold and land, and what it
 accepts. One small class per autopilot; the control loop only calls these members.
 
+Every dialect also says whether its estimator's velocity should be made consistent with its position
+(``velocity_bandwidth``; on for both real autopilots, off for our SITL).
+
 - :class:`PX4` — OFFBOARD (custom main mode 6) after > 2 Hz of setpoints for 1 s; HOLD = AUTO.LOITER;
   attitude + normalised thrust (SET_ATTITUDE_TARGET); hover thrust from MPC_THR_HOVER.
 - :class:`UavSim` — our SITL: PX4's rules plus the torque path (SET_ACTUATOR_CONTROL_TARGET) and the
@@ -25,6 +28,10 @@ class Dialect:
     takes_torque: bool = False
     hover_param: str = "MPC_THR_HOVER"
     params: tuple[str, ...] = ("MPC_THR_HOVER",)
+    # [rad/s] fly on a velocity made consistent with the position below this bandwidth
+    # (controller.consistent_velocity): the autopilots' estimators correct their output position and
+    # velocity separately, and the two disagree by tenths of a m/s (measured on both SITLs)
+    velocity_bandwidth: float | None = 20.0
 
     def offboard_custom(self) -> tuple[int, int, int]:
         """DO_SET_MODE (param1 base mode, param2, param3) for offboard control."""
@@ -53,6 +60,7 @@ class PX4(Dialect):
 class UavSim(Dialect):
     name: str = "uav-sitl"
     takes_torque: bool = True
+    velocity_bandwidth: float | None = None  # our SITL's velocity and position are the same plant's
     params: tuple[str, ...] = ("MPC_THR_HOVER", "UAV_THR_MAX", "UAV_TRQ_MAX_R", "UAV_TRQ_MAX_P", "UAV_TRQ_MAX_Y",
                                "UAV_MASS")
 

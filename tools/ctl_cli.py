@@ -47,6 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "REQUEST_DATA_STREAM; default 100); what arrives is reported")
     p.add_argument("--ready-timeout", type=positive, default=120.0, metavar="S",
                    help="wait up to S s for the vehicle to send both (an estimator origin, a GPS fix; default 120)")
+    p.add_argument("--velocity-bandwidth", type=non_negative, metavar="RAD_S",
+                   help="fly on the estimator's velocity made consistent with its position below RAD_S (a "
+                        "complementary filter; 0: the velocity as sent). Default: 20 on PX4 and ArduPilot, whose "
+                        "estimators' velocity and position disagree by tenths of a m/s; off on our SITL")
     p.add_argument("--hover-thrust", type=fraction, help="normalised hover thrust, if the vehicle has no parameter for it")
     p.add_argument("--no-resume", action="store_true", help="end the flight if a failsafe takes offboard control away")
     p.add_argument("--vehicle-timeout", type=positive, default=5.0, metavar="S",
@@ -136,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
                           heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
                           gravity=vehicle.body.gravity, progress=say, log=log, hover_thrust=args.hover_thrust,
                           zenoh=zt, resume=not args.no_resume, telemetry_rate=args.telemetry_rate,
-                          ready_timeout=args.ready_timeout,
+                          ready_timeout=args.ready_timeout, velocity_bandwidth=args.velocity_bandwidth,
                           vehicle_lost_timeout=float("inf") if args.wait_for_vehicle else args.vehicle_timeout)
     comp = Companion(link, ctrl, cfg)
     code = 0
@@ -168,6 +172,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uav-ctl: {summary['ticks']} ticks, J1 = {summary['J1']:.3f}, J2 = {summary['J2']:.4f}, "
               f"RMS position error after 10 s {summary['rms_pos_after_10s']:.3f} m, "
               f"{summary['realtime_factor']:.1f}x real time", file=sys.stderr)
+        corr = summary.get("velocity", {}).get("correction_rms_m_s")
+        if corr is not None:
+            print("uav-ctl: the vehicle's velocity was corrected to its position's rate of change by "
+                  f"{', '.join(f'{c:.3f}' for c in corr)} m/s RMS (ENU x, y, z)", file=sys.stderr)
     return code
 
 

@@ -85,6 +85,11 @@ def test_uav_ctl_asks_px4_for_its_streams_and_flies(tmp_path):
     assert pos["measured_hz"] >= 80, s["streams"]  # PX4's default is 30 Hz: it was asked for more
     assert s["dialect"] == "px4" and s["exit_reason"] == "duration reached"
     assert s["ticks"] / s["scenario_s"] >= 80, (s["ticks"], s["scenario_s"])
+    # EKF2's velocity and position disagree (corrected by 0.2-0.35 m/s RMS per axis): flown on a velocity made
+    # consistent with the position, the figure eight with feedforward + compensation holds 0.09-0.10 m (0.96
+    # m on the velocity as sent)
+    assert s["velocity"]["source"] == "consistent with position" and max(s["velocity"]["correction_rms_m_s"]) > 0.1
+    assert s["rms_pos_after_10s"] <= 0.10
 
 
 @requires_ardupilot
@@ -98,7 +103,8 @@ def test_uav_ctl_asks_arducopter_for_its_streams_waits_for_it_and_flies(tmp_path
     assert att["measured_hz"] >= 80 and pos["measured_hz"] >= 80, s["streams"]
     assert s["dialect"] == "ardupilot" and s["exit_reason"] == "duration reached"
     assert s["ticks"] / s["scenario_s"] >= 80, (s["ticks"], s["scenario_s"])  # control at the rate delivered
-    assert s["rms_pos_after_10s"] <= 0.10  # the figure eight with feedforward + compensation (measured 0.089 m)
+    assert s["velocity"]["source"] == "consistent with position"
+    assert s["rms_pos_after_10s"] <= 0.10  # the figure eight with feedforward + compensation (measured 0.057 m)
 
 
 def _kill_in_flight(kind: str, tmp_path: Path) -> dict:
