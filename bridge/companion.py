@@ -534,6 +534,10 @@ class Companion:
             bw = self.dialect.velocity_bandwidth if self.dialect is not None else None
         return bw if bw else None
 
+    def stamped_samples(self) -> bool:
+        """Whether the learners take the telemetry's stamps as its sample instants (the dialect's say)."""
+        return bool(self.dialect.stamped_samples) if self.dialect is not None else False
+
     def _start_flight(self) -> None:
         stamp, _ = self._deferred if self._deferred is not None else (self._last_tick_ms, None)
         self._deferred = None
@@ -547,6 +551,8 @@ class Companion:
             return
         self._t0_ms = stamp
         self.phase = Phase.FLY
+        if self.stamped_samples() and hasattr(self.ctrl, "set_sample_times"):
+            self.ctrl.set_sample_times(True)
         self.say("armed in offboard: scenario clock started, the controller flies")
         if bw is not None:
             self.say(f"flying on the vehicle's velocity made consistent with its position below {bw:g} rad/s "
@@ -685,6 +691,7 @@ class Companion:
                                            "measured_hz": self._meters[mid].rate_hz}
                                  for mid, st in self.streams.items()},
                      "learner_events": [{"t": t, "event": e} for t, e in self.learner_events]}
+        out["sample_times"] = "stamped" if self.stamped_samples() else "nominal"
         bw = self.velocity_bandwidth()
         out["velocity"] = {"source": "estimator" if bw is None else "consistent with position", "bandwidth_rad_s": bw,
                            "correction_rms_m_s": (np.sqrt(self._bias_sq / self.ticks).tolist()

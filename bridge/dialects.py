@@ -32,6 +32,9 @@ class Dialect:
     # (controller.consistent_velocity): the autopilots' estimators correct their output position and
     # velocity separately, and the two disagree by tenths of a m/s (measured on both SITLs)
     velocity_bandwidth: float | None = 20.0
+    # the telemetry's stamps are the instants its samples were taken (the estimator's own clock: PX4
+    # sends them 8 and 12 ms apart when asked for 100 Hz), so the learners build windows by time
+    stamped_samples: bool = True
 
     def offboard_custom(self) -> tuple[int, int, int]:
         """DO_SET_MODE (param1 base mode, param2, param3) for offboard control."""
@@ -61,6 +64,7 @@ class UavSim(Dialect):
     name: str = "uav-sitl"
     takes_torque: bool = True
     velocity_bandwidth: float | None = None  # our SITL's velocity and position are the same plant's
+    stamped_samples: bool = False  # our SITL samples every period; its sensor model jitters the stamps
     params: tuple[str, ...] = ("MPC_THR_HOVER", "UAV_THR_MAX", "UAV_TRQ_MAX_R", "UAV_TRQ_MAX_P", "UAV_TRQ_MAX_Y",
                                "UAV_MASS")
 

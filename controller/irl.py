@@ -189,6 +189,38 @@ GAUSS_NODES = 0.5 * (1.0 + np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)]))
 GAUSS_WEIGHTS = 0.5 * np.array([5.0, 8.0, 5.0]) / 9.0
 
 
+#: [s] how far an interval may be from the nominal period and still count as the nominal one (float
+#: rounding of a regular clock); beyond it, a learner told that the stamps are the sample instants
+#: (``stamped``) retimes the interval
+REGULAR = 1e-9
+
+
+def retime_nodes(ref: np.ndarray, nodes: np.ndarray, dt: float, h: float) -> np.ndarray:
+    """The reference at the Gauss nodes of an interval of h [s], from its values at t and at the nodes
+    of the nominal interval dt [s] that were computed before the interval's end was known.
+
+    ref (2, d): y_r, ẏ_r at t; nodes (G, 3, d): y_r, ẏ_r, ÿ_r at t + dt·GAUSS_NODES. Each is the
+    polynomial through what is known (y_r and ẏ_r: t and the three nodes, cubic; ÿ_r: the nodes,
+    quadratic), evaluated at t + h·GAUSS_NODES: exact for references of those degrees, and for a
+    smooth one (the figure eight) within 1e-9 of it for h up to 2·dt. Returns (G, 3, d).
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    tau = dt * GAUSS_NODES
+    new = h * GAUSS_NODES
+    out = np.empty_like(nodes)
+    for q in range(3):
+        x = tau if q == 2 else np.concatenate([[0.0], tau])
+        yv = nodes[:, q] if q == 2 else np.concatenate([np.asarray(ref, float)[q][None], nodes[:, q]], axis=0)
+        # Lagrange basis at the new nodes (len(new), len(x))
+        B = np.ones((len(new), len(x)))
+        for j in range(len(x)):
+            for k in range(len(x)):
+                if k != j:
+                    B[:, j] *= (new - x[k]) / (x[j] - x[k])
+        out[:, q] = B @ yv
+    return out
+
+
 def hermite(y0: np.ndarray, yd0: np.ndarray, y1: np.ndarray, yd1: np.ndarray, h: float, s: np.ndarray):
     """Cubic Hermite through (y0, ẏ0) at 0 and (y1, ẏ1) at h, evaluated at offsets s (G,).
 

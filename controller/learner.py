@@ -23,7 +23,8 @@ import numpy as np
 from controller.bases import critic_weights_to_P
 from controller.games import Costs, Game
 from controller.frames import wrap_pi
-from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS, Bases, WindowMoments, bellman_rows, unpack_weights
+from controller.irl import (GAUSS_NODES, GAUSS_WEIGHTS, REGULAR, Bases, WindowMoments, bellman_rows, retime_nodes,
+                            unpack_weights)
 from controller.irl_kernels import accumulate_interval
 from controller.policy_iteration import Iteration, relative_residual
 from controller.solvers import R3F2, Solver, make_solver
@@ -75,6 +76,8 @@ class LearnerConfig:
     gd_alpha: float = 0.5  # GD-RL step
     window_ticks: int = 10  # samples per integration window (T = window_ticks * dt)
     dt: float = 0.01  # [s] the control period the windows assume
+    max_interval: float = 0.06  # [s] the longest gap between samples a learner told that the stamps are
+    #   the sample instants (``stamped``) integrates over (a 20-Hz vehicle with jitter); longer: a new window
     min_windows: int = 200  # windows before the first iteration (20 s: the slowest exploration tone)
     rows_per_tick: int = 10  # solver updates per control tick
     max_iterations: int = 10
@@ -361,6 +364,10 @@ class OnlineLearner(PolicyIterationLearner):
         self._prev_tick: tuple | None = None
         self.dropped_windows = 0  # windows discarded (irregular sampling, angle error at ±π, bad samples)
         self.rejected_samples = 0  # ticks refused because an input was not finite
+        # the samples' stamps are the instants they were taken (a real autopilot's estimator, on its own
+        # clock): windows are built by time from irregular samples. False: samples come every dt and a
+        # stamp's error is jitter (our SITL), an interval 25 % off the period drops the window
+        self.stamped = False
         self._init_iteration(K0)
 
     @property
@@ -432,33 +439,42 @@ class OnlineLearner(PolicyIterationLearner):
         else:
             prev = self._prev_tick
             h = t - prev[0]
-            if not abs(h - self.cfg.dt) <= 0.25 * self.cfg.dt:
+            ok = 0.0 < h <= self.cfg.max_interval if self.stamped else abs(h - self.cfg.dt) <= 0.25 * self.cfg.dt
+            if not ok:
                 # a lost, repeated or late sample: the reference nodes assume the nominal period, so
                 # this window is dropped and a new one starts here (counted)
                 self.dropped_windows += 1
                 acc = self._acc = self._new_window(t, xi)
-                self._prev_tick = (float(t), y.copy(), yd.copy(), np.array(u, dtype=float), np.array(ref_nodes, dtype=float))
+                self._prev_tick = (float(t), y.copy(), yd.copy(), np.array(u, dtype=float),
+                                   np.array(ref_nodes, dtype=float), ref)
                 return
             Fl, Gli, Q, wmask = self._acc_static
-            accumulate_interval(t - prev[0], prev[1], prev[2], y, yd, prev[3], prev[4], Fl, Gli, Q, wmask,
+            nodes = prev[4]
+            if self.stamped and abs(h - self.cfg.dt) > REGULAR:  # the nodes were computed for the nominal period
+                nodes = retime_nodes(prev[5], nodes, self.cfg.dt, h)
+            accumulate_interval(t - prev[0], prev[1], prev[2], y, yd, prev[3], nodes, Fl, Gli, Q, wmask,
                                 GAUSS_NODES, GAUSS_WEIGHTS, acc["Maa"], acc["Mua"], acc["Mvd"], acc["q"])
             acc["k"] += 1
             if wrap and np.any(np.abs(xi[list(wrap)]) > 3.0):
                 acc["wrapped"] = True  # the angle error is near ±π: V is not periodic, drop the window
-            if acc["k"] == self.cfg.window_ticks:
+            full = acc["k"] == self.cfg.window_ticks
+            if self.stamped:  # by time: the window spans at least T (the same ticks when they are regular)
+                full = t - acc["t0"] >= self.cfg.window_ticks * self.cfg.dt - 0.5 * self.cfg.dt
+            if full:
                 c = self.bases.critic
                 if acc.get("wrapped"):
                     self.dropped_windows += 1
                     acc = self._acc = self._new_window(t, xi)
                     self._prev_tick = (float(t), y.copy(), yd.copy(), np.array(u, dtype=float),
-                                       np.array(ref_nodes, dtype=float))
+                                       np.array(ref_nodes, dtype=float), ref)
                     return
                 self._parts.append(WindowMoments(
                     dphi_c=(c(xi) - c(acc["xi0"]))[None], q_int=acc["q"].copy(), Maa=acc["Maa"][None].copy(),
                     Mua=acc["Mua"][None].copy(), Mdd=acc["Maa"][None].copy(), Mvd=acc["Mvd"][None].copy(),
                     t0=np.array([acc["t0"]]), t1=np.array([t])))
                 acc = self._acc = self._new_window(t, xi)
-        self._prev_tick = (float(t), y.copy(), yd.copy(), np.array(u, dtype=float), np.array(ref_nodes, dtype=float))
+        self._prev_tick = (float(t), y.copy(), yd.copy(), np.array(u, dtype=float), np.array(ref_nodes, dtype=float),
+                           ref)
 
     def _new_window(self, t: float, xi: np.ndarray) -> dict:
         if self.bases.actor.degrees != (1,) or self.bases.disturbance.degrees != (1,):

@@ -67,6 +67,15 @@ class WeakWindow:
     def kd(self) -> np.ndarray:
         return self.dt * GAUSS_WEIGHTS[None, :] * (0.5 * math.pi**2 / self.T) * np.cos(math.pi * self.tau / self.T)
 
+    def weights_at(self, tau0: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """``k`` and ``kd`` of one interval of h [s] that starts tau0 (nw,) [s] into each window, for
+        samples at irregular instants: (nw, G) each, zero past T (k is continuous there: it vanishes)."""
+        tau = np.asarray(tau0, dtype=float)[:, None] + h * GAUSS_NODES[None, :]
+        inside = tau <= self.T
+        k = h * GAUSS_WEIGHTS[None, :] * (0.5 * math.pi) * np.sin(math.pi * tau / self.T)
+        kd = h * GAUSS_WEIGHTS[None, :] * (0.5 * math.pi**2 / self.T) * np.cos(math.pi * tau / self.T)
+        return np.where(inside, k, 0.0), np.where(inside, kd, 0.0)
+
 
 @dataclass
 class MFMoments(Stacked):

@@ -20,7 +20,7 @@ from controller.bases import P_to_critic_weights, PolynomialBasis, critic_weight
 from controller.calm_gate import CalmGate
 from controller.frames import wrap_pi
 from controller.games import Costs
-from controller.irl import GAUSS_NODES
+from controller.irl import GAUSS_NODES, REGULAR, retime_nodes
 from controller.irl_kernels import accumulate_weak, interpolate
 from controller.learner import (LearnerConfig, PolicyIterationLearner, Validation, excitation)
 from controller.model_free import AxesLayout, Layout, MFMoments, NoiseBias, WeakWindow, noise_bias
@@ -169,6 +169,11 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._n_stacked = 0
         self._prev: tuple | None = None  # (t, y, yd, ref_nodes) of the previous tick
         self._run_tick = 0  # ticks since the current run of regular samples began
+        self._opened_at: float | None = None  # [s] when the last window opened (stamped sampling)
+        # the stamps are the instants the samples were taken (a real autopilot's estimator): windows by
+        # time from irregular samples; False: samples every dt, a stamp's error is jitter (our SITL)
+        self.stamped = False
+        self.max_interval = self.cfg.max_interval
         self.dropped_windows = 0  # windows discarded (irregular sampling, angle error at ±π, bad samples)
         self.rejected_samples = 0  # ticks refused because an input was not finite
         self.gated_windows = 0  # complete windows the calm-phase gate refused
@@ -273,7 +278,14 @@ class ModelFreeLearner(PolicyIterationLearner):
         prev = self._prev
         if prev is not None:
             h = t - prev[0]
-            if u_nodes is None or not abs(h - self.dt) <= 0.45 * self.dt:
+            if self.stamped:
+                if u_nodes is None or not 0.0 < h <= self.max_interval:
+                    self._restart()  # a gap longer than a slow vehicle's period, or a repeated stamp
+                else:
+                    refn = prev[3] if abs(h - self.dt) <= REGULAR else retime_nodes(prev[4], prev[3], self.dt, h)
+                    self._interval(h, (*prev[:3], refn), y, yd, np.asarray(u_nodes, dtype=float))
+                    self.noise.add(np.concatenate([y, yd]), np.mean(u_nodes, axis=0))
+            elif u_nodes is None or not abs(h - self.dt) <= 0.45 * self.dt:
                 # a lost or repeated sample: the windows assume the nominal period
                 self._restart()
             else:
@@ -286,26 +298,44 @@ class ModelFreeLearner(PolicyIterationLearner):
         if self.wrap and np.any(np.abs(e[list(self.wrap)]) > 3.0):
             self._act.wrapped[self._act.used] = True  # the angle error is near ±π: V is not periodic there
         self._open_window(float(t))
-        self._prev = (float(t), y.copy(), yd.copy(), ref_nodes.copy())
+        self._prev = (float(t), y.copy(), yd.copy(), ref_nodes.copy(), ref.copy())
         self._decide()
 
     def _open_window(self, t: float) -> None:
         mf = self.cfg.model_free
+        if self.stamped:  # by time: every hop_ticks periods (the same ticks when they are regular)
+            if self._prev is None or self._opened_at is None or t - self._opened_at >= (mf.hop_ticks - 0.5) * self.dt:
+                free = np.flatnonzero(~self._act.used)
+                if len(free):
+                    self._act.open(int(free[0]), self._run_tick, t)
+                    self._opened_at = t
+            return
         if self._run_tick % mf.hop_ticks == 0:
             free = np.flatnonzero(~self._act.used)
             self._act.open(int(free[0]), self._run_tick, t)
 
     def _interval(self, h: float, prev: tuple, y: np.ndarray, yd: np.ndarray, u_nodes: np.ndarray) -> None:
-        _, y0, yd0, refn = prev
+        _, y0, yd0, refn = prev[:4]
         interpolate(h, y0, yd0, y, yd, refn, self._wmask, GAUSS_NODES, self._xi)
         a = self._act
         idx = np.flatnonzero(a.used)
         local = self._run_tick - a.start[idx]
-        accumulate_weak(self._xi, u_nodes, refn, idx, local, self._Wk, self._Wd, self._terms,
-                        a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
-        self._run_tick += 1
         M = self.cfg.model_free.window_ticks
-        for slot in idx[local == M - 1]:
+        if self.stamped:
+            # the test function at the nodes' own times since each window began (zero after T), and a
+            # window is complete at the first sample at or after T
+            tau0 = prev[0] - a.t0[idx]
+            Wk, Wd = self.window.weights_at(tau0, h)
+            local_t = np.arange(len(idx), dtype=np.int64)
+            accumulate_weak(self._xi, u_nodes, refn, idx, local_t, Wk, Wd, self._terms,
+                            a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
+            done = idx[tau0 + h >= self.window.T - REGULAR]
+        else:
+            accumulate_weak(self._xi, u_nodes, refn, idx, local, self._Wk, self._Wd, self._terms,
+                            a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
+            done = idx[local == M - 1]
+        self._run_tick += 1
+        for slot in done:
             a.used[slot] = False
             if a.wrapped[slot]:
                 self.dropped_windows += 1

@@ -178,6 +178,13 @@ class GameTheoreticController:
         self._J = np.array(model.inertia)
         self._last: tuple | None = None  # the model-free learners' view of the last tick: (t, |a|, ϑ, ϑ̇, u₂)
 
+    def set_sample_times(self, stamped: bool) -> None:
+        """Whether the telemetry's stamps are the instants the samples were taken (a real autopilot's
+        estimator, on its own clock: the learners build their windows by time from irregular samples)
+        or samples come every period and a stamp's error is jitter (our SITL)."""
+        for lr in self.learners:
+            lr.stamped = bool(stamped)
+
     @property
     def learned(self) -> tuple[bool, bool]:
         return tuple(lr.status is LearnerStatus.LEARNED for lr in self.learners)  # type: ignore[return-value]

@@ -60,6 +60,7 @@ class Identified:
     game: Game
     c: np.ndarray  # constant input [rad/s², m/s²]
     fit: float
+    fits: np.ndarray | None = None  # each axis's relative RMS residual, where identified per axis
 
 
 def _identify(name: str, h: np.ndarray, yd0: np.ndarray, yd1: np.ndarray, u_int: np.ndarray, costs: Costs) -> Identified:
@@ -102,3 +103,41 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
     pos = _identify("position", h[k], velocity[:-1][k], velocity[1:][k], u1[k], costs[0])
     att = _identify("attitude", h[k], euler_rates[:-1][k], euler_rates[1:][k], u2[k], costs[1])
     return pos, att
+
+
+def identify_from_learner_inputs(t: np.ndarray, velocity: np.ndarray, u_nodes: np.ndarray, max_interval: float = 0.06,
+                                 costs: Costs | None = None, name: str = "position", chunk: int = 10) -> Identified:
+    """Identify a game's linear error dynamics, per axis, ÿ_i = a_i ẏ_i + b_i u_i + c_i, from what its
+    model-free learner ingested in a flight (a log's ``/learner/<game>/input``): t (N,) [s], the measured
+    rates ẏ (N, d) and the input the plant got over the interval ending at each tick, at its Gauss nodes
+    (N, G, d) (row 0 unused). For a real autopilot, whose truth nobody has: the linearisation the flight
+    had, from the flight's own data (evaluation only; the learner never sees it).
+
+    Runs of ``chunk`` consecutive good intervals are summed (0.1 s at 100 Hz), so that the velocity
+    increments stand above the estimator's noise; an interval longer than ``max_interval`` [s] or not
+    moving forward ends a run. ``fit``: the worst axis's relative RMS residual; ``fits``: each axis's.
+    """
+    from controller.irl import GAUSS_WEIGHTS
+
+    t = np.asarray(t, dtype=float)
+    v = np.asarray(velocity, dtype=float)
+    h = np.diff(t)
+    ok = (h > 0) & (h <= max_interval)
+    u_int = np.einsum("g,kgd->kd", GAUSS_WEIGHTS, np.asarray(u_nodes, dtype=float)[1:]) * h[:, None]
+    v_int = 0.5 * (v[:-1] + v[1:]) * h[:, None]
+    dv = np.diff(v, axis=0)
+    chunks: list[np.ndarray] = []
+    for run in np.split(np.arange(len(h)), np.flatnonzero(~ok)):
+        run = run[ok[run]]
+        chunks += [run[j:j + chunk] for j in range(0, len(run) - chunk + 1, chunk)]
+    if len(chunks) < 10:
+        raise ValueError(f"only {len(chunks)} runs of {chunk} good intervals to identify {name} from: fly longer")
+    H, Vi, Ui, dV = (np.array([a[c].sum(axis=0) for c in chunks]) for a in (h, v_int, u_int, dv))
+    d = v.shape[1]
+    a, b, c, fits = np.zeros(d), np.zeros(d), np.zeros(d), np.zeros(d)
+    for i in range(d):
+        X = np.stack([Vi[:, i], Ui[:, i], H], axis=1)
+        (a[i], b[i], c[i]), *_ = np.linalg.lstsq(X, dV[:, i], rcond=None)
+        r = dV[:, i] - X @ np.array([a[i], b[i], c[i]])
+        fits[i] = float(np.sqrt(np.mean(r * r) / np.mean(dV[:, i] ** 2)))
+    return Identified(_game(name, np.diag(a), np.diag(b), costs or Costs.paper()), c, float(fits.max()), fits)

@@ -164,7 +164,20 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     else:
         gate = None
         learners = [OnlineLearner(g, bases, k, cfg) for g, k in zip(games, K0)]
+    # a real autopilot's stamps are its samples' instants: the flight's learners built windows by time
+    stamped = meta.get("summary", {}).get("sample_times") == "stamped"
+    for lr in learners:
+        lr.stamped = stamped
     index = {"position": 0, "attitude": 1}
+    from controller.learner import LearnerStatus
+
+    for name, i in index.items():
+        if not any(g == name and kind == "input" for g, kind, _ in records):
+            # this game never learned in flight (the autopilot closed its loop): neither here, and its
+            # share of the calm-phase gate is retired at once, as the flight's was
+            learners[i].status = LearnerStatus.DISABLED
+            if gate is not None:
+                gate.retire(i)
     flown: dict[str, list] = {"position": [], "attitude": []}
     inputs = 0
     for game, kind, d in records:
@@ -193,8 +206,37 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
         same = solver is None or solver == json.loads(flight["learner_config"]).get("solver")
         rep["identical_to_flight"] = len(hist) == len(flown[name]) and all(
             _same_iteration(a, b) for a, b in zip(hist, flown[name])) if same else None
+        if cfg.v_estimate == "model-free" and learners[i].history:
+            rep.update(_against_identified(records, name, learners[i], games[i].costs, cfg.max_interval, bases))
         out[name] = rep
     return out
+
+
+def _against_identified(records: list, game: str, lr, costs, max_interval: float, bases) -> dict:  # noqa: ANN001
+    """The learned P and K beside the GARE of the linear model identified from the very data the
+    learner ingested (evaluation only; the learner never sees it): where nobody has the plant's truth,
+    as on a real autopilot, the flight's own linearisation."""
+    import numpy as np
+
+    from controller.gare import relative_error, solve_gare
+    from tools.ground_truth import identify_from_learner_inputs
+
+    rows = [d for g, kind, d in records if g == game and kind == "input" and d["u"]]
+    if len(rows) < 100:
+        return {}
+    t = np.array([d["t"] for d in rows])
+    ident = identify_from_learner_inputs(t, np.array([d["yd"] for d in rows]), np.array([d["u"] for d in rows]),
+                                         max_interval, costs, game)
+    sol = solve_gare(ident.game)
+    it = lr.history[-1]
+    P = it.P(bases)
+    return {"identified": {"A22": ident.game.F[3:, 3:].tolist(), "B": ident.game.G[3:].tolist(), "c": ident.c.tolist(),
+                           "fit": ident.fit, "fits": ident.fits.tolist(), "intervals": len(rows) - 1},
+            "error_vs_identified": {"P": relative_error(it.P(bases), sol.P), "K": relative_error(it.K, sol.K),
+                                    # each axis's 2 x 2 block of P (y_i - y_ri, ẏ_i - ẏ_ri): an axis the linear
+                                    # model does not fit (its residual) says nothing of the others
+                                    "P_per_axis": [relative_error(P[np.ix_(ix, ix)], sol.P[np.ix_(ix, ix)])
+                                                   for ix in ([i, i + 3] for i in range(3))]}}
 
 
 def to_tlog(src: str, dst: str) -> int:
@@ -324,8 +366,14 @@ def main(argv: list[str] | None = None) -> int:
                 err = rep.get("error_vs_nominal", {})
                 same = {True: "identical to the flight, bit for bit", False: "DIFFERENT from the flight",
                         None: "(another solver)"}[rep["identical_to_flight"]]
+                ident = ""
+                if "error_vs_identified" in rep:
+                    fits = "/".join(f"{f:.0%}" for f in rep["identified"]["fits"])
+                    axes = "/".join(f"{e:.1%}" for e in rep["error_vs_identified"]["P_per_axis"])
+                    ident = (f", {rep['error_vs_identified']['P']:.3%} from the GARE of the linear model identified "
+                             f"from its data (per axis {axes}; the model's residual per axis {fits})")
                 print(f"{rep['status_text']} [{rep['v_estimate']}]; P {err.get('P', float('nan')):.3%} from the "
-                      f"nominal model's GARE; {same}")
+                      f"nominal model's GARE{ident}; {same}")
             if args.json:
                 Path(args.json).write_text(json.dumps(d, indent=1))
             return 0

@@ -62,7 +62,7 @@ def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0, ex
     # exec: the id recorded is the SITL's own, not a subshell's (killing that would leave the SITL running)
     sitl = f"(cd {shlex.quote(str(tmp_path))} && exec env {sitl_cmd} > sitl.out 2>&1) & echo $! > {pid}"
     ctl = (f"{BIN / 'uav-ctl'} --connect {connect} --duration {duration:g} --controller r3f2-irl-ff --no-zenoh "
-           f"{extra} --json {out} 2> {err}")
+           f"{extra} --log {tmp_path / 'flight.mcap'} --json {out} 2> {err}")
     stop = (f"p=$(cat {pid}); kill $p; for i in $(seq 50); do kill -0 $p 2>/dev/null || break; sleep 0.2; done; "
             f"kill -9 $p 2>/dev/null; wait $p 2>/dev/null; sleep 0.5; kill -0 $p 2>/dev/null && echo sitl_left=$p; true")
     script = f"{sitl}\nsleep 1\n{ctl}\necho ctl=$?\n{stop}"
@@ -72,6 +72,13 @@ def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0, ex
     assert "ctl=0" in res.stdout, text[-3000:]
     s = json.loads(out.read_text())
     print(json.dumps({k: s[k] for k in ("ticks", "scenario_s", "rms_pos_after_10s", "J1", "J2", "streams")}, indent=1))
+    # the real flight's log replays like ours: its learner, re-run on what it ingested, is the flight's to the bit
+    rj = tmp_path / "relearn.json"
+    subprocess.run([str(BIN / "uav-replay"), "relearn", str(tmp_path / "flight.mcap"), "--json", str(rj)], check=True,
+                   capture_output=True, timeout=300)
+    re = json.loads(rj.read_text())
+    assert re["position"]["identical_to_flight"] and re["attitude"]["identical_to_flight"], re
+    assert s["sample_times"] == "stamped"  # the autopilot's stamps are its samples' instants
     return s
 
 

@@ -43,14 +43,16 @@ def simulate(game, Kb, T=60.0, h=1e-3, every=10, seed=0, explore=1.0, v_amp=0.3)
 
 
 def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.4, 0.2, 2.0), noise=(0.0, 0.0),
-                      d=None):
+                      d=None, pattern=None):
     """Per-axis double integrators ÿ = A22 ẏ + B (u + d), tracking y_r(t) = sin(0.3 t + i) (known to the
     learner, as the controller's own reference), u = -K_b ξ_m + e(t), ξ_m = [y - y_r; ẏ - ẏ_r] + noise.
 
     RK4 at 1 kHz, u held over each 10-ms tick; samples every ``every`` steps. Returns per tick: t, the
     measured y, ẏ, the input held over the tick, the reference (y_r, ẏ_r) at the tick and (y_r, ẏ_r, ÿ_r)
     at the tick's Gauss nodes. ``explore``: amplitude and band [rad/s] of six sinusoids per axis;
-    ``noise``: white σ of the measured y and ẏ; ``d(t)``: an external input (3,).
+    ``noise``: white σ of the measured y and ẏ; ``d(t)``: an external input (3,). ``pattern``: steps
+    between samples, cycled (e.g. (8, 12): PX4's stamps 8 and 12 ms apart), instead of ``every``; the
+    reference nodes are still those of the nominal period every·h, as the controller computes them.
     """
     from controller.irl import GAUSS_NODES
 
@@ -76,9 +78,12 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
     dt = h * every
     steps = int(round(T / h))
     u = np.zeros(3)
+    sample_at = None
+    if pattern is not None:
+        sample_at = set(np.cumsum([0] + [pattern[i % len(pattern)] for i in range(steps)]).tolist())
     for k in range(steps + 1):
         t = k * h
-        if k % every == 0:
+        if (k % every == 0) if sample_at is None else (k in sample_at):
             y_m = x[:3] + noise[0] * rng.normal(size=3)
             yd_m = x[3:] + noise[1] * rng.normal(size=3)
             r = ref(t)

@@ -181,3 +181,25 @@ def test_axes_layout_round_trips_an_exact_solution():
     theta = lay.pack(sol.P, TRUE.G.T @ sol.P, np.zeros((6, 3)), np.zeros(6))
     P, K, L = lay.gains(theta, Costs.paper())
     assert np.allclose(P, sol.P) and np.allclose(K, sol.K) and np.allclose(L, sol.L)
+
+
+def test_samples_at_irregular_instants_are_learned_from_by_time_when_their_stamps_are_the_instants():
+    # PX4 sends its estimator's samples 8 and 12 ms apart when asked for 100 Hz, now and then 4 and 16 (measured
+    # on its SITL: 1886, 1898, 108, 104 of 4000); the reference nodes the controller gives are those of the
+    # nominal 10-ms period, computed before the next sample's time is known
+    data = simulate_tracking(A22, B, KB, T=100.0, seed=3, pattern=(8, 12) * 9 + (4, 16))
+    assert set(np.round(np.diff(data["t"]) * 1000).astype(int)) == {4, 8, 12, 16}
+    sol = solve_gare(TRUE)
+    cfg = LearnerConfig(v_estimate="model-free")
+    stamped = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01)
+    stamped.stamped = True
+    feed_model_free(stamped, data)
+    assert stamped.status is LearnerStatus.LEARNED, stamped.describe()
+    assert stamped.dropped_windows == 0
+    err = relative_error(stamped.history[-1].P(_Bases), sol.P)
+    assert err < 1.5e-5  # measured 6e-6; 2.9e-5 with the nominal period's reference nodes (not retimed)
+    # taken as jitter around the nominal period instead, every 16-ms gap restarts the open windows: no 1-s
+    # window ever completes (measured: 0 windows, 1500 dropped)
+    jitter = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01)
+    feed_model_free(jitter, data, work=False)
+    assert jitter.windows == 0 and jitter.dropped_windows > 1000
