@@ -76,6 +76,7 @@ class CompanionConfig:
     log: object = None  # a bridge.mcap_log.FlightLog, or None
     zenoh: object = None  # a bridge.zenoh_telemetry.ZenohTelemetry, or None
     resume: bool = True  # after a failsafe took offboard control away: ask for it again
+    arm_retry: float = 1.0  # [s] wall between arm attempts the vehicle refused (within ready_timeout)
     velocity_bandwidth: float | None = None  # [rad/s] fly on a velocity consistent with the position
     #   (controller.consistent_velocity) below this bandwidth; None: the dialect's choice; 0: off
 
@@ -133,6 +134,10 @@ class Companion:
         self._silent_reported = False
         self._ready_said = 0.0  # [s] since lock-on when "waiting for ..." was last said
         self.resumed = 0
+        self.arm_refusals = 0
+        self._arm_refused_since: float | None = None  # [s] monotonic, the first refusal
+        self._arm_retry_at = 0.0  # [s] monotonic: no new arm command before this
+        self._sys_status = None  # the vehicle's latest SYS_STATUS (its pre-arm state)
         self.hold_result = "not needed"
         self._jsum = [0.0, 0.0]
         self._published_iterations = [0, 0]
@@ -246,6 +251,8 @@ class Companion:
         elif mid == mavlink2.MAVLINK_MSG_ID_STATUSTEXT:
             self.statustext.append(msg.text)
             self.say(f"vehicle: {msg.text}")
+        elif mid == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
+            self._sys_status = msg
         elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK and self._pending and msg.command == self._pending[0]:
             mine = getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem)
             if mine:
@@ -291,7 +298,20 @@ class Companion:
             if ok:
                 self._start_flight()
             else:
-                self.say(f"arming refused (result {result}); retrying")
+                now = time.monotonic()
+                self.arm_refusals += 1
+                if self._arm_refused_since is None:
+                    self._arm_refused_since = now
+                waited = now - self._arm_refused_since
+                name = mavlink2.enums["MAV_RESULT"][result].name if result in mavlink2.enums["MAV_RESULT"] else result
+                why = self.prearm_state()
+                if waited > self.cfg.ready_timeout:
+                    raise CompanionError(f"the vehicle refused to arm for {waited:.0f} s ({self.arm_refusals} attempts, "
+                                         f"last {name}): {why or 'it gave no reason'}; fix that on the vehicle "
+                                         "(--ready-timeout waits longer)")
+                self.say(f"arming refused ({name}){': ' + why if why else ''}; retrying in {self.cfg.arm_retry:g} s "
+                         f"({waited:.0f}/{self.cfg.ready_timeout:g} s)")
+                self._arm_retry_at = now + self.cfg.arm_retry
                 if self._deferred is not None:
                     tel_ms, euler = self._deferred
                     if tel_ms >= self._last_tick_ms:  # else newer ticks have sent their setpoints meanwhile
@@ -516,7 +536,7 @@ class Companion:
         elif self.phase is Phase.OFFBOARD:
             self._neutral(stamp, euler)
         elif self.phase is Phase.ARM:
-            if self._pending is None and self._deferred is None:
+            if self._pending is None and self._deferred is None and now >= self._arm_retry_at:
                 # the arm goes out alone: this tick's setpoint waits for the ACK, so the first setpoint
                 # of the flight is the controller's at scenario time 0 (lockstep vehicles wait for it)
                 self._deferred = (stamp, euler)
@@ -526,6 +546,25 @@ class Companion:
                 self._neutral(stamp, euler)
         elif self.phase is Phase.FLY:
             self._fly_tick(stamp, att, pos, now)
+
+    def prearm_state(self) -> str:
+        """What the vehicle says stands in the way of arming: its latest pre-arm STATUSTEXT (ArduPilot's
+        "PreArm: ...", PX4's "Preflight Fail: ..."), and SYS_STATUS's pre-arm bit with the sensors it
+        reports unhealthy (PX4 says it there and in EVENTs, not in STATUSTEXT). Empty if it says nothing."""
+        parts = []
+        texts = [t for t in self.statustext if any(k in t.lower() for k in ("prearm", "pre-arm", "preflight", "arm"))]
+        if texts:
+            parts.append(repr(texts[-1]))
+        st = self._sys_status
+        if st is not None and st.onboard_control_sensors_present & mavlink2.MAV_SYS_STATUS_PREARM_CHECK:
+            if not st.onboard_control_sensors_health & mavlink2.MAV_SYS_STATUS_PREARM_CHECK:
+                enabled = st.onboard_control_sensors_enabled
+                bad = [e.name.removeprefix("MAV_SYS_STATUS_SENSOR_").removeprefix("MAV_SYS_STATUS_").lower()
+                       for bit, e in mavlink2.enums["MAV_SYS_STATUS_SENSOR"].items()
+                       if bit != mavlink2.MAV_SYS_STATUS_PREARM_CHECK and bit & enabled
+                       and not bit & st.onboard_control_sensors_health and bit & (bit - 1) == 0]
+                parts.append("SYS_STATUS: pre-arm checks failing" + (f" (unhealthy: {', '.join(bad)})" if bad else ""))
+        return "; ".join(parts)
 
     def velocity_bandwidth(self) -> float | None:
         """[rad/s] of the consistent-velocity filter flown with, or None (the estimator's velocity as sent)."""
@@ -685,7 +724,7 @@ class Companion:
                      "realtime_factor": (r.t[-1] / wall) if r.t and wall > 0 else 0.0,
                      "dialect": self.dialect.name if self.dialect else None, "torque_path": self.torque_path,
                      "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason, "hold": self.hold_result,
-                     "resumed": self.resumed, "unsafe_outputs": self.unsafe_outputs,
+                     "resumed": self.resumed, "unsafe_outputs": self.unsafe_outputs, "arm_refusals": self.arm_refusals,
                      "streams": {st.name: {"asked_hz": st.asked_hz, "set_message_interval": st.ack,
                                            "request_data_stream": st.fallback,
                                            "measured_hz": self._meters[mid].rate_hz}

@@ -1,0 +1,70 @@
+"""Arming a vehicle that is not ready: the companion quotes what the vehicle says stands in the way
+(ArduPilot's "PreArm: ..." STATUSTEXT, SYS_STATUS's pre-arm bit and unhealthy sensors as PX4 reports
+them), retries at a bounded rate, and gives up after --ready-timeout with that reason. The vehicle's
+words are the test's own (the oracle); the companion is driven frame by frame on a fake link."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as m2
+
+from bridge.companion import CompanionError, Phase
+from tests.bridge.test_fuzz_companion import Rig, wire
+
+PREARM = m2.MAV_SYS_STATUS_PREARM_CHECK
+GPS = m2.MAV_SYS_STATUS_SENSOR_GPS
+
+
+def _not_ready(rig: Rig) -> None:
+    rig.comp._handle(wire(m2.MAVLink_statustext_message(m2.MAV_SEVERITY_CRITICAL, b"PreArm: Need 3D Fix")))
+    present = PREARM | GPS
+    rig.comp._handle(wire(m2.MAVLink_sys_status_message(present, present, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)))
+
+
+def _arm_commands(rig: Rig) -> int:
+    return sum(1 for m in rig.link.sent if m.get_msgId() == m2.MAVLINK_MSG_ID_COMMAND_LONG
+               and m.command == m2.MAV_CMD_COMPONENT_ARM_DISARM)
+
+
+def test_a_refused_arm_is_explained_retried_at_a_bounded_rate_and_then_flown():
+    rig = Rig()
+    said: list[str] = []
+    rig.comp.cfg.progress = said.append
+    rig.comp.cfg.arm_retry = 0.2
+    rig.connect()
+    rig.drive_to(Phase.ARM)
+    while rig.pending() != m2.MAV_CMD_COMPONENT_ARM_DISARM:
+        rig.clean_tick()
+    _not_ready(rig)
+    rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_DENIED)
+    refusal = [s for s in said if s.startswith("arming refused")]
+    assert refusal and "MAV_RESULT_DENIED" in refusal[0] and "'PreArm: Need 3D Fix'" in refusal[0]
+    assert "SYS_STATUS: pre-arm checks failing (unhealthy: gps)" in refusal[0], refusal
+    sent = _arm_commands(rig)
+    for _ in range(10):  # 100 ms of telemetry in well under the 0.2-s retry: no new arm command
+        rig.clean_tick()
+    assert _arm_commands(rig) == sent
+    time.sleep(0.25)
+    rig.clean_tick()
+    assert _arm_commands(rig) == sent + 1 and rig.pending() == m2.MAV_CMD_COMPONENT_ARM_DISARM
+    rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert rig.comp.phase is Phase.FLY and rig.comp.summary()["arm_refusals"] == 1
+
+
+def test_a_vehicle_that_never_arms_ends_the_attempt_with_its_reason():
+    rig = Rig()
+    rig.comp.cfg.progress = lambda s: None
+    rig.comp.cfg.arm_retry, rig.comp.cfg.ready_timeout = 0.01, 0.3
+    rig.connect()
+    rig.drive_to(Phase.ARM)
+    _not_ready(rig)
+    end = time.monotonic() + 5.0
+    with pytest.raises(CompanionError, match=r"refused to arm for \d+ s .*'PreArm: Need 3D Fix'.*--ready-timeout"):
+        while time.monotonic() < end:
+            if rig.pending() == m2.MAV_CMD_COMPONENT_ARM_DISARM:
+                rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_TEMPORARILY_REJECTED)
+            rig.clean_tick()
+            time.sleep(0.01)
+    assert rig.comp.arm_refusals >= 3
