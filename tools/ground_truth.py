@@ -106,7 +106,8 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
 
 
 def identify_from_learner_inputs(t: np.ndarray, velocity: np.ndarray, u_nodes: np.ndarray, max_interval: float = 0.06,
-                                 costs: Costs | None = None, name: str = "position", chunk: int = 10) -> Identified:
+                                 costs: Costs | None = None, name: str = "position", chunk: int = 10,
+                                 after: float = 10.0) -> Identified:
     """Identify a game's linear error dynamics, per axis, ÿ_i = a_i ẏ_i + b_i u_i + c_i, from what its
     model-free learner ingested in a flight (a log's ``/learner/<game>/input``): t (N,) [s], the measured
     rates ẏ (N, d) and the input the plant got over the interval ending at each tick, at its Gauss nodes
@@ -115,14 +116,16 @@ def identify_from_learner_inputs(t: np.ndarray, velocity: np.ndarray, u_nodes: n
 
     Runs of ``chunk`` consecutive good intervals are summed (0.1 s at 100 Hz), so that the velocity
     increments stand above the estimator's noise; an interval longer than ``max_interval`` [s] or not
-    moving forward ends a run. ``fit``: the worst axis's relative RMS residual; ``fits``: each axis's.
+    moving forward ends a run. Intervals before ``after`` [s] of scenario time are left out: a real
+    vehicle starts on the ground, where thrust moves nothing (ArduCopter's vertical gain read 0.12
+    with them, 1.05 without). ``fit``: the worst axis's relative RMS residual; ``fits``: each axis's.
     """
     from controller.irl import GAUSS_WEIGHTS
 
     t = np.asarray(t, dtype=float)
     v = np.asarray(velocity, dtype=float)
     h = np.diff(t)
-    ok = (h > 0) & (h <= max_interval)
+    ok = (h > 0) & (h <= max_interval) & (t[:-1] >= after)
     u_int = np.einsum("g,kgd->kd", GAUSS_WEIGHTS, np.asarray(u_nodes, dtype=float)[1:]) * h[:, None]
     v_int = 0.5 * (v[:-1] + v[1:]) * h[:, None]
     dv = np.diff(v, axis=0)

@@ -78,6 +78,10 @@ def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0, ex
                    capture_output=True, timeout=300)
     re = json.loads(rj.read_text())
     assert re["position"]["identical_to_flight"] and re["attitude"]["identical_to_flight"], re
+    subprocess.run([str(BIN / "uav-plot"), str(tmp_path / "flight.mcap"), "--out", str(tmp_path / "plots")], check=True,
+                   capture_output=True, timeout=300)
+    for name in ("xy.png", "errors.png"):  # and it plots like ours
+        assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
     assert s["sample_times"] == "stamped"  # the autopilot's stamps are its samples' instants
     return s
 

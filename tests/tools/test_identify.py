@@ -42,6 +42,15 @@ def test_velocity_noise_leaves_the_gains_and_shows_in_the_residual():
 
 
 def test_too_few_data_are_refused_with_the_reason():
-    data = simulate_tracking(A22, B, KB, T=0.5, seed=1)
+    data = simulate_tracking(A22, B, KB, T=10.5, seed=1)  # 0.5 s after the opening 10 s left out
     with pytest.raises(ValueError, match="fly longer"):
         _identify(data)
+
+
+def test_the_opening_seconds_on_the_ground_are_left_out():
+    # a real vehicle starts on the ground: thrust commanded, nothing moves, until it lifts off
+    data = simulate_tracking(A22, B, KB, T=60.0, seed=1)
+    data["yd"] = np.where((data["t"] < 4.0)[:, None], 0.0, data["yd"])
+    assert np.allclose(np.diag(_identify(data).game.G[3:]), np.diag(B), rtol=1e-5)
+    grounded = _identify(data, after=0.0)
+    assert not np.allclose(np.diag(grounded.game.G[3:]), np.diag(B), rtol=0.05) and grounded.fit > 0.1
