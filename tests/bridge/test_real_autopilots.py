@@ -97,7 +97,7 @@ def test_uav_ctl_asks_px4_for_its_streams_and_flies(tmp_path):
     assert s["dialect"] == "px4" and s["exit_reason"] == "duration reached"
     assert s["ticks"] / s["scenario_s"] >= 80, (s["ticks"], s["scenario_s"])
     # EKF2's velocity and position disagree (corrected by 0.2-0.35 m/s RMS per axis): flown on a velocity made
-    # consistent with the position, the figure eight with feedforward + compensation holds 0.09-0.10 m (0.96
+    # consistent with the position, the figure eight with feedforward + compensation holds 0.087-0.097 m (0.96
     # m on the velocity as sent)
     assert s["velocity"]["source"] == "consistent with position" and max(s["velocity"]["correction_rms_m_s"]) > 0.1
     assert s["rms_pos_after_10s"] <= 0.10
