@@ -10,12 +10,13 @@ converges in flight over MAVLink.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from bridge.telemetry import telemetry_from_ned
 from controller import frames
+from controller.consistent_velocity import ConsistentVelocity
 from controller.metrics import FlightMetrics, flight_metrics
 from controller.tracking import ControlOutput, Telemetry
 from sitl_sim import kernels
@@ -86,14 +87,18 @@ def fly(
     disturbance_file: str | None = None,
     sensors: SensorModel | None = None,
     sensor_seed: int = 0,
+    velocity_bandwidth: float | None = None,
 ) -> FlightLog:
     """Fly ``duration`` seconds of ``scenario`` on plant ``model`` with ``controller`` (``disturbance_file``:
     a CSV profile replacing the scenario's disturbance, as ``uav-sitl --disturbance``; ``sensors``: what the
-    estimator reports instead of the truth, as ``uav-sitl --sensors``, seeded by ``sensor_seed``). A lost
+    estimator reports instead of the truth, as ``uav-sitl --sensors``, seeded by ``sensor_seed``;
+    ``velocity_bandwidth``: fly on a velocity made consistent with the position, as ``uav-ctl
+    --velocity-bandwidth``). A lost
     sample is a tick the controller never sees: the last command is held, and the tick's record repeats
     the previous one."""
     vehicle = vehicle or load_vehicle()
     meter = Sensors(sensors or PRESETS["none"], dt, sensor_seed)
+    consistent = ConsistentVelocity(omega=velocity_bandwidth) if velocity_bandwidth else None
     scn = make_scenario(scenario, vehicle, disturbance_file)
     plant = make_plant(model, vehicle, ground=scn.ground)
     plant.reset(scn.initial)
@@ -118,6 +123,8 @@ def fly(
             kernels.ned_telemetry(ms.quaternion, ms.body_rates, ms.position, ms.velocity, ms.acceleration, g, f)
             w = f.astype(np.float32).astype(float)  # what MAVLink's float fields carry
             tel = telemetry_from_ned(meas.time_ms / 1000.0 if meas is not None else t, w[10:13], w[13:16], w[0:3], w[3:6])
+            if consistent is not None:  # as the companion does (bridge.companion._fly_tick)
+                tel = replace(tel, velocity=consistent.update(tel.t, tel.position, tel.velocity))
             c0 = time.perf_counter()
             out = controller.tick(tel)
             tick_s[k] = time.perf_counter() - c0

@@ -46,7 +46,7 @@ def make_plant(nominal, inertia: float, rot_drag: float, mass: float, lag: float
 
 
 def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duration: float, sensors: str = "none",
-             sensor_scale: float = 1.0, explore_boost: float = 1.0) -> dict:
+             sensor_scale: float = 1.0, explore_boost: float = 1.0, velocity_bandwidth: float | None = None) -> dict:
     """One flight; the row of the study (runs in a worker process)."""
     from controller.games import NominalModel
     from controller.gare import relative_error, solve_gare
@@ -70,10 +70,12 @@ def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duratio
                            learner=LearnerConfig(v_estimate=v_estimate,
                                                  model_free=ModelFreeSettings(explore_boost=explore_boost)))
     ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
-    log = fly(ctrl, model=model, scenario=scenario, duration=duration, vehicle=veh, sensors=sm, sensor_seed=seed)
+    log = fly(ctrl, model=model, scenario=scenario, duration=duration, vehicle=veh, sensors=sm, sensor_seed=seed,
+              velocity_bandwidth=velocity_bandwidth)
     truth = flown_games(veh, nominal) if model == "paper" else tuple(i.game for i in log.identified_games(veh, nominal))
     row = {"plant": plant_name, "model": model, "v_estimate": v_estimate, "seed": seed, "scenario": scenario,
-           "sensors": sensors, "sensor_scale": sensor_scale, "explore_boost": explore_boost, "J1": log.metrics.J1, "J2": log.metrics.J2,
+           "sensors": sensors, "sensor_scale": sensor_scale, "explore_boost": explore_boost,
+           "velocity_bandwidth": velocity_bandwidth, "J1": log.metrics.J1, "J2": log.metrics.J2,
            "rms_pos_after_10s": log.metrics.rms_pos_after_10s}
     for i, lr in enumerate(ctrl.learners):
         sol, nom = solve_gare(truth[i]), solve_gare(ctrl.games[i])
@@ -193,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--explore-boost", type=float, default=1.0, metavar="X",
                    help="multiply a game's exploration by X each time the halves of its data disagree (up to x4; "
                         "default 1: off)")
+    b.add_argument("--velocity-bandwidth", type=float, metavar="RAD_S",
+                   help="fly on the estimator's velocity made consistent with its position below RAD_S, as uav-ctl "
+                        "--velocity-bandwidth (default: as sent)")
     for s in (a, b, c):
         s.add_argument("--json", metavar="FILE")
         s.add_argument("--jobs", type=count, default=os.cpu_count() or 1)
@@ -217,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
                                                                        "rigid J x1.3, K_th x5")
                 for ff in (False, True) for w in ("nominal GARE", "flown plant's GARE")]
     else:
-        jobs = [(args.plant, "model-free", s, "calm", args.duration, args.preset, x, args.explore_boost)
+        jobs = [(args.plant, "model-free", s, "calm", args.duration, args.preset, x, args.explore_boost,
+                 args.velocity_bandwidth)
                 for x in scales for s in range(args.seeds)]
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
