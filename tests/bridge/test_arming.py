@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import common as m2
 
 from bridge.companion import CompanionError, Phase
-from tests.bridge.test_fuzz_companion import Rig, wire
+from tests.bridge.test_fuzz_companion import PARAMS, Rig, wire
 
 PREARM = m2.MAV_SYS_STATUS_PREARM_CHECK
 GPS = m2.MAV_SYS_STATUS_SENSOR_GPS
@@ -68,3 +68,17 @@ def test_a_vehicle_that_never_arms_ends_the_attempt_with_its_reason():
             rig.clean_tick()
             time.sleep(0.01)
     assert rig.comp.arm_refusals >= 3
+
+
+def test_px4_says_not_ready_by_leaving_the_prearm_bit_out_of_health():
+    # measured on PX4 SITL: the pre-arm bit is never present or enabled, and healthy only once ready
+    rig = Rig(answers={"MPC_THR_HOVER": PARAMS["MPC_THR_HOVER"]})  # no UAV_* parameters: real PX4, not our SITL
+    said: list[str] = []
+    rig.comp.cfg.progress = said.append
+    rig.connect()
+    assert rig.comp.dialect.name == "px4"
+    rig.drive_to(Phase.ARM)
+    rig.comp._handle(wire(m2.MAVLink_sys_status_message(GPS, GPS, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)))
+    assert rig.comp.prearm_state() == "SYS_STATUS: pre-arm checks failing (unhealthy: gps)"
+    rig.comp._handle(wire(m2.MAVLink_sys_status_message(GPS, GPS, GPS | PREARM, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)))
+    assert rig.comp.prearm_state() == ""

@@ -1,0 +1,55 @@
+"""uav-conformance: the scripted client sequence run against our SITL records what a PX4-like
+vehicle answers (the oracle is PX4's documented and measured behaviour: OFFBOARD refused without a
+setpoint stream, accepted with one, a failsafe to HOLD after COM_OF_LOSS_T without setpoints, an
+unknown command UNSUPPORTED), and the diff tells same from different, measurements within a tolerance."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from sitl_sim.link import free_udp_port
+from tools.conformance import diff
+from tools.processes import stop
+
+BIN = Path(sys.executable).parent
+
+
+def test_the_sequence_against_our_sitl_records_px4s_rules(tmp_path):
+    vport, cport = free_udp_port(), free_udp_port()
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--scenario", "hover", "--quiet"])
+    out = tmp_path / "ours.json"
+    try:
+        res = subprocess.run([str(BIN / "uav-conformance"), "record", "--target", f"udpin:127.0.0.1:{cport}",
+                              "--ready-timeout", "2", "--loss-watch", "3", "--land-timeout", "2", "--json", str(out), "--quiet"],
+                             capture_output=True, text=True, timeout=150)
+    finally:
+        stop(sitl)
+    assert res.returncode == 0, res.stderr
+    rec = json.loads(out.read_text())
+    st = rec["steps"]
+    assert rec["firmware"] == "px4" and "incomplete" not in rec
+    assert st["heartbeat"]["autopilot"] == "MAV_AUTOPILOT_PX4" and st["heartbeat"]["armed"] is False
+    assert st["offboard_no_stream"]["ack"] == "TEMPORARILY_REJECTED" and st["offboard_no_stream"]["main_mode"] != 6
+    assert st["offboard"]["ack"] == "ACCEPTED" and st["arm"]["ack"] == "ACCEPTED"
+    assert st["arm"]["main_mode"] == 6 and st["arm"]["armed"] is True
+    assert st["climb_hold"]["climb_m"] > 0.5  # 1.15 x hover thrust climbs
+    first = st["setpoint_loss"]["changes"][0]
+    assert first["main_mode"] == 4 and 0.9 < first["after_s"] < 2.0  # out of OFFBOARD after COM_OF_LOSS_T (1 s)
+    assert st["unsupported_command"]["ack"] == "UNSUPPORTED" and st["land"]["ack"] == "ACCEPTED"
+    assert st["params"]["MPC_THR_HOVER"]["type"] == "REAL32"
+
+
+def test_the_diff_tells_same_from_different():
+    real = {"steps": {"arm": {"ack": "ACCEPTED", "main_mode": 6}, "rates": {"ATTITUDE": 100.0},
+                      "loss": {"after_s": 1.1}, "only_real": 1}}
+    ours = {"steps": {"arm": {"ack": "ACCEPTED", "main_mode": 4}, "rates": {"ATTITUDE": 90.0},
+                      "loss": {"after_s": 3.0}, "only_ours": 2}}
+    rows = {k: (a, b, ok) for k, a, b, ok in diff(real, ours)}
+    assert rows["arm.ack"][2] and not rows["arm.main_mode"][2]
+    assert rows["rates.ATTITUDE"][2]  # a rate within 20 %
+    assert not rows["loss.after_s"][2]  # a time 1.9 s off
+    assert rows["only_real"] == (1, "—", False) and rows["only_ours"] == ("—", 2, False)
