@@ -552,7 +552,9 @@ class Companion:
         "PreArm: ...", PX4's "Preflight Fail: ..."), and SYS_STATUS's pre-arm bit with the sensors it
         reports unhealthy (PX4 says it there and in EVENTs, not in STATUSTEXT). Empty if it says nothing."""
         parts = []
-        texts = [t for t in self.statustext if any(k in t.lower() for k in ("prearm", "pre-arm", "preflight", "arm"))]
+        # ArduPilot: "PreArm: ..." while waiting, "Arm: ..." for a refused arm; PX4: "Preflight Fail: ..."
+        texts = [t for t in self.statustext if t.lower().startswith(("prearm", "arm:", "preflight"))
+                 or any(k in t.lower() for k in ("pre-arm", "arming denied", "arming refused"))]
         if texts:
             parts.append(repr(texts[-1]))
         st = self._sys_status
@@ -637,7 +639,8 @@ class Companion:
             k = max(self.ticks, 1)
             self.cfg.log.cost({"t": t, "J1": self._jsum[0] / k, "J2": self._jsum[1] / k})
             self.cfg.log.status({"t": t, "phase": self.phase.name.lower(), "hold": self.hold_result,
-                                 "learners": [lr.describe() for lr in getattr(self.ctrl, "learners", ())]})
+                                 "learners": [lr.describe() for lr in getattr(self.ctrl, "learners", ())],
+                                 "sample_times": "stamped" if self.stamped_samples() else "nominal"})
         log = self.cfg.log
         if log is not None:
             log.tick(out, stamp, tel.position, frames.euler_to_quaternion(tel.euler), tel.euler)

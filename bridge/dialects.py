@@ -2,7 +2,8 @@
 accepts. One small class per autopilot; the control loop only calls these members.
 
 Every dialect also says whether its estimator's velocity should be made consistent with its position
-(``velocity_bandwidth``; on for both real autopilots, off for our SITL).
+(``velocity_bandwidth``) and whether its stamps are the samples' instants (``stamped_samples``): both
+on for the real autopilots, off for our SITL.
 
 - :class:`PX4` — OFFBOARD (custom main mode 6) after > 2 Hz of setpoints for 1 s; HOLD = AUTO.LOITER;
   attitude + normalised thrust (SET_ATTITUDE_TARGET); hover thrust from MPC_THR_HOVER.

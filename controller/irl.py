@@ -202,7 +202,7 @@ def retime_nodes(ref: np.ndarray, nodes: np.ndarray, dt: float, h: float) -> np.
     ref (2, d): y_r, ẏ_r at t; nodes (G, 3, d): y_r, ẏ_r, ÿ_r at t + dt·GAUSS_NODES. Each is the
     polynomial through what is known (y_r and ẏ_r: t and the three nodes, cubic; ÿ_r: the nodes,
     quadratic), evaluated at t + h·GAUSS_NODES: exact for references of those degrees, and for a
-    smooth one (the figure eight) within 1e-9 of it for h up to 2·dt. Returns (G, 3, d).
+    smooth one (the figure eight) within 1e-9 of it for h up to 5·dt (measured). Returns (G, 3, d).
     """
     nodes = np.asarray(nodes, dtype=float)
     tau = dt * GAUSS_NODES

@@ -137,7 +137,10 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
         if vehicle is None:
             raise LogReadError(f"log {path} carries no vehicle file attachment; it was not written by uav-ctl --log")
         records = []  # (game, kind, record) in the order they were written
+        sample_times = meta.get("summary", {}).get("sample_times")  # a log cut short has no summary:
         for _, channel, message in reader.iter_messages(log_time_order=False):
+            if sample_times is None and channel.topic == "/controller/status":  # its status records say it
+                sample_times = json.loads(message.data).get("sample_times")
             parts = channel.topic.split("/")
             if len(parts) == 4 and parts[1] == "learner" and parts[3] in ("input", "iteration") and \
                     parts[2] in ("position", "attitude"):
@@ -165,7 +168,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
         gate = None
         learners = [OnlineLearner(g, bases, k, cfg) for g, k in zip(games, K0)]
     # a real autopilot's stamps are its samples' instants: the flight's learners built windows by time
-    stamped = meta.get("summary", {}).get("sample_times") == "stamped"
+    stamped = sample_times == "stamped"
     for lr in learners:
         lr.stamped = stamped
     index = {"position": 0, "attitude": 1}
@@ -225,8 +228,11 @@ def _against_identified(records: list, game: str, lr, costs, max_interval: float
     if len(rows) < 100:
         return {}
     t = np.array([d["t"] for d in rows])
-    ident = identify_from_learner_inputs(t, np.array([d["yd"] for d in rows]), np.array([d["u"] for d in rows]),
-                                         max_interval, costs, game)
+    try:
+        ident = identify_from_learner_inputs(t, np.array([d["yd"] for d in rows]), np.array([d["u"] for d in rows]),
+                                             max_interval, costs, game)
+    except ValueError:  # too short a flight to identify anything from (after its opening 10 s)
+        return {}
     sol = solve_gare(ident.game)
     it = lr.history[-1]
     P = it.P(bases)
