@@ -151,9 +151,12 @@ def extended_sys_state(cmd: Commander, on_ground: bool) -> mavlink2.MAVLink_exte
     return mavlink2.MAVLink_extended_sys_state_message(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed)
 
 
-def sys_status(errors_comm: int, load_permille: int) -> mavlink2.MAVLink_sys_status_message:
+def sys_status(errors_comm: int, load_permille: int, ready: bool = True) -> mavlink2.MAVLink_sys_status_message:
+    """SYS_STATUS as PX4 sends it: the pre-arm bit only in health, and only once it may arm (measured on
+    PX4 SITL; docs/conformance/px4-752ecd3d.json)."""
+    health = _SENSORS | (mavlink2.MAV_SYS_STATUS_PREARM_CHECK if ready else 0)
     return mavlink2.MAVLink_sys_status_message(
-        _SENSORS, _SENSORS, _SENSORS, min(load_permille, 1000), 0xFFFF, -1, -1, 0, min(errors_comm, 0xFFFF), 0, 0, 0, 0
+        _SENSORS, _SENSORS, health, min(load_permille, 1000), 0xFFFF, -1, -1, 0, min(errors_comm, 0xFFFF), 0, 0, 0, 0
     )
 
 

@@ -41,6 +41,8 @@ def test_the_sequence_against_our_sitl_records_px4s_rules(tmp_path):
     assert first["main_mode"] == 4 and 0.9 < first["after_s"] < 2.0  # out of OFFBOARD after COM_OF_LOSS_T (1 s)
     assert st["unsupported_command"]["ack"] == "UNSUPPORTED" and st["land"]["ack"] == "ACCEPTED"
     assert st["params"]["MPC_THR_HOVER"]["type"] == "REAL32"
+    # the pre-arm bit as PX4 sets it (in health only, once it may arm; ours may at once)
+    assert st["readiness"]["prearm_bit_seen"] is True and st["readiness"]["prearm_ok_after_s"] is not None
 
 
 def test_the_diff_tells_same_from_different():
