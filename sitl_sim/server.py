@@ -38,6 +38,7 @@ from sitl_sim.link import UdpEndpoint
 from sitl_sim.params import ParamTable
 from sitl_sim.plant import make_plant
 from sitl_sim.scenario import make_scenario
+from sitl_sim.sensors import Measurement, Sensors, load_sensors
 from sitl_sim.vehicle import VehicleParams, load_vehicle
 
 
@@ -138,9 +139,8 @@ class SitlServer:
         self.plant = make_plant(cfg.model, self.vehicle, ground=self.scenario.ground, physics_rate_hz=cfg.physics_rate)
         self.plant.reset(self.scenario.initial)
         self.params = ParamTable.for_vehicle(self.vehicle, cfg.control_period)
-        from sitl_sim.sensors import Sensors, load_sensors
-
         self.sensors = Sensors(load_sensors(cfg.sensors), cfg.control_period, cfg.sensor_seed)
+        self._sensors_from_start = False  # the error processes restart, seeded, at the scenario's start
         self._sent_ms = 0  # the timestamp the last telemetry carried (a setpoint answers it)
         self._sample_lost = False  # this step's telemetry was lost: lockstep does not wait for an answer
         self.commander = Commander(self.vehicle, self.params)
@@ -336,7 +336,16 @@ class SitlServer:
             link.send(*msgs)
 
     def _send_telemetry(self) -> None:
-        meas = self.sensors.measure(self._state, self.t_ms)
+        if self.commander.scenario_started_at is None:
+            # the estimator's errors run from the scenario's start: before it, how many steps go by
+            # depends on how fast the companion starts (wall time), and errors drawn then would shift
+            # the flight's own by that many draws (two lockstep flights differed in the last digits)
+            meas = Measurement(self._state, self.t_ms)
+        else:
+            if not self._sensors_from_start:
+                self.sensors = Sensors(self.sensors.model, self.cfg.control_period, self.cfg.sensor_seed)
+                self._sensors_from_start = True
+            meas = self.sensors.measure(self._state, self.t_ms)
         self._sample_lost = meas is None
         if meas is None:  # the estimator's output never left the vehicle this period
             return

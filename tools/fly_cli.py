@@ -115,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
                     proc.wait()
         wall = time.monotonic() - wall0
         summary = json.loads(ctl_json.read_text()) if ctl_json.exists() else {}
+        if summary and sitl_json.exists():  # the vehicle's side: lockstep steps it waited out, free steps
+            s = json.loads(sitl_json.read_text())
+            summary["sitl"] = {k: s[k] for k in ("steps", "lockstep_timeouts", "free_steps") if k in s}
     if "J1" in summary:
         paper = PAPER_TABLE2.get(args.controller, {})
         print(f"\nuav-fly: {args.scenario} scenario, {args.model} plant, {args.controller}, "

@@ -101,14 +101,14 @@ def _two_flights(tmp_path, model_toml: str) -> tuple[dict, dict]:
 
 def test_a_lockstep_flight_with_estimator_errors_is_deterministic(tmp_path):
     a, b = _two_flights(tmp_path, PRESETS["ekf-good"].to_toml().replace("drop = 0.0005", "drop = 0.0"))
-    assert (a["J1"], a["J2"], a["ticks"]) == (b["J1"], b["J2"], b["ticks"])
+    assert (a["J1"], a["J2"], a["ticks"]) == (b["J1"], b["J2"], b["ticks"]), (a.get("sitl"), b.get("sitl"))
 
 
 def test_a_lockstep_flight_never_waits_for_a_lost_sample(tmp_path):
     a, b = _two_flights(tmp_path, PRESETS["ekf-good"].to_toml().replace("drop = 0.0005", "drop = 0.02"))
     for f in (a, b):  # about 2 % of the samples never arrived, and nothing waited for them
         assert f["exit_reason"] == "duration reached" and 0.95 * 1200 < f["ticks"] < 1190
-    assert a["ticks"] == b["ticks"]
-    # Known and open: with lost samples two flights are not always equal to the last digit (J1 92.3505,
-    # 92.3583 or 92.4335 in repeated runs, 2026-12-15; the companion then sent 2484-2486 frames), so a race
-    # around a lost sample remains; J is not compared here until it is found.
+    # and the flight is the same to the last digit: the errors (and losses) run from the scenario's start,
+    # so the steps the vehicle free-ran while the companion started (0-22 measured) no longer shift them
+    # (J1 differed in the last digits in about one pair of flights in four before, with and without losses)
+    assert (a["J1"], a["J2"], a["ticks"]) == (b["J1"], b["J2"], b["ticks"])
