@@ -1,4 +1,5 @@
-"""README's headline figures are the ones a run gives today: the Table 2 / robustness table is flown
+"""The Table 2 / robustness figures (docs/controllers.md, and the rows README shows of it) are the ones a
+run gives today: the table is flown
 again (in process, lockstep, deterministic) and every printed figure must equal the run's, rounded as
 printed; its claims (Table 2's ordering, compensation on a 30 %-heavier plant, seeds 1-4, the rigid
 body) are asserted on the same numbers. A change that moves a figure fails here until README says so."""
@@ -19,14 +20,16 @@ from sitl_sim.vehicle import load_vehicle
 from tools.compare_cli import run_one
 from tools.harness import fly
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+ROOT = Path(__file__).resolve().parents[2]
+PAGE = ROOT / "docs" / "controllers.md"  # the full table; README shows some of its rows
+README = ROOT / "README.md"
 COLUMNS = ("J1", "J2", None, None, "rms_pos", "rms_pos_after_10s", "max_pos_after_10s", "rms_yaw")  # as printed
 
 
-def _table() -> dict[str, list[str]]:
-    """README's `uav-compare --robustness` table: controller -> its printed cells."""
-    text = README.read_text()
-    start = text.index("`uav-compare --robustness` (J̄ as SPEC §7")
+def _table(page: Path = PAGE, marker: str = "`uav-compare --robustness` (J̄ as SPEC §7") -> dict[str, list[str]]:
+    """A page's `uav-compare --robustness` table: controller -> its printed cells."""
+    text = page.read_text()
+    start = text.index(marker)
     rows = {}
     for line in text[start:].splitlines()[2:]:
         if not line.startswith("|"):
@@ -64,8 +67,13 @@ def test_every_figure_of_readmes_table_is_todays_run(flown):
                 continue
             decimals = len(cell.split(".")[1]) if "." in cell else 0
             if f"{flown[label][key]:.{decimals}f}" != cell:
-                wrong.append(f"{label} {key}: README {cell}, run {flown[label][key]:.{decimals}f}")
+                wrong.append(f"{label} {key}: page {cell}, run {flown[label][key]:.{decimals}f}")
     assert not wrong, "\n".join(wrong)
+
+
+def test_readmes_headline_rows_are_the_tables():
+    headline = _table(README, "Table 2 beside the paper")
+    assert len(headline) >= 3 and all(_table()[label] == cells for label, cells in headline.items()), headline
 
 
 def test_table2_ordering_compensation_and_robustness_claims(flown):
