@@ -15,6 +15,7 @@ iteration rebuilds its rows from the moments in a few vectorised operations. ``v
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from functools import lru_cache
 
 import numpy as np
 
@@ -195,6 +196,22 @@ GAUSS_WEIGHTS = 0.5 * np.array([5.0, 8.0, 5.0]) / 9.0
 REGULAR = 1e-9
 
 
+@lru_cache(maxsize=64)
+def _retime_basis(dt: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Lagrange bases (G, 4) and (G, 3) from the known points of a nominal interval dt to the Gauss
+    nodes of one of h: cached, since a vehicle's intervals take a few values (PX4: 4, 8, 12, 16 ms)."""
+    tau, new = dt * GAUSS_NODES, h * GAUSS_NODES
+    out = []
+    for x in (np.concatenate([[0.0], tau]), tau):
+        B = np.ones((len(new), len(x)))
+        for j in range(len(x)):
+            for k in range(len(x)):
+                if k != j:
+                    B[:, j] *= (new - x[k]) / (x[j] - x[k])
+        out.append(B)
+    return out[0], out[1]
+
+
 def retime_nodes(ref: np.ndarray, nodes: np.ndarray, dt: float, h: float) -> np.ndarray:
     """The reference at the Gauss nodes of an interval of h [s], from its values at t and at the nodes
     of the nominal interval dt [s] that were computed before the interval's end was known.
@@ -205,19 +222,12 @@ def retime_nodes(ref: np.ndarray, nodes: np.ndarray, dt: float, h: float) -> np.
     smooth one (the figure eight) within 1e-9 of it for h up to 5·dt (measured). Returns (G, 3, d).
     """
     nodes = np.asarray(nodes, dtype=float)
-    tau = dt * GAUSS_NODES
-    new = h * GAUSS_NODES
+    ref = np.asarray(ref, dtype=float)
+    B4, B3 = _retime_basis(float(dt), float(h))
     out = np.empty_like(nodes)
-    for q in range(3):
-        x = tau if q == 2 else np.concatenate([[0.0], tau])
-        yv = nodes[:, q] if q == 2 else np.concatenate([np.asarray(ref, float)[q][None], nodes[:, q]], axis=0)
-        # Lagrange basis at the new nodes (len(new), len(x))
-        B = np.ones((len(new), len(x)))
-        for j in range(len(x)):
-            for k in range(len(x)):
-                if k != j:
-                    B[:, j] *= (new - x[k]) / (x[j] - x[k])
-        out[:, q] = B @ yv
+    for q in range(2):
+        out[:, q] = B4 @ np.concatenate([ref[q][None], nodes[:, q]], axis=0)
+    out[:, 2] = B3 @ nodes[:, 2]
     return out
 
 

@@ -120,7 +120,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     from controller.bases import linear_basis, quadratic_basis
     from controller.games import NominalModel, attitude_game, position_game
     from controller.irl import Bases
-    from controller.learner import LearnerConfig, OnlineLearner
+    from controller.learner import LearnerConfig, LearnerStatus, OnlineLearner
     from controller.report import game_report
     from sitl_sim.vehicle import vehicle_from_dict
 
@@ -172,8 +172,6 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     for lr in learners:
         lr.stamped = stamped
     index = {"position": 0, "attitude": 1}
-    from controller.learner import LearnerStatus
-
     for name, i in index.items():
         if not any(g == name and kind == "input" for g, kind, _ in records):
             # this game never learned in flight (the autopilot closed its loop): neither here, and its
@@ -238,7 +236,7 @@ def _against_identified(records: list, game: str, lr, costs, max_interval: float
     P = it.P(bases)
     return {"identified": {"A22": ident.game.F[3:, 3:].tolist(), "B": ident.game.G[3:].tolist(), "c": ident.c.tolist(),
                            "fit": ident.fit, "fits": ident.fits.tolist(), "intervals": len(rows) - 1},
-            "error_vs_identified": {"P": relative_error(it.P(bases), sol.P), "K": relative_error(it.K, sol.K),
+            "error_vs_identified": {"P": relative_error(P, sol.P), "K": relative_error(it.K, sol.K),
                                     # each axis's 2 x 2 block of P (y_i - y_ri, ẏ_i - ẏ_ri): an axis the linear
                                     # model does not fit (its residual) says nothing of the others
                                     "P_per_axis": [relative_error(P[np.ix_(ix, ix)], sol.P[np.ix_(ix, ix)])
