@@ -558,10 +558,8 @@ class Companion:
         if texts:
             parts.append(repr(texts[-1]))
         st = self._sys_status
-        # ArduPilot sets the pre-arm bit present and enabled, and healthy once the checks pass; PX4 sets
-        # it in health only, once ready (measured on both SITLs)
-        px4 = self.dialect is not None and self.dialect.name == "px4"
-        if st is not None and (st.onboard_control_sensors_present & mavlink2.MAV_SYS_STATUS_PREARM_CHECK or px4):
+        health_only = self.dialect is not None and self.dialect.prearm_health_only  # where the dialect sets the bit
+        if st is not None and (st.onboard_control_sensors_present & mavlink2.MAV_SYS_STATUS_PREARM_CHECK or health_only):
             if not st.onboard_control_sensors_health & mavlink2.MAV_SYS_STATUS_PREARM_CHECK:
                 enabled = st.onboard_control_sensors_enabled
                 bad = [e.name.removeprefix("MAV_SYS_STATUS_SENSOR_").removeprefix("MAV_SYS_STATUS_").lower()

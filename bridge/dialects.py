@@ -36,6 +36,9 @@ class Dialect:
     # the telemetry's stamps are the instants its samples were taken (the estimator's own clock: PX4
     # sends them 8 and 12 ms apart when asked for 100 Hz), so the learners build windows by time
     stamped_samples: bool = True
+    # SYS_STATUS's pre-arm bit: PX4 (and our SITL) set it only in health, once the vehicle may arm, so its
+    # absence there means "not ready"; ArduPilot marks it present when it reports it at all
+    prearm_health_only: bool = True
 
     def offboard_custom(self) -> tuple[int, int, int]:
         """DO_SET_MODE (param1 base mode, param2, param3) for offboard control."""
@@ -77,6 +80,7 @@ COPTER_LAND = 9
 @dataclass(frozen=True)
 class ArduPilot(Dialect):
     name: str = "ardupilot"
+    prearm_health_only: bool = False
     hover_param: str = "MOT_THST_HOVER"
     params: tuple[str, ...] = ("MOT_THST_HOVER", "GUID_OPTIONS")
 

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m2
 
+from bridge.dialects import PX4, ArduPilot
+
 PX4_OFFBOARD, AP_GUIDED_NOGPS = 6, 20
 PARAMS = {
     "px4": ("MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "NAV_DLL_ACT"),
@@ -150,7 +152,8 @@ def _prearm_ok(s: Session) -> bool | None:
     st = s.last.get("SYS_STATUS")
     if st is None:
         return None
-    if st.onboard_control_sensors_present & m2.MAV_SYS_STATUS_PREARM_CHECK or s.firmware == "px4":
+    health_only = (ArduPilot() if s.firmware == "ardupilot" else PX4()).prearm_health_only  # the companion's rule
+    if st.onboard_control_sensors_present & m2.MAV_SYS_STATUS_PREARM_CHECK or health_only:
         return bool(st.onboard_control_sensors_health & m2.MAV_SYS_STATUS_PREARM_CHECK)
     return None
 
