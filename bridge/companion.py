@@ -14,6 +14,9 @@ Phases (a small state machine, driven by each telemetry tick, never blocking it)
 Each tick: ATTITUDE + LOCAL_POSITION_NED (same or newer stamps) -> bridge.telemetry (NED -> ENU)
 -> controller.tick -> SET_ACTUATOR_CONTROL_TARGET (torque path, where the vehicle takes it) and
 SET_ATTITUDE_TARGET (q_r, normalised thrust), one datagram.
+
+A refusal of the command it is waiting for stands only if no acceptance of that command follows
+within ``ack_grace``: without signing, anyone using the companion's ids is answered as the companion.
 """
 
 from __future__ import annotations
@@ -77,6 +80,8 @@ class CompanionConfig:
     zenoh: object = None  # a bridge.zenoh_telemetry.ZenohTelemetry, or None
     resume: bool = True  # after a failsafe took offboard control away: ask for it again
     arm_retry: float = 1.0  # [s] wall between arm attempts the vehicle refused (within ready_timeout)
+    ack_grace: float = 0.1  # [s] wall a refusal of our pending command waits for an acceptance of it that
+    #   contradicts it: without signing, a sender using our ids gets refusals addressed to us
     velocity_bandwidth: float | None = None  # [rad/s] fly on a velocity consistent with the position
     #   (controller.consistent_velocity) below this bandwidth; None: the dialect's choice; 0: off
 
@@ -117,6 +122,8 @@ class Companion:
         self._stream_start_ms: int | None = None
         self._t0_ms: int | None = None
         self._pending: tuple[int, float] | None = None  # (command, wall deadline)
+        self._refused: tuple[int, int, float] | None = None  # (command, result, wall time) waiting out ack_grace
+        self.refusals_contradicted = 0  # refusals of a pending command followed by its acceptance (not ours)
         self._deferred = None  # telemetry tick waiting for the arm ACK
         self._arm_stamp: int | None = None  # [ms] the tick the (last) arm command went out at
         self._last_rx = time.monotonic()
@@ -255,8 +262,24 @@ class Companion:
             self._sys_status = msg
         elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK and self._pending and msg.command == self._pending[0]:
             mine = getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem)
-            if mine:
+            if not mine or msg.result == mavlink2.MAV_RESULT_IN_PROGRESS:  # not an answer yet
+                return
+            if msg.result == mavlink2.MAV_RESULT_ACCEPTED:
+                if self._refused is not None:  # a refusal just before it was somebody else's
+                    self.refusals_contradicted += 1
+                    self._refused = None
                 self._on_ack(msg.command, msg.result)
+            elif self._refused is None:
+                # final only if no acceptance follows within ack_grace (_settle_refusal): a sender that
+                # uses our ids (no signing) gets refusals addressed to us, and ours may come right after
+                self._refused = (msg.command, msg.result, time.monotonic())
+
+    def _settle_refusal(self, now: float) -> None:
+        """A refusal of the pending command stands once ack_grace has passed without its acceptance."""
+        if self._refused is not None and now - self._refused[2] >= self.cfg.ack_grace:
+            command, result, _ = self._refused
+            self._refused = None
+            self._on_ack(command, result)
 
     def _check_mode(self, hb) -> None:  # noqa: ANN001
         """(3) While flying, the vehicle must stay armed and in offboard; otherwise the flight ends.
@@ -268,7 +291,7 @@ class Companion:
         armed = bool(hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         if self.phase is Phase.ARM:
             if armed and self.dialect.in_offboard(hb) and self._arm_stamp is not None:
-                self._pending, self._deferred = None, None
+                self._pending, self._deferred, self._refused = None, None, None
                 resuming = self._t0_ms is not None
                 if not resuming:
                     self._t0_ms = self._arm_stamp
@@ -284,7 +307,7 @@ class Companion:
             self._left_offboard = True
 
     def _on_ack(self, command: int, result: int) -> None:
-        self._pending = None
+        self._pending, self._refused = None, None
         ok = result == mavlink2.MAV_RESULT_ACCEPTED
         if command == mavlink2.MAV_CMD_DO_SET_MODE and self.phase is Phase.OFFBOARD:
             if ok:
@@ -357,7 +380,7 @@ class Companion:
                     self.resumed += 1
                     self.phase = Phase.STREAM
                     self._stream_start_ms = None
-                    self._pending = None
+                    self._pending, self._refused = None, None
                     self._deferred = None
                     self.say("the vehicle left offboard control (failsafe?): streaming and asking for it again")
                 if self._att is None or self._pos is None:
@@ -375,6 +398,7 @@ class Companion:
                                  "vehicle's estimator is not ready yet)")
                 self._heartbeat()
                 self._maybe_tick(now)
+                self._settle_refusal(now)
                 if self._pending and now > self._pending[1]:
                     self._on_ack(self._pending[0], mavlink2.MAV_RESULT_FAILED)
         except KeyboardInterrupt:
@@ -728,7 +752,8 @@ class Companion:
                      "realtime_factor": (r.t[-1] / wall) if r.t and wall > 0 else 0.0,
                      "dialect": self.dialect.name if self.dialect else None, "torque_path": self.torque_path,
                      "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason, "hold": self.hold_result,
-                     "resumed": self.resumed, "unsafe_outputs": self.unsafe_outputs, "arm_refusals": self.arm_refusals,
+                     "resumed": self.resumed, "unsafe_outputs": self.unsafe_outputs,
+                     "refusals_contradicted": self.refusals_contradicted, "arm_refusals": self.arm_refusals,
                      "streams": {st.name: {"asked_hz": st.asked_hz, "set_message_interval": st.ack,
                                            "request_data_stream": st.fallback,
                                            "measured_hz": self._meters[mid].rate_hz}

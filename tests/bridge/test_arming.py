@@ -53,6 +53,47 @@ def test_a_refused_arm_is_explained_retried_at_a_bounded_rate_and_then_flown():
     assert rig.comp.phase is Phase.FLY and rig.comp.summary()["arm_refusals"] == 1
 
 
+def test_a_refusal_contradicted_by_an_acceptance_within_the_grace_was_not_ours():
+    # without signing, a sender with our ids (test_flood spoofs them with NaN commands) gets refusals
+    # addressed to us; the vehicle's acceptance of our own arm comes right after
+    rig = Rig()
+    rig.comp.cfg.progress = lambda s: None
+    rig.comp.cfg.ack_grace = 0.2
+    rig.connect()
+    rig.drive_to(Phase.ARM)
+    while rig.pending() != m2.MAV_CMD_COMPONENT_ARM_DISARM:
+        rig.clean_tick()
+    stamp = rig.comp._arm_stamp
+    rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_DENIED)
+    rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_IN_PROGRESS)  # not an answer either way
+    assert rig.comp.phase is Phase.ARM and rig.pending() == m2.MAV_CMD_COMPONENT_ARM_DISARM
+    rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM)
+    s = rig.comp.summary()
+    assert rig.comp.phase is Phase.FLY and rig.comp._t0_ms == stamp
+    assert s["arm_refusals"] == 0 and s["refusals_contradicted"] == 1
+    # the flight's first setpoint is the controller's, stamped with the arm tick (no neutral one before it)
+    att = [m for m in rig.link.sent if m.get_msgId() == m2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET]
+    assert [m.time_boot_ms for m in att].count(stamp) == 1
+
+
+def test_a_refusal_nothing_contradicts_stands_after_the_grace():
+    rig = Rig()
+    rig.comp.cfg.progress = lambda s: None
+    rig.comp.cfg.ack_grace = 0.15
+    rig.connect()
+    rig.drive_to(Phase.ARM)
+    while rig.pending() != m2.MAV_CMD_COMPONENT_ARM_DISARM:
+        rig.clean_tick()
+    t = time.monotonic()
+    rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_DENIED)
+    while rig.comp.arm_refusals == 0 and time.monotonic() - t < 2.0:
+        rig.comp._settle_refusal(time.monotonic())
+        time.sleep(0.005)
+    took = time.monotonic() - t
+    assert rig.comp.arm_refusals == 1 and 0.15 <= took < 0.5, took
+    assert rig.pending() is None and rig.comp.phase is Phase.ARM
+
+
 def test_a_vehicle_that_never_arms_ends_the_attempt_with_its_reason():
     rig = Rig()
     rig.comp.cfg.progress = lambda s: None

@@ -120,7 +120,8 @@ class Rig:
     def __init__(self, answers: dict[str, float] | None = None, param_timeout: float = 5.0) -> None:
         self.link = FakeLink(dict(answers) if answers is not None else {n: PARAMS[n] for n in PARAMS.names()})
         self.comp = Companion(self.link, copy.deepcopy(_CTRL), CompanionConfig(
-            duration=30.0, mass=V.body.mass, gravity=V.body.gravity, param_timeout=param_timeout))
+            duration=30.0, mass=V.body.mass, gravity=V.body.gravity, param_timeout=param_timeout,
+            ack_grace=0.0))  # refusals stand at once (test_arming checks the grace)
         self.ms = 0
         self.checked = 0  # frames of link.sent already checked
         self.last_stamp = -1
@@ -136,6 +137,7 @@ class Rig:
     def handle(self, msg: m2.MAVLink_message) -> None:
         self.comp._handle(msg)
         self.comp._maybe_tick(time.monotonic())
+        self.comp._settle_refusal(time.monotonic())
         self.check_sent()
 
     def clean_tick(self, dt_ms: int = 10) -> None:

@@ -166,3 +166,38 @@ def test_the_injected_fault_is_parsed_with_errors_that_say_what_is_wanted():
     for bad in ("yaw:-1", "attitude", "attitude:x", "attitude:nan", "position.roll:-1", "attitude.:1"):
         with pytest.raises(ValueError, match="GAME|SCALE"):
             parse_gain_fault(bad)
+
+
+def test_validation_refuses_each_kind_of_bad_weights_with_its_reason():
+    # the checks before a learned gain is flown, one at a time: exact GARE weights pass; each
+    # corruption is refused for its own reason (the checks run in this order)
+    from controller.bases import P_to_critic_weights, linear_basis, quadratic_basis
+    from controller.games import position_game
+    from controller.irl import Bases, pack_weights
+    from controller.learner import LearnerConfig, validate
+    from controller.policy_iteration import Iteration
+
+    game = position_game(NominalModel.from_vehicle(load_vehicle()))
+    bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
+    sol = solve_gare(game)
+    cfg = LearnerConfig()
+
+    def it(P=sol.P, K=sol.K, L=sol.L) -> Iteration:
+        return Iteration(1, P_to_critic_weights(bases.critic, P), -K.T, L.T, 0.0, 0.0, 1)
+
+    rng = np.random.default_rng(0)
+    exact = it()
+    Xi = rng.standard_normal((200, len(pack_weights(exact.Wc, exact.Wa, exact.Wd))))
+    C = Xi @ pack_weights(exact.Wc, exact.Wa, exact.Wd)  # rows the exact weights satisfy
+
+    def reason(i: Iteration, X=Xi, c=C) -> str:
+        return validate(game, bases, i, X, c, cfg).reason
+
+    assert reason(exact) == "ok"
+    assert reason(it(K=sol.K * np.nan)) == "weights not finite"
+    assert reason(it(P=-sol.P)) == "critic not positive definite"
+    assert reason(it(K=-sol.K)) == "closed loop of the nominal model unstable"
+    assert reason(exact, c=C + 0.5 * np.abs(C).mean() * rng.standard_normal(len(C))).startswith("Bellman residual")
+    flat = Xi.copy()
+    flat[:, 0] = 0.0  # one weight never seen by the data
+    assert reason(exact, X=flat, c=flat @ pack_weights(exact.Wc, exact.Wa, exact.Wd)).startswith("excitation")

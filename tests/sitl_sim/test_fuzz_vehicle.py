@@ -22,7 +22,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m2
 
@@ -547,12 +547,20 @@ def test_param_set_never_stores_an_invalid_value(param, value) -> None:
         handle_and_check(server, sent, decode_one(server, frame))
 
 
+_LEVEL = [1.0, 0.0, 0.0, 0.0]
+
+
 @settings(max_examples=100, deadline=None)
-@given(thrust=f32(), q=st.lists(f32(), min_size=4, max_size=4), rates=st.lists(f32(), min_size=3, max_size=3),
-       controls=st.lists(f32(), min_size=4, max_size=4))
+@given(thrust=f32(), q=st.one_of(st.just(_LEVEL), st.lists(f32(), min_size=4, max_size=4)),
+       rates=st.one_of(st.just([0.0, 0.0, 0.0]), st.lists(f32(), min_size=3, max_size=3)),
+       controls=st.one_of(st.just([0.0, 0.0, 0.0, 0.5]), st.lists(f32(), min_size=4, max_size=4)))
+@example(thrust=math.nan, q=_LEVEL, rates=[0.0, 0.0, 0.0], controls=[0.0, 0.0, math.nan, 0.5])
+@example(thrust=0.5, q=[math.nan, 0.0, 0.0, 0.0], rates=[math.inf, 0.0, 0.0], controls=[0.0, 0.0, 0.0, math.inf])
 def test_setpoints_with_any_special_float_are_rejected_or_finite_while_flying(thrust, q, rates, controls) -> None:
     """Armed in OFFBOARD: a setpoint with any float32 special is rejected (counted) or applied
-    finite; the commands the plant then flies stay finite and in range."""
+    finite; the commands the plant then flies stay finite and in range. (The other fields are often
+    valid, so that one special field alone must be what is refused: the mutation pass found a NaN
+    thrust beside a valid quaternion was never drawn.)"""
     with vehicle(model="paper", scenario="hover") as (server, sent, commands):
         _go_offboard_armed(server, sent)
         mav = m2.MAVLink(None, 245, 191)

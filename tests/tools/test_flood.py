@@ -7,7 +7,8 @@ The flight must complete (exit 0, no failsafe, no resumed offboard), fly exactly
 steps the lockstep vehicle), and both processes' summaries must show the garbage counted: bytes
 skipped, bad CRCs, NaN fields rejected, foreign senders refused. (The spoofed NaN commands are
 refused with ACKs addressed to 245/191, so the companion also sees refusals it did not cause while
-asking for offboard control and arming; it asks again.)
+asking for offboard control and arming: a refusal followed by the acceptance of its own command is
+not taken as its answer.)
 """
 
 from __future__ import annotations
@@ -204,9 +205,10 @@ def test_a_flooded_lockstep_flight_flies_as_the_clean_one_and_counts_the_garbage
           f"vehicle {v}; companion {c}")
     # lockstep flights are deterministic to the last digit (two clean ones agree exactly), so a flooded
     # flight in which nothing was applied is the clean flight: J1 and J2 equal, not close (garbage stamped
-    # ahead never steps the lockstep vehicle; one garbage-stepped tick moved J1 by 6e-11). Open finding
-    # (2026-12-15): in about one run in four the flooded flight differs (J1 51.912 vs 51.226), so something
-    # of the flood still reaches the flight; reported as an expected failure, with the numbers, until found.
-    if (ctl["J1"], ctl["J2"]) != (clean["J1"], clean["J2"]):
-        pytest.xfail(f"known open race: flooded J1 {ctl['J1']!r} J2 {ctl['J2']!r} vs clean {clean['J1']!r} "
-                     f"{clean['J2']!r}")
+    # ahead never steps the lockstep vehicle; one garbage-stepped tick moved J1 by 6e-11). Until
+    # 2026-12-21 about one run in six differed (J1 51.912 vs 51.226): the vehicle's refusal of a spoofed
+    # NaN arm command, addressed to the companion's ids, came just before the acceptance of the
+    # companion's own arm and was taken as its answer (it flew neutral setpoints until the heartbeat
+    # said armed). A refusal now waits out CompanionConfig.ack_grace (0.1 s) for a contradicting acceptance.
+    assert (ctl["J1"], ctl["J2"]) == (clean["J1"], clean["J2"]), (ctl["refusals_contradicted"], ctl["arm_refusals"])
+    assert ctl["arm_refusals"] == 0
