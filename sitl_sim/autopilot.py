@@ -1,23 +1,16 @@
-"""PX4-like commander: flight modes, arming, the offboard rules and the offboard-loss failsafe.
+"""What every autopilot personality (:mod:`sitl_sim.firmware`) shares: MAV_RESULT and MAV_SEVERITY
+values, the STATUSTEXT sentence, a decoded offboard setpoint, and the command a setpoint becomes.
 
-Times are simulated seconds since boot. The commander turns the latest offboard setpoint (already
-in ENU/FLU, converted at the MAVLink boundary) or its own position controller into the
-:class:`ActuatorCommand` the plant holds over the next control period, and queues
-:class:`StatusEvent` sentences that the link sends as STATUSTEXT on every link.
+Kept free of pymavlink; times are simulated seconds since boot, frames ENU/FLU.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-from enum import Enum
+from dataclasses import dataclass
 
 import numpy as np
 
-from sitl_sim.params import ParamTable
 from sitl_sim.plant import ActuatorCommand, ActuatorMode, VehicleState
-from sitl_sim.position_control import PositionController
-from sitl_sim.vehicle import VehicleParams
 
 # MAV_RESULT values (kept here so this module stays free of pymavlink)
 RESULT_ACCEPTED = 0
@@ -32,48 +25,7 @@ SEV_WARNING = 4
 SEV_NOTICE = 5
 SEV_INFO = 6
 
-FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that forces (PX4)
-
-
-class FlightMode(Enum):
-    """PX4 flight modes as (main mode, sub mode) of the custom_mode field."""
-
-    MANUAL = (1, 0)
-    ALTCTL = (2, 0)
-    POSCTL = (3, 0)
-    AUTO_READY = (4, 1)
-    AUTO_TAKEOFF = (4, 2)
-    AUTO_LOITER = (4, 3)
-    AUTO_MISSION = (4, 4)
-    AUTO_RTL = (4, 5)
-    AUTO_LAND = (4, 6)
-    ACRO = (5, 0)
-    OFFBOARD = (6, 0)
-    STABILIZED = (7, 0)
-
-    @property
-    def custom_mode(self) -> int:
-        main, sub = self.value
-        return (main << 16) | (sub << 24)
-
-    @property
-    def label(self) -> str:
-        return {"AUTO_LOITER": "HOLD", "AUTO_LAND": "LAND"}.get(self.name, self.name)
-
-    @classmethod
-    def from_px4(cls, main: int, sub: int) -> "FlightMode | None":
-        key = (main, sub if main == 4 else 0)
-        return next((mode for mode in cls if mode.value == key), None)
-
-
-SUPPORTED_MODES = (FlightMode.OFFBOARD, FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.AUTO_LAND)
-
-
-class Failsafe(Enum):
-    """Failsafe causes; the value is the sentence a user reads (STATUSTEXT ≤ 50 chars)."""
-
-    OFFBOARD_LOSS = "Failsafe: offboard lost, holding position"
-    LANDING = "Failsafe: landing"
+FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that forces (PX4 and ArduPilot)
 
 
 @dataclass
@@ -91,6 +43,10 @@ class OffboardSetpoint:
     kind 'attitude' (SET_ATTITUDE_TARGET): thrust normalised 0..1 or None (ignored), attitude
     quaternion FLU->ENU or None, body rates FLU [rad/s] or None.
     kind 'actuator' (SET_ACTUATOR_CONTROL_TARGET group 0): torque normalised -1..1 (FLU), thrust 0..1.
+    kind 'hold': a well-formed setpoint that tells the firmware to stop taking setpoints and hold
+    (ArduCopter's answer to type_mask combinations it does not fly).
+    ``climb_rate`` [m/s, up]: where the firmware reads the thrust field as a climb rate (ArduCopter
+    without GUID_OPTIONS bit 3); then ``thrust`` is None.
     ``stamp_ms`` is the sender's time_boot_ms (lockstep matches it to the step).
     """
 
@@ -100,181 +56,15 @@ class OffboardSetpoint:
     attitude: np.ndarray | None = None
     rates: np.ndarray | None = None
     torque: np.ndarray | None = None
+    climb_rate: float | None = None
 
 
-@dataclass
-class Commander:
-    """Flight modes, arming and the offboard rules of PX4, on simulated time."""
+def setpoint_command(sp: OffboardSetpoint, thrust: float, state: VehicleState) -> ActuatorCommand:
+    """An attitude-kind setpoint with ``thrust`` [N] as the plant's command: its attitude, else its body
+    rates, else the present attitude."""
+    if sp.attitude is not None:
+        return ActuatorCommand(ActuatorMode.ATTITUDE, thrust=thrust, attitude=sp.attitude)
+    if sp.rates is not None:
+        return ActuatorCommand(ActuatorMode.RATES, thrust=thrust, rates=sp.rates)
+    return ActuatorCommand(ActuatorMode.ATTITUDE, thrust=thrust, attitude=state.quaternion.copy())
 
-    vehicle: VehicleParams
-    params: ParamTable
-    armed: bool = False
-    mode: FlightMode = FlightMode.AUTO_LOITER
-    failsafe: Failsafe | None = None
-    events: list[StatusEvent] = field(default_factory=list)
-    scenario_started_at: float | None = None
-    landed: bool = True
-    # offboard stream
-    _stream_start: float = -math.inf
-    _last_sp_time: float = -math.inf
-    _last_attitude: OffboardSetpoint | None = None
-    _last_attitude_t: float = -math.inf
-    _last_actuator: OffboardSetpoint | None = None
-    _last_actuator_t: float = -math.inf
-    _thrust_norm: float = 0.0
-    # hold / land
-    _hold_target: np.ndarray | None = None
-    _hold_yaw: float = 0.0
-    _failsafe_t: float = 0.0
-    _landed_since: float | None = None
-    failsafe_count: int = 0
-
-    def __post_init__(self) -> None:
-        self.position_controller = PositionController(self.vehicle)
-        self._thrust_max = self.vehicle.thrust_max
-        self._torque_max = self.vehicle.torque_max
-
-    # ------------------------------------------------------------------ inputs
-    def say(self, text: str, severity: int = SEV_INFO) -> None:
-        self.events.append(StatusEvent(text[:50], severity))
-
-    def on_setpoint(self, t: float, sp: OffboardSetpoint) -> None:
-        """Record a valid offboard setpoint received at simulated time t [s]."""
-        if t - self._last_sp_time >= 0.5:  # a gap of 0.5 s is not "> 2 Hz": the stream starts over
-            self._stream_start = t
-        self._last_sp_time = t
-        if sp.kind == "actuator":
-            self._last_actuator, self._last_actuator_t = sp, t
-        else:
-            self._last_attitude, self._last_attitude_t = sp, t
-            if sp.thrust is not None:
-                self._thrust_norm = sp.thrust
-
-    def offboard_ready(self, t: float) -> bool:
-        """PX4's rule: setpoints streamed at > 2 Hz (no gap over 0.5 s) for at least 1 s."""
-        return t - self._last_sp_time < 0.5 and t - self._stream_start >= 1.0
-
-    def request_mode(self, t: float, mode: FlightMode | None, state: VehicleState) -> int:
-        """DO_SET_MODE / SET_MODE; returns a MAV_RESULT and says why on refusal."""
-        if mode is None:
-            self.say("Mode change denied: unknown mode", SEV_WARNING)
-            return RESULT_UNSUPPORTED
-        if mode not in SUPPORTED_MODES:
-            self.say(f"{mode.label} not available: no RC in this SITL", SEV_WARNING)
-            return RESULT_UNSUPPORTED
-        if mode is FlightMode.OFFBOARD and not self.offboard_ready(t):
-            self.say("Offboard denied: stream setpoints >2 Hz for 1 s", SEV_WARNING)
-            return RESULT_TEMPORARILY_REJECTED
-        self.failsafe = None  # a mode the user asks for ends any failsafe
-        self._enter(t, mode, state)
-        return RESULT_ACCEPTED
-
-    def request_arm(self, t: float, arm: bool, force: bool, state: VehicleState) -> int:
-        """COMPONENT_ARM_DISARM; returns a MAV_RESULT."""
-        if arm:
-            if self.armed:
-                return RESULT_ACCEPTED
-            if self.mode is FlightMode.OFFBOARD and not self.offboard_ready(t) and not force:
-                self.say("Arming denied: no offboard setpoints", SEV_WARNING)
-                return RESULT_TEMPORARILY_REJECTED
-            self.armed = True
-            self.position_controller.reset()
-            self.say("Armed by external command")
-            if self.mode in (FlightMode.AUTO_LOITER, FlightMode.POSCTL):
-                self._capture_hold(state)
-            self._maybe_start_scenario(t)
-            return RESULT_ACCEPTED
-        if not self.armed:
-            return RESULT_ACCEPTED
-        if not (state.on_ground or self.landed) and not force:
-            self.say("Disarming denied: not landed", SEV_WARNING)
-            return RESULT_TEMPORARILY_REJECTED
-        self._disarm("Disarmed by external command")
-        return RESULT_ACCEPTED
-
-    # ------------------------------------------------------------------ internals
-    def _disarm(self, why: str) -> None:
-        self.armed = False
-        self.failsafe = None
-        self._landed_since = None
-        self.say(why)
-
-    def _capture_hold(self, state: VehicleState) -> None:
-        self._hold_target = state.position.copy()
-        self._hold_yaw = float(state.euler[2])
-        self.position_controller.reset()
-
-    def _enter(self, t: float, mode: FlightMode, state: VehicleState) -> None:
-        changed = mode is not self.mode
-        if mode is FlightMode.OFFBOARD:
-            self.failsafe = None
-        if mode in (FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.AUTO_LAND):
-            self._capture_hold(state)
-        self.mode = mode
-        if changed:
-            self.say(f"Mode: {mode.label}")
-        self._maybe_start_scenario(t)
-
-    def _maybe_start_scenario(self, t: float) -> None:
-        if self.scenario_started_at is None and self.armed and self.mode is FlightMode.OFFBOARD:
-            self.scenario_started_at = t
-            self.say("Scenario clock started (armed in OFFBOARD)")
-
-    # ------------------------------------------------------------------ the tick
-    def update(self, t: float, state: VehicleState, dt: float) -> ActuatorCommand:
-        """Supervise (failsafe, landing) and return the command for [t, t + dt]."""
-        self.landed = state.on_ground
-        if self.armed and self.mode is FlightMode.OFFBOARD:
-            if t - self._last_sp_time > self.params["COM_OF_LOSS_T"]:
-                self.failsafe_count += 1
-                self._failsafe_t = t
-                self.say(Failsafe.OFFBOARD_LOSS.value, SEV_CRITICAL)
-                self._enter(t, FlightMode.AUTO_LOITER, state)
-                self.failsafe = Failsafe.OFFBOARD_LOSS
-        if (
-            self.armed
-            and self.failsafe is Failsafe.OFFBOARD_LOSS
-            and self.mode is FlightMode.AUTO_LOITER
-            and t - self._failsafe_t >= self.params["UAV_FS_HOLD_T"]
-        ):
-            self.say(Failsafe.LANDING.value, SEV_CRITICAL)
-            self._enter(t, FlightMode.AUTO_LAND, state)
-            self.failsafe = Failsafe.LANDING
-        if self.armed and self.mode is FlightMode.AUTO_LAND and state.on_ground:
-            if self._landed_since is None:
-                self._landed_since = t
-                self.say("Landing detected")
-            elif t - self._landed_since >= self.params["COM_DISARM_LAND"]:
-                self._disarm("Disarmed after landing")
-        if not self.armed:
-            return ActuatorCommand(ActuatorMode.IDLE)
-        if self.mode is FlightMode.OFFBOARD:
-            return self._offboard_command(t, state, dt)
-        if self._hold_target is None:
-            self._capture_hold(state)
-        assert self._hold_target is not None
-        if self.mode is FlightMode.AUTO_LAND:
-            return self.position_controller.command(
-                state, self._hold_target, self._hold_yaw, dt, descend_speed=self.params["MPC_LAND_SPEED"]
-            )
-        if state.on_ground:  # armed on the ground in HOLD: idle, do not take off
-            return ActuatorCommand(ActuatorMode.ATTITUDE, thrust=0.0, attitude=state.quaternion.copy())
-        return self.position_controller.command(state, self._hold_target, self._hold_yaw, dt)
-
-    def _offboard_command(self, t: float, state: VehicleState, dt: float) -> ActuatorCommand:
-        fmax = self._thrust_max
-        act = self._last_actuator
-        if act is not None and t - self._last_actuator_t <= 0.1 and self._last_actuator_t >= self._last_attitude_t - 0.1:
-            assert act.torque is not None and act.thrust is not None
-            return ActuatorCommand(
-                ActuatorMode.DIRECT, thrust=act.thrust * fmax, torque=act.torque * self._torque_max
-            )
-        sp = self._last_attitude
-        if sp is None:
-            return self.position_controller.command(state, state.position, float(state.euler[2]), dt)
-        thrust = self._thrust_norm * fmax
-        if sp.attitude is not None:
-            return ActuatorCommand(ActuatorMode.ATTITUDE, thrust=thrust, attitude=sp.attitude)
-        if sp.rates is not None:
-            return ActuatorCommand(ActuatorMode.RATES, thrust=thrust, rates=sp.rates)
-        return ActuatorCommand(ActuatorMode.ATTITUDE, thrust=thrust, attitude=state.quaternion.copy())

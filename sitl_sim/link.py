@@ -38,6 +38,7 @@ class LinkStats(FrameStats):
     not_for_us: int = 0
     disallowed_sender: int = 0
     unsupported: int = 0
+    setpoints_ignored: int = 0  # well-formed setpoints the firmware does not take (its mode, type_mask)
     frames_sent: int = 0
     frames_dropped: int = 0
 

@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from controller import frames
 from sitl_sim import kernels
-from sitl_sim.autopilot import Commander, FlightMode, OffboardSetpoint
+from sitl_sim.autopilot import OffboardSetpoint
 from sitl_sim.plant import VehicleState
 
 # SET_ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK)
@@ -54,7 +54,8 @@ STREAMED = {
 }
 
 
-def _finite(*values: float) -> bool:
+def finite(*values: float) -> bool:
+    """Whether every value is a finite number."""
     return all(math.isfinite(v) for v in values)
 
 
@@ -63,7 +64,7 @@ def decode_attitude_target(msg: mavlink2.MAVLink_set_attitude_target_message) ->
     mask = int(msg.type_mask)
     thrust = None
     if not mask & IGNORE_THRUST:
-        if not _finite(msg.thrust) or not 0.0 <= msg.thrust <= 1.0:
+        if not finite(msg.thrust) or not 0.0 <= msg.thrust <= 1.0:
             return f"thrust {msg.thrust} outside 0..1"
         thrust = float(msg.thrust)
     attitude = None
@@ -95,12 +96,21 @@ def decode_actuator_target(msg: mavlink2.MAVLink_set_actuator_control_target_mes
     if msg.group_mlx != 0:
         return f"actuator group {msg.group_mlx} unsupported (only group 0)"
     c = [float(v) for v in msg.controls[:4]]
-    if not _finite(*c):
+    if not finite(*c):
         return "actuator controls not finite"
     if max(abs(v) for v in c[:3]) > 1.0 or not 0.0 <= c[3] <= 1.0:
         return f"actuator controls {c} outside -1..1 / thrust 0..1"
     torque = frames.frd_to_flu(np.array(c[:3]))
     return OffboardSetpoint("actuator", int(msg.time_usec // 1000), thrust=c[3], torque=torque)
+
+
+#: The telemetry :func:`telemetry` builds, in its order (the firmwares' streams choose among them)
+TELEMETRY = (
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
+)
 
 
 def telemetry(state: VehicleState, t_ms: int, gravity: float) -> list[mavlink2.MAVLink_message]:
@@ -121,42 +131,16 @@ def telemetry(state: VehicleState, t_ms: int, gravity: float) -> list[mavlink2.M
     ]
 
 
-def heartbeat(cmd: Commander) -> mavlink2.MAVLink_heartbeat_message:
-    """HEARTBEAT as PX4 sends it: quadrotor, PX4 autopilot, custom mode, armed flag, state."""
-    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if cmd.armed:
-        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-    if cmd.mode is FlightMode.OFFBOARD or cmd.mode.value[0] == 4:  # PX4's auto_mode_flags
-        base |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-    elif cmd.mode is FlightMode.POSCTL:
-        base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-    if cmd.failsafe is not None:
-        status = mavlink2.MAV_STATE_CRITICAL
-    elif cmd.armed:
-        status = mavlink2.MAV_STATE_ACTIVE
-    else:
-        status = mavlink2.MAV_STATE_STANDBY
-    return mavlink2.MAVLink_heartbeat_message(
-        mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base, cmd.mode.custom_mode, status, 3
-    )
-
-
-def extended_sys_state(cmd: Commander, on_ground: bool) -> mavlink2.MAVLink_extended_sys_state_message:
-    if on_ground:
-        landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
-    elif cmd.armed and cmd.mode is FlightMode.AUTO_LAND:
-        landed = mavlink2.MAV_LANDED_STATE_LANDING
-    else:
-        landed = mavlink2.MAV_LANDED_STATE_IN_AIR
-    return mavlink2.MAVLink_extended_sys_state_message(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed)
-
-
-def sys_status(errors_comm: int, load_permille: int, ready: bool = True) -> mavlink2.MAVLink_sys_status_message:
-    """SYS_STATUS as PX4 sends it: the pre-arm bit only in health, and only once it may arm (measured on
-    PX4 SITL; docs/conformance/px4-752ecd3d.json)."""
-    health = _SENSORS | (mavlink2.MAV_SYS_STATUS_PREARM_CHECK if ready else 0)
+def sys_status(errors_comm: int, load_permille: int, prearm_present: bool = False,
+               ready: bool = True) -> mavlink2.MAVLink_sys_status_message:
+    """SYS_STATUS. The pre-arm bit: PX4 sets it only in health, once it may arm (measured on PX4 SITL;
+    docs/conformance/px4-752ecd3d.json); ArduPilot marks it present and enabled too
+    (``prearm_present``), healthy once its checks pass."""
+    bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+    present = _SENSORS | (bit if prearm_present else 0)
+    health = _SENSORS | (bit if ready else 0)
     return mavlink2.MAVLink_sys_status_message(
-        _SENSORS, _SENSORS, health, min(load_permille, 1000), 0xFFFF, -1, -1, 0, min(errors_comm, 0xFFFF), 0, 0, 0, 0
+        present, present, health, min(load_permille, 1000), 0xFFFF, -1, -1, 0, min(errors_comm, 0xFFFF), 0, 0, 0, 0
     )
 
 
@@ -171,10 +155,10 @@ def autopilot_version(sysid: int) -> mavlink2.MAVLink_autopilot_version_message:
     )
 
 
-def param_value(name: str, value: float, count: int, index: int) -> mavlink2.MAVLink_param_value_message:
-    return mavlink2.MAVLink_param_value_message(
-        name.encode("ascii"), float(value), mavlink2.MAV_PARAM_TYPE_REAL32, count, index
-    )
+def param_value(name: str, value: float, count: int, index: int,
+                ptype: int = mavlink2.MAV_PARAM_TYPE_REAL32) -> mavlink2.MAVLink_param_value_message:
+    """PARAM_VALUE; the value travels as a float either way (PX4 and ArduPilot both do so for integers)."""
+    return mavlink2.MAVLink_param_value_message(name.encode("ascii"), float(value), ptype, count, index)
 
 
 def param_id(raw: bytes | str) -> str:
@@ -184,9 +168,3 @@ def param_id(raw: bytes | str) -> str:
     return raw.split("\x00", 1)[0].strip()
 
 
-def mode_from_px4(base_mode: float, main: float, sub: float) -> FlightMode | None:
-    """DO_SET_MODE params -> FlightMode (None if not a PX4 custom mode we know)."""
-    if not _finite(base_mode, main) or not int(base_mode) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return None
-    sub_i = int(sub) if _finite(sub) else 0
-    return FlightMode.from_px4(int(main), sub_i)

@@ -1,7 +1,8 @@
 """The vehicle's MAVLink parameters (PARAM_REQUEST_LIST / _READ / PARAM_SET / PARAM_VALUE).
 
-PX4 names where PX4 has the parameter, ``UAV_*`` for this SITL's own. All REAL32; read-only entries
-(the airframe) answer a PARAM_SET with their unchanged value, which is how PX4 signals a refusal.
+Each firmware personality has its own table (:mod:`sitl_sim.firmware`). PX4's: PX4 names where PX4
+has the parameter, ``UAV_*`` for this SITL's own, all REAL32. Read-only entries (the airframe) answer
+a PARAM_SET with their unchanged value, which is how both autopilots signal a refusal.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ import math
 from dataclasses import dataclass
 
 from sitl_sim.vehicle import VehicleParams
+
+REAL32, INT8, INT16, INT32 = 9, 2, 4, 6  # MAV_PARAM_TYPE
 
 
 @dataclass
@@ -22,6 +25,8 @@ class Param:
     minimum: float
     maximum: float
     description: str
+    ptype: int = REAL32  # MAV_PARAM_TYPE on the wire
+    integer: bool = False  # only whole values (ArduPilot's INT8/16/32 parameters)
 
 
 class ParamTable:
@@ -33,6 +38,7 @@ class ParamTable:
 
     @classmethod
     def for_vehicle(cls, vehicle: VehicleParams, control_period: float) -> "ParamTable":
+        """PX4's table (and this SITL's airframe as UAV_*)."""
         tmax = vehicle.torque_max
         return cls(
             [
@@ -78,5 +84,7 @@ class ParamTable:
             return False, f"{name} is read-only (from the vehicle file)"
         if not math.isfinite(value) or not p.minimum <= value <= p.maximum:
             return False, f"{name}={value} outside [{p.minimum:g}, {p.maximum:g}]"
+        if p.integer and value != round(value):
+            return False, f"{name} takes whole numbers, got {value}"
         p.value = float(value)
         return True, ""

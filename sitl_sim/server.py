@@ -25,17 +25,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_sim import kernels
 from sitl_sim import mavlink_vehicle as mv
-from sitl_sim.autopilot import (
-    FORCE_MAGIC,
-    RESULT_ACCEPTED,
-    RESULT_DENIED,
-    RESULT_UNSUPPORTED,
-    SEV_WARNING,
-    Commander,
-    FlightMode,
-)
+from sitl_sim.autopilot import FORCE_MAGIC, RESULT_ACCEPTED, RESULT_DENIED, RESULT_UNSUPPORTED, SEV_WARNING
+from sitl_sim.firmware import FIRMWARES, make_firmware
 from sitl_sim.link import UdpEndpoint
-from sitl_sim.params import ParamTable
 from sitl_sim.plant import make_plant
 from sitl_sim.scenario import make_scenario
 from sitl_sim.sensors import Measurement, Sensors, load_sensors
@@ -72,8 +64,14 @@ class SitlConfig:
     sensor_seed: int = 0
     zenoh_connect: tuple[str, ...] = ()  # publish uav/<sysid>/sitl/status to these Zenoh peers (opt-in)
     gcs_decimation: int = 10  # telemetry to the GCS link every n-th step
+    firmware: str = "px4"  # the autopilot personality (sitl_sim.firmware): px4 or ardupilot
+    ready_time: float | None = None  # [s] simulated until the estimator is ready (ardupilot; None: its default)
 
     def validate(self) -> None:
+        if self.firmware not in FIRMWARES:
+            raise ValueError(f"--firmware must be one of {', '.join(FIRMWARES)}, got {self.firmware!r}")
+        if self.ready_time is not None and not (self.ready_time >= 0 and math.isfinite(self.ready_time)):
+            raise ValueError(f"--ready-time must be >= 0 s, got {self.ready_time}")
         if not 1 <= self.sysid <= 255:
             raise ValueError(f"--sysid must be 1..255, got {self.sysid}")
         if not self.speed > 0 or not math.isfinite(self.speed):
@@ -138,12 +136,14 @@ class SitlServer:
             raise
         self.plant = make_plant(cfg.model, self.vehicle, ground=self.scenario.ground, physics_rate_hz=cfg.physics_rate)
         self.plant.reset(self.scenario.initial)
-        self.params = ParamTable.for_vehicle(self.vehicle, cfg.control_period)
+        self.firmware = make_firmware(cfg.firmware, self.vehicle, cfg.control_period, cfg.ready_time)
+        self.commander = self.firmware  # its modes, arming and failsafes (the name the tests know it by)
+        self.params = self.firmware.params
         self.sensors = Sensors(load_sensors(cfg.sensors), cfg.control_period, cfg.sensor_seed)
         self._sensors_from_start = False  # the error processes restart, seeded, at the scenario's start
         self._sent_ms = 0  # the timestamp the last telemetry carried (a setpoint answers it)
         self._sample_lost = False  # this step's telemetry was lost: lockstep does not wait for an answer
-        self.commander = Commander(self.vehicle, self.params)
+        self._unstreamed = False  # nothing was streamed this step (not asked for yet): lockstep paces by the clock
         self.t = 0.0  # simulated time since boot [s]
         self.steps = 0
         self.lockstep_timeouts = 0
@@ -247,7 +247,10 @@ class SitlServer:
         while self._stop_reason is None:
             start = time.monotonic()
             deadline = start + (period if self._free_running else self.cfg.lockstep_timeout)
-            if not self._sample_lost:  # a lost sample gets no answer: step on (deterministically)
+            if self._unstreamed:  # nothing to answer (no stream asked for yet): at the clock's pace
+                self._wait_until(start + period)
+                self._step_ready = True
+            elif not self._sample_lost:  # a lost sample gets no answer: step on (deterministically)
                 self._wait_until(deadline, until_setpoint=True)
             else:
                 self._poll()
@@ -292,12 +295,11 @@ class SitlServer:
         started = self.commander.scenario_started_at is not None
         frozen = self.scenario.frozen_until_start and not started
         if not self.scenario.ground:
-            landing = self.commander.armed and self.commander.mode is FlightMode.AUTO_LAND
-            if landing and not self.plant.ground:
+            if self.firmware.landing and not self.plant.ground:
                 # no ground plane in this scenario: land on the home altitude (z = 0), or just below
                 # the vehicle if it is already lower
                 self.plant.set_ground(True, min(0.0, float(self._state.position[2]) - 0.5))
-            elif self.commander.mode is FlightMode.OFFBOARD and self.plant.ground:
+            elif self.firmware.offboard and self.plant.ground:
                 self.plant.set_ground(False)
         t1 = time.perf_counter()
         if frozen:
@@ -349,8 +351,14 @@ class SitlServer:
         self._sample_lost = meas is None
         if meas is None:  # the estimator's output never left the vehicle this period
             return
+        streams, ready = self.firmware.streams, self.firmware.ready(self.t)
+        due = [mid for mid in mv.TELEMETRY if streams.due(mid, meas.time_ms)
+               and (ready or mid != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]  # no origin: no local position
+        self._unstreamed = not due
+        if not due:
+            return
         self._sent_ms = meas.time_ms
-        msgs = mv.telemetry(meas.state, meas.time_ms, self.vehicle.body.gravity)
+        msgs = [m for m in mv.telemetry(meas.state, meas.time_ms, self.vehicle.body.gravity) if m.get_msgId() in due]
         self.main.send(*msgs)  # one datagram per step
         if len(self.links) > 1 and self.steps % self.cfg.gcs_decimation == 0:
             for link in self.links[1:]:
@@ -358,20 +366,17 @@ class SitlServer:
 
     def _send_heartbeat(self) -> None:
         if self.zenoh is not None:
-            c = self.commander
+            c = self.firmware
             self._zpub.put(json.dumps({
-                "schema": "uav.sitl.status/1", "t": self.t, "scenario_t": self.scenario_time, "mode": c.mode.label,
-                "armed": c.armed, "failsafe": c.failsafe.value if c.failsafe else None, "landed": self._state.on_ground,
+                "schema": "uav.sitl.status/1", "t": self.t, "scenario_t": self.scenario_time, "mode": c.mode_label,
+                "armed": c.armed, "failsafe": c.failsafe_text, "landed": self._state.on_ground,
                 "lockstep_timeouts": self.lockstep_timeouts}).encode())
         self._last_hb_sim = self.t
         self._last_hb_wall = time.monotonic()
         errors = sum(l.stats.bad_crc + l.stats.bad_frames + l.stats.bad_signature for l in self.links)
         wall = max(time.monotonic() - self._wall_start, 1e-9)
-        self._broadcast(
-            mv.heartbeat(self.commander),
-            mv.sys_status(errors, int(1000 * self._busy / wall)),
-            mv.extended_sys_state(self.commander, self._state.on_ground),
-        )
+        self._broadcast(self.firmware.heartbeat(),
+                        *self.firmware.status_messages(errors, int(1000 * self._busy / wall), self._state.on_ground))
 
     # ------------------------------------------------------------------ input
     def _poll(self) -> None:
@@ -413,10 +418,7 @@ class SitlServer:
         if mid in (mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET):
             if not self._for_us(link, msg, msg.target_system):
                 return
-            if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
-                sp = mv.decode_attitude_target(msg)
-            else:
-                sp = mv.decode_actuator_target(msg)
+            sp = self.firmware.decode_setpoint(msg)
             stamp = msg.time_boot_ms if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET else msg.time_usec // 1000
             if isinstance(sp, str):
                 link.stats.rejected_fields += 1
@@ -427,6 +429,9 @@ class SitlServer:
                 return
             if stamp >= self._sent_ms:
                 self._step_ready = True
+            if sp is None:  # well formed, but this firmware does not take it (mode, type_mask)
+                link.stats.setpoints_ignored += 1
+                return
             self.commander.on_setpoint(self.t, sp)
             return
         if mid in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG, mavlink2.MAVLINK_MSG_ID_COMMAND_INT):
@@ -446,9 +451,14 @@ class SitlServer:
         if mid == mavlink2.MAVLINK_MSG_ID_SET_MODE:
             if not self._for_us(link, msg, msg.target_system):
                 return
-            mode = mv.mode_from_px4(msg.base_mode, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
-            self.commander.request_mode(self.t, mode, self._state)
+            self.commander.request_mode(self.t, self.firmware.mode_from_set_mode(msg.base_mode, msg.custom_mode),
+                                        self._state)
             self._flush_events()
+            return
+        if mid == mavlink2.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
+            if self._for_us(link, msg, msg.target_system) and not self.firmware.request_data_stream(
+                    msg.req_stream_id, float(msg.req_message_rate), bool(msg.start_stop)):
+                link.stats.unsupported += 1
             return
         if mid in (
             mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
@@ -467,7 +477,7 @@ class SitlServer:
         self._send_heartbeat_now_if_mode_changed()
 
     def _send_heartbeat_now_if_mode_changed(self) -> None:
-        key = (self.commander.armed, self.commander.mode, self.commander.failsafe)
+        key = self.firmware.state_key
         if self._hb_key != key:
             self._hb_key = key
             self._send_heartbeat()
@@ -481,10 +491,15 @@ class SitlServer:
             force = math.isfinite(msg.param2) and int(msg.param2) == FORCE_MAGIC
             return self.commander.request_arm(self.t, msg.param1 == 1.0, force, self._state)
         if c == mavlink2.MAV_CMD_DO_SET_MODE:
-            mode = mv.mode_from_px4(msg.param1, msg.param2, msg.param3)
+            mode = self.firmware.mode_from_command(msg.param1, msg.param2, msg.param3)
             return self.commander.request_mode(self.t, mode, self._state)
         if c == mavlink2.MAV_CMD_NAV_LAND:
-            return self.commander.request_mode(self.t, FlightMode.AUTO_LAND, self._state)
+            return self.firmware.land(self.t, self._state)
+        if c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if not mv.finite(msg.param1, msg.param2) or msg.param1 != int(msg.param1):
+                link.stats.rejected_fields += 1
+                return RESULT_DENIED
+            return self.firmware.set_message_interval(int(msg.param1), msg.param2)
         if c in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             wanted = 148 if c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else msg.param1
             if wanted == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -502,7 +517,7 @@ class SitlServer:
         mid = msg.get_msgId()
         if mid == mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             for i, name in enumerate(table.names()):
-                link.send(mv.param_value(name, table[name], n, i))
+                link.send(mv.param_value(name, table[name], n, i, table.get(name).ptype))
             return
         name = mv.param_id(msg.param_id)
         if mid == mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
@@ -510,7 +525,7 @@ class SitlServer:
             if p is None:
                 link.stats.rejected_fields += 1
                 return
-            link.send(mv.param_value(p.name, p.value, n, table.index(p.name)))
+            link.send(mv.param_value(p.name, p.value, n, table.index(p.name), p.ptype))
             return
         p = table.get(name)
         if p is None:
@@ -521,9 +536,9 @@ class SitlServer:
             link.stats.rejected_fields += 1
             self.commander.say(f"Param rejected: {why}"[:50], SEV_WARNING)
             self._flush_events()
-            link.send(mv.param_value(p.name, p.value, n, table.index(p.name)))
+            link.send(mv.param_value(p.name, p.value, n, table.index(p.name), p.ptype))
         else:  # like PX4, a change is announced on every link
-            self._broadcast(mv.param_value(p.name, p.value, n, table.index(p.name)))
+            self._broadcast(mv.param_value(p.name, p.value, n, table.index(p.name), p.ptype))
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> SitlSummary:
@@ -536,11 +551,11 @@ class SitlServer:
             realtime_factor=self.t / wall if wall > 0 else 0.0,
             lockstep_timeouts=self.lockstep_timeouts,
             free_steps=self.free_steps,
-            failsafes=self.commander.failsafe_count,
+            failsafes=self.firmware.failsafe_count,
             touchdown_speed_max=self.plant.touchdown_speed_max,
             links={link.name: link.stats.as_dict() for link in self.links},
             profile={**self.profile, "step_s": self._busy},
-            final_mode=self.commander.mode.label,
+            final_mode=self.firmware.mode_label,
             armed=self.commander.armed,
             exit_reason=self._stop_reason or "running",
         )

@@ -47,9 +47,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"uav-mutate: the tests do not pass unmutated ({base.verdict}): {base.failed}\n{base.tail}",
                   file=sys.stderr)
             return 1
+    tracked = set(mutation.source_files())
     try:
         for m in chosen:  # every mutation must apply before anything runs
             m.mutated()
+            if m.path not in tracked:
+                raise mutation.MutationError(f"mutation {m.name}: {m.path} is not tracked by git, and the copy holds "
+                                             "tracked files only: git add it first")
     except mutation.MutationError as exc:
         print(f"uav-mutate: {exc}", file=sys.stderr)
         return 2

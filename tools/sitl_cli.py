@@ -45,6 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", metavar="FILE.mcap", help="log the ground truth (state, d, commands) for evaluation")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
                    help="publish uav/<sysid>/sitl/status (mode, armed, failsafe) to this Zenoh peer, e.g. uav-ctl's")
+    p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
+                   help="the autopilot it behaves as on the wire (default px4; docs/sitl.md#firmware-personalities)")
+    p.add_argument("--ready-time", type=non_negative, metavar="S",
+                   help="ardupilot: simulated seconds until the estimator is ready to arm (default 2; real SITL ~33)")
     p.add_argument("--sensors", default="none", metavar="PRESET|FILE",
                    help="what the estimator reports instead of the truth: none (default), ekf-good, ekf-typical, "
                         "ekf-poor, or a TOML file of sitl_sim.sensors.SensorModel keys")
@@ -80,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
             remote=parse_hostport(args.remote, "--remote"),
             model=args.model,
             scenario=args.scenario,
+            firmware=args.firmware,
+            ready_time=args.ready_time,
             lockstep=args.lockstep,
             speed=args.speed,
             sysid=args.sysid,

@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m2
 
 from sitl_sim import mavlink_vehicle as mv
-from sitl_sim.autopilot import SUPPORTED_MODES, FlightMode
+from sitl_sim.firmware.px4 import SUPPORTED_MODES, FlightMode
 from sitl_sim.link import UdpEndpoint, free_udp_port
 from sitl_sim.params import ParamTable
 from sitl_sim.plant import ActuatorCommand, ActuatorMode

@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m2
 
-from sitl_sim.autopilot import FlightMode
+from sitl_sim.firmware.px4 import FlightMode
 from sitl_sim.plant import ActuatorMode
 from sitl_sim.server import SitlConfig, SitlServer
 from tests.mavclient import Client, free_port

@@ -55,3 +55,48 @@ def test_the_diff_tells_same_from_different():
     assert rows["rates.ATTITUDE"][2]  # a rate within 20 %
     assert not rows["loss.after_s"][2]  # a time 1.9 s off
     assert rows["only_real"] == (1, "—", False) and rows["only_ours"] == ("—", 2, False)
+
+
+REAL_ARDUPILOT = Path(__file__).resolve().parents[2] / "docs" / "conformance" / "ardupilot-5a54d9a2.json"
+# what uav-ctl's ArduPilot dialect relies on (bridge/dialects.py, bridge/companion.py): these must answer as the
+# real ArduCopter did
+RELIED_ON_ARDUPILOT = (
+    "heartbeat.autopilot", "heartbeat.type", "heartbeat.custom_mode", "heartbeat.armed",
+    "arm_before_ready.ack", "params.MOT_THST_HOVER.type", "params.GUID_OPTIONS.value", "params.GUID_OPTIONS.type",
+    "params.GUID_TIMEOUT.value", "set_message_interval.acks.ATTITUDE", "set_message_interval.acks.LOCAL_POSITION_NED",
+    "set_message_interval.rates.ATTITUDE", "offboard_no_stream.ack", "offboard_no_stream.custom_mode", "offboard.ack",
+    "offboard.custom_mode", "arm.ack", "arm.custom_mode", "arm.armed", "setpoint_loss.changes",
+    "unsupported_command.ack", "land.ack",
+)
+# where ours differs, and why (docs/conformance.md): anything else that differs is drift
+KNOWN_DIFFERENT_ARDUPILOT = {
+    "params.MOT_THST_HOVER.value",  # ours: the airframe file's true hover throttle; ArduPilot: copter.parm's 0.39, learned
+    "set_message_interval.rates.LOCAL_POSITION_NED",  # ready in 1 s here (--ready-time), 40 s on the real one
+    "readiness.local_position_after_s", "readiness.prearm_ok_after_s",  # the same
+    "climb_hold.climb_m", "climb_hold.hold_m", "setpoint_loss.altitude_m",  # its take-off lag is not modelled
+    "land.disarmed_after_s",  # from the altitude the climb reached
+}
+
+
+def test_the_ardupilot_personality_answers_what_uav_ctl_relies_on_as_real_arducopter_did(tmp_path):
+    vport, cport = free_udp_port(), free_udp_port()
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--ready-time", "1",
+                             "--vehicle", str(REAL_ARDUPILOT.parents[2] / "sitl_sim/vehicles/ardupilot_quad.toml"),
+                             "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}", "--scenario", "hover",
+                             "--quiet"])
+    out = tmp_path / "ours.json"
+    try:
+        # the loss watch outlasts GUID_TIMEOUT (3 s): no mode change even then
+        res = subprocess.run([str(BIN / "uav-conformance"), "record", "--target", f"udpin:127.0.0.1:{cport}",
+                              "--ready-timeout", "10", "--loss-watch", "4", "--land-timeout", "15", "--json", str(out),
+                              "--quiet"], capture_output=True, text=True, timeout=150)
+    finally:
+        stop(sitl)
+    assert res.returncode == 0, res.stderr
+    ours = json.loads(out.read_text())
+    assert ours["firmware"] == "ardupilot" and "incomplete" not in ours
+    rows = {k: (a, b, ok) for k, a, b, ok in diff(json.loads(REAL_ARDUPILOT.read_text()), ours)}
+    assert not [k for k in RELIED_ON_ARDUPILOT if not rows[k][2]], {k: rows[k] for k in RELIED_ON_ARDUPILOT}
+    drift = {k: v for k, v in rows.items() if not v[2] and k not in KNOWN_DIFFERENT_ARDUPILOT}
+    assert not drift, drift
+    assert ours["steps"]["land"]["disarmed_after_s"] is not None  # it did land and disarm

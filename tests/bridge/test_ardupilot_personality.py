@@ -1,0 +1,78 @@
+"""uav-ctl's ArduPilot path, in CI: the companion flies `uav-sitl --firmware ardupilot` (lockstep) as it
+flew real ArduCopter SITL 5a54d9a2 (tests/bridge/test_real_autopilots.py, opt-in): it finds only a
+heartbeat, asks for its streams with SET_MESSAGE_INTERVAL, waits out the readiness phase, sets
+GUID_OPTIONS bit 3, flies GUIDED_NOGPS with attitude + thrust setpoints and leaves it in LAND.
+
+The figures it must reach are the real flight's (docs/real-autopilots.md: the figure eight with
+r3f2-irl-ff, RMS after 10 s 0.057-0.070 m on the ArduCopter airframe file), within 20 %; and a
+lockstep flight is deterministic, so two are equal to the last digit.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl_sim.link import free_udp_port
+from tools.processes import stop
+
+BIN = Path(sys.executable).parent
+VEHICLE = Path(__file__).resolve().parents[2] / "sitl_sim" / "vehicles" / "ardupilot_quad.toml"
+REAL_RMS = (0.057, 0.070)  # [m] after 10 s on real ArduCopter SITL (docs/real-autopilots.md)
+
+
+def _flight(tmp_path: Path, name: str, duration: float = 30.0) -> tuple[dict, dict, str]:
+    vport, cport = free_udp_port(), free_udp_port()
+    sitl_json, ctl_json = tmp_path / f"{name}_sitl.json", tmp_path / f"{name}_ctl.json"
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
+                             "--vehicle", str(VEHICLE), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--lockstep", "--lockstep-timeout", "2", "--duration", f"{duration + 10:g}",
+                             "--summary-json", str(sitl_json), "--quiet"])
+    try:
+        ctl = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{duration:g}",
+                              "--controller", "r3f2-irl-ff", "--vehicle", str(VEHICLE), "--no-zenoh",
+                              "--json", str(ctl_json)], capture_output=True, text=True, timeout=240)
+        assert ctl.returncode == 0, ctl.stderr[-3000:]
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(timeout=10)
+    finally:
+        stop(sitl, timeout=5)
+    return json.loads(ctl_json.read_text()), json.loads(sitl_json.read_text()), ctl.stderr
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ardupilot")
+    return _flight(tmp, "a"), _flight(tmp, "b")
+
+
+def test_uav_ctl_finds_arducopter_asks_for_its_streams_waits_and_flies(flights):
+    (s, sitl, err), _ = flights
+    assert s["dialect"] == "ardupilot" and s["exit_reason"] == "duration reached" and not s["torque_path"]
+    att, pos = s["streams"]["ATTITUDE"], s["streams"]["LOCAL_POSITION_NED"]
+    assert att["set_message_interval"] == "accepted" and pos["set_message_interval"] == "accepted", s["streams"]
+    assert att["measured_hz"] >= 95 and pos["measured_hz"] >= 95, s["streams"]
+    assert "PreArm: " in err or "Arm: " in err or "origin set" in err  # it heard the readiness phase
+    assert s["velocity"]["source"] == "consistent with position" and s["sample_times"] == "stamped"
+    # the companion's setpoints before GUIDED_NOGPS were ignored (STABILIZE takes none), never refused
+    link = sitl["links"]["offboard"]
+    assert link["setpoints_ignored"] > 0 and link["rejected_fields"] == 0 and link["unsupported"] == 0
+    assert sitl["final_mode"] == "LAND" and sitl["failsafes"] == 0  # left landing (the dialect's hold)
+
+
+def test_the_figures_are_the_real_arducopters_within_20_percent(flights):
+    (s, _, _), _ = flights
+    lo, hi = REAL_RMS
+    print(f"RMS after 10 s {s['rms_pos_after_10s']:.4f} m (real ArduCopter {lo}-{hi} m); J1 {s['J1']:.4f}")
+    assert 0.8 * lo <= s["rms_pos_after_10s"] <= 1.2 * hi, s["rms_pos_after_10s"]
+    assert s["position"]["status"] == "learned"  # as on the real one (validated in flight)
+
+
+def test_two_lockstep_flights_are_equal_to_the_last_digit(flights):
+    (a, _, _), (b, _, _) = flights
+    assert (a["J1"], a["J2"], a["ticks"]) == (b["J1"], b["J2"], b["ticks"])
