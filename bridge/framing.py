@@ -1,6 +1,6 @@
 """MAVLink 2 framing shared by both processes (the SITL's link and the companion's).
 
-- :func:`parse_datagram`: every valid frame of one datagram, found by magic byte and length and
+- :func:`parse_datagram` (and :func:`parse_stream` for TCP): every valid frame of one datagram, found by magic byte and length and
   checked one by one (CRC, signature); whatever does not decode is counted and skipped, so garbage or
   a truncated frame never swallows the next valid one. A frame of an unknown message id cannot be
   CRC-checked, so it is skipped byte-wise too.
@@ -159,6 +159,16 @@ def pack(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> bytes:
 def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVLink_message]:  # noqa: ANN001
     """Every valid frame in one datagram; everything else is counted in ``st`` (a stats object with
     garbage_bytes, bad_crc, bad_signature, bad_frames, unknown_messages, frames) and skipped."""
+    return _parse(mav, data, st, stream=False)[0]
+
+
+def parse_stream(mav: mavlink2.MAVLink, data: bytes, st) -> tuple[list[mavlink2.MAVLink_message], bytes]:  # noqa: ANN001
+    """A byte stream's (TCP's) valid frames so far, and the bytes of a frame not yet complete at its end
+    (to prepend to the next read); the rest is counted and skipped as in :func:`parse_datagram`."""
+    return _parse(mav, data, st, stream=True)
+
+
+def _parse(mav: mavlink2.MAVLink, data: bytes, st, stream: bool) -> tuple[list[mavlink2.MAVLink_message], bytes]:  # noqa: ANN001
     msgs: list[mavlink2.MAVLink_message] = []
     n = len(data)
     i = 0
@@ -166,11 +176,15 @@ def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVL
         b = data[i]
         if b == MAGIC_V2:
             if i + 3 > n:
+                if stream:
+                    return msgs, bytes(data[i:])
                 st.garbage_bytes += n - i
                 break
             total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
         elif b == MAGIC_V1:
             if i + 2 > n:
+                if stream:
+                    return msgs, bytes(data[i:])
                 st.garbage_bytes += n - i
                 break
             total = 8 + data[i + 1]
@@ -179,6 +193,8 @@ def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVL
             i += 1
             continue
         if i + total > n:
+            if stream:  # the rest of it has not arrived yet
+                return msgs, bytes(data[i:])
             st.bad_frames += 1  # truncated: rescan from the next byte
             st.garbage_bytes += 1
             i += 1
@@ -216,4 +232,4 @@ def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVL
         i += total
         st.frames += 1
         msgs.append(msg)
-    return msgs
+    return msgs, b""

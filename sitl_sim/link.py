@@ -1,7 +1,8 @@
-"""The SITL's MAVLink 2 transport: UDP sockets and counters, with the framing both processes share
-(:mod:`bridge.framing`: each datagram parsed on its own, signatures verified before the replay
-clock moves). The vehicle sends from its bound socket, since clients reply to the source address.
-This is the only module of ``sitl_sim`` with sockets.
+"""The SITL's MAVLink 2 transport: UDP sockets (and a TCP server, as ArduPilot SITL's port 5760) and
+counters, with the framing both processes share (:mod:`bridge.framing`: each datagram parsed on its
+own, a TCP stream frame by frame; signatures verified before the replay clock moves). The vehicle
+sends from its bound socket, since clients reply to the source address. This is the only module of
+``sitl_sim`` with sockets.
 """
 
 from __future__ import annotations
@@ -11,11 +12,12 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.framing import FrameStats, SigningKeyError, load_signing_key, make_mav, pack, parse_datagram
+from bridge.framing import FrameStats, SigningKeyError, load_signing_key, make_mav, pack, parse_datagram, parse_stream
 
-__all__ = ["LinkStats", "UdpEndpoint", "SigningKeyError", "load_signing_key", "parse_hostport", "free_udp_port", "free_tcp_port"]
+__all__ = ["LinkStats", "UdpEndpoint", "TcpServerEndpoint", "SigningKeyError", "load_signing_key", "parse_hostport", "free_udp_port", "free_tcp_port"]
 
 MAX_DATAGRAMS_PER_POLL = 256
+MAX_TCP_BACKLOG = 1 << 20  # [bytes] unsent to a TCP client before it is dropped as not reading
 
 
 def parse_hostport(text: str, what: str) -> tuple[str, int]:
@@ -81,6 +83,10 @@ class UdpEndpoint:
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    def selectables(self) -> list[socket.socket]:
+        """The sockets a wait should wake on."""
+        return [self.sock]
+
     def close(self) -> None:
         self.sock.close()
 
@@ -128,6 +134,107 @@ class UdpEndpoint:
     def parse_datagram(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         """Every valid frame in one datagram; everything else is counted and skipped."""
         return parse_datagram(self.mav, data, self.stats)
+
+
+class TcpServerEndpoint:
+    """One MAVLink 2 link as a TCP server (ArduPilot SITL serves its first port, 5760, so): one client at
+    a time, its stream parsed frame by frame; a client that stops reading (over 1 MB unsent) or hangs
+    up is dropped and the next one accepted. The same members as :class:`UdpEndpoint`."""
+
+    def __init__(self, name: str, local: tuple[str, int], sysid: int, compid: int = 1,
+                 signing_key: bytes | None = None) -> None:
+        self.name = name
+        self.stats = LinkStats()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.sock.bind(local)
+            self.sock.listen(1)
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(exc.errno, f"{name} link: cannot listen on TCP {local[0]}:{local[1]} ({exc.strerror}); "
+                          "is an ArduPilot SITL running? choose another --tcp port") from None
+        self.sock.setblocking(False)
+        self.local = self.sock.getsockname()
+        self.remote = None
+        self.peer: tuple[str, int] | None = None
+        self.peer_allowed = None  # as UdpEndpoint's (a TCP client is answered whoever it is)
+        self.client: socket.socket | None = None
+        self._rx = b""
+        self._tx = b""
+        self.mav = make_mav(sysid, compid, signing_key)
+        self.signed = signing_key is not None
+        self.clients = 0  # accepted since start
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def selectables(self) -> list[socket.socket]:
+        return [self.sock] + ([self.client] if self.client is not None else [])
+
+    def close(self) -> None:
+        self._drop()
+        self.sock.close()
+
+    def _drop(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        self.client, self.peer, self._rx, self._tx = None, None, b"", b""
+
+    def _flush(self) -> None:
+        while self._tx and self.client is not None:
+            try:
+                n = self.client.send(self._tx)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self._drop()
+                return
+            self._tx = self._tx[n:]
+
+    def send(self, *msgs: mavlink2.MAVLink_message) -> None:
+        """Pack (and sign) and queue for the client; nothing is sent while none is connected."""
+        if self.client is None:
+            self.stats.frames_dropped += len(msgs)
+            return
+        self._tx += pack(self.mav, *msgs)
+        self.stats.frames_sent += len(msgs)
+        self._flush()
+        if len(self._tx) > MAX_TCP_BACKLOG:
+            self.stats.frames_dropped += len(msgs)
+            self._drop()
+
+    def poll(self) -> list[tuple[mavlink2.MAVLink_message, tuple[str, int]]]:
+        """Accept a waiting client (if none is connected) and return the frames it sent."""
+        if self.client is None:
+            try:
+                conn, addr = self.sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return []
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.client, self.peer = conn, addr
+            self.clients += 1
+        out: list[tuple[mavlink2.MAVLink_message, tuple[str, int]]] = []
+        self._flush()
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            if self.client is None:
+                break
+            try:
+                data = self.client.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self._drop()
+                break
+            if not data:  # the client hung up
+                self._drop()
+                break
+            self.stats.datagrams += 1
+            self.stats.bytes += len(data)
+            msgs, self._rx = parse_stream(self.mav, self._rx + data, self.stats)
+            out.extend((m, self.peer) for m in msgs)
+        return out
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:

@@ -27,7 +27,7 @@ from sitl_sim import kernels
 from sitl_sim import mavlink_vehicle as mv
 from sitl_sim.autopilot import FORCE_MAGIC, RESULT_ACCEPTED, RESULT_DENIED, RESULT_UNSUPPORTED, SEV_WARNING
 from sitl_sim.firmware import FIRMWARES, make_firmware
-from sitl_sim.link import UdpEndpoint
+from sitl_sim.link import TcpServerEndpoint, UdpEndpoint
 from sitl_sim.plant import make_plant
 from sitl_sim.scenario import make_scenario
 from sitl_sim.sensors import Measurement, Sensors, load_sensors
@@ -65,6 +65,7 @@ class SitlConfig:
     zenoh_connect: tuple[str, ...] = ()  # publish uav/<sysid>/sitl/status to these Zenoh peers (opt-in)
     gcs_decimation: int = 10  # telemetry to the GCS link every n-th step
     firmware: str = "px4"  # the autopilot personality (sitl_sim.firmware): px4 or ardupilot
+    tcp: tuple[str, int] | None = None  # serve the main link over TCP here (ArduPilot SITL: 5760), not UDP
     ready_time: float | None = None  # [s] simulated until the estimator is ready (ardupilot; None: its default)
 
     def validate(self) -> None:
@@ -121,8 +122,11 @@ class SitlServer:
         self.scenario = make_scenario(cfg.scenario, self.vehicle, cfg.disturbance_file)
         # bind first (a port in use is reported at once), then compile before the vehicle answers
         # anyone: no multi-second stall mid-flight
-        self.links: list[UdpEndpoint] = []
-        self.main = UdpEndpoint("offboard", cfg.local, cfg.remote, cfg.sysid, cfg.compid, cfg.signing_key)
+        self.links: list[UdpEndpoint | TcpServerEndpoint] = []
+        if cfg.tcp is not None:
+            self.main = TcpServerEndpoint("offboard", cfg.tcp, cfg.sysid, cfg.compid, cfg.signing_key)
+        else:
+            self.main = UdpEndpoint("offboard", cfg.local, cfg.remote, cfg.sysid, cfg.compid, cfg.signing_key)
         self.links.append(self.main)
         try:
             if cfg.gcs is not None:
@@ -267,7 +271,6 @@ class SitlServer:
             self.step()
 
     def _wait_until(self, deadline: float, until_setpoint: bool = False) -> None:
-        socks = [link.sock for link in self.links]
         spin_until = time.monotonic() + (self.cfg.lockstep_spin if until_setpoint else 0.0)
         while self._stop_reason is None:
             self._poll()
@@ -279,8 +282,8 @@ class SitlServer:
                 return
             if now < spin_until:  # lockstep: the answer is usually a few 100 µs away; a sleep costs a wake-up
                 continue
-            try:
-                select.select(socks, [], [], remaining)
+            try:  # (a TCP link's client may have been accepted by the poll above)
+                select.select([s for link in self.links for s in link.selectables()], [], [], remaining)
             except InterruptedError:
                 pass
 

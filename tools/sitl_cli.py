@@ -45,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", metavar="FILE.mcap", help="log the ground truth (state, d, commands) for evaluation")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
                    help="publish uav/<sysid>/sitl/status (mode, armed, failsafe) to this Zenoh peer, e.g. uav-ctl's")
+    p.add_argument("--tcp", metavar="[HOST:]PORT",
+                   help="serve the main link as a TCP server instead of UDP (ArduPilot SITL's is 5760); "
+                        "--local/--remote are then not used")
     p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
                    help="the autopilot it behaves as on the wire (default px4; docs/sitl.md#firmware-personalities)")
     p.add_argument("--ready-time", type=non_negative, metavar="S",
@@ -59,9 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _local(text: str) -> tuple[str, int]:
-    """--local: [HOST:]PORT, all interfaces if no host is given."""
-    host, port = parse_hostport(text, "--local")
+def _local(text: str, what: str = "--local") -> tuple[str, int]:
+    """--local / --tcp: [HOST:]PORT, all interfaces if no host is given."""
+    host, port = parse_hostport(text, what)
     return (host, port) if ":" in text else ("0.0.0.0", port)
 
 
@@ -85,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             model=args.model,
             scenario=args.scenario,
             firmware=args.firmware,
+            tcp=_local(args.tcp, "--tcp") if args.tcp else None,
             ready_time=args.ready_time,
             lockstep=args.lockstep,
             speed=args.speed,
@@ -122,7 +126,9 @@ def main(argv: list[str] | None = None) -> int:
         local = server.main.local
         print(
             f"uav-sitl: {cfg.model} model, {cfg.scenario} scenario, {'lockstep' if cfg.lockstep else f'real time x{cfg.speed:g}'}, "
-            f"sysid {cfg.sysid}, listening on {local[0]}:{local[1]}, sending to {cfg.remote[0]}:{cfg.remote[1]}"
+            f"{cfg.firmware} firmware, sysid {cfg.sysid}, "
+            + (f"TCP server on {local[0]}:{local[1]}" if cfg.tcp else
+               f"listening on {local[0]}:{local[1]}, sending to {cfg.remote[0]}:{cfg.remote[1]}")
             + (", signed" if cfg.signing_key else "") + (f", sensors {cfg.sensors}" if cfg.sensors != "none" else ""),
             file=sys.stderr,
             flush=True,

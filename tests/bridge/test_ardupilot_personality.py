@@ -5,7 +5,8 @@ GUID_OPTIONS bit 3, flies GUIDED_NOGPS with attitude + thrust setpoints and leav
 
 The figures it must reach are the real flight's (docs/real-autopilots.md: the figure eight with
 r3f2-irl-ff, RMS after 10 s 0.057-0.070 m on the ArduCopter airframe file), within 20 %; and a
-lockstep flight is deterministic, so two are equal to the last digit.
+lockstep flight is deterministic, so the same flight over UDP and over TCP (ArduPilot SITL's port
+5760 is a TCP server) is equal to the last digit.
 """
 
 from __future__ import annotations
@@ -14,11 +15,12 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from sitl_sim.link import free_udp_port
+from sitl_sim.link import free_tcp_port, free_udp_port
 from tools.processes import stop
 
 BIN = Path(sys.executable).parent
@@ -26,15 +28,23 @@ VEHICLE = Path(__file__).resolve().parents[2] / "sitl_sim" / "vehicles" / "ardup
 REAL_RMS = (0.057, 0.070)  # [m] after 10 s on real ArduCopter SITL (docs/real-autopilots.md)
 
 
-def _flight(tmp_path: Path, name: str, duration: float = 30.0) -> tuple[dict, dict, str]:
-    vport, cport = free_udp_port(), free_udp_port()
+def _flight(tmp_path: Path, name: str, tcp: bool, duration: float = 30.0) -> tuple[dict, dict, str]:
+    """One lockstep flight over UDP, or over TCP as real ArduPilot SITL serves its port 5760."""
     sitl_json, ctl_json = tmp_path / f"{name}_sitl.json", tmp_path / f"{name}_ctl.json"
+    if tcp:
+        port = free_tcp_port()
+        link, connect = ["--tcp", f"127.0.0.1:{port}"], f"tcp:127.0.0.1:{port}"
+    else:
+        vport, cport = free_udp_port(), free_udp_port()
+        link, connect = ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}"], f"udpin:127.0.0.1:{cport}"
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
-                             "--vehicle", str(VEHICLE), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--vehicle", str(VEHICLE), *link,
                              "--lockstep", "--lockstep-timeout", "2", "--duration", f"{duration + 10:g}",
                              "--summary-json", str(sitl_json), "--quiet"])
     try:
-        ctl = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{duration:g}",
+        if tcp:
+            time.sleep(1.0)  # the server listens before uav-ctl connects (a refused tcp: connect is an error)
+        ctl = subprocess.run([str(BIN / "uav-ctl"), "--connect", connect, "--duration", f"{duration:g}",
                               "--controller", "r3f2-irl-ff", "--vehicle", str(VEHICLE), "--no-zenoh",
                               "--json", str(ctl_json)], capture_output=True, text=True, timeout=240)
         assert ctl.returncode == 0, ctl.stderr[-3000:]
@@ -48,7 +58,7 @@ def _flight(tmp_path: Path, name: str, duration: float = 30.0) -> tuple[dict, di
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ardupilot")
-    return _flight(tmp, "a"), _flight(tmp, "b")
+    return _flight(tmp, "udp", tcp=False), _flight(tmp, "tcp", tcp=True)
 
 
 def test_uav_ctl_finds_arducopter_asks_for_its_streams_waits_and_flies(flights):
@@ -73,6 +83,8 @@ def test_the_figures_are_the_real_arducopters_within_20_percent(flights):
     assert s["position"]["status"] == "learned"  # as on the real one (validated in flight)
 
 
-def test_two_lockstep_flights_are_equal_to_the_last_digit(flights):
-    (a, _, _), (b, _, _) = flights
+def test_the_flight_over_tcp_equals_the_flight_over_udp_to_the_last_digit(flights):
+    # lockstep flights are deterministic, and the transport carries the same frames: the same flight
+    (a, _, _), (b, sitl_b, _) = flights
     assert (a["J1"], a["J2"], a["ticks"]) == (b["J1"], b["J2"], b["ticks"])
+    assert b["link"]["accepted"] > 0 and sitl_b["links"]["offboard"]["bad_crc"] == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -23,13 +24,17 @@ def test_a_second_process_watches_the_weights_converge(tmp_path):
     zport = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     # the watcher listens first; uav-ctl then finds its default port taken and connects to it (a mesh)
-    watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "9"],
+    # (stopped by SIGINT once the flight is over: a wall-time --duration of its own ended it before the
+    # position game learned on a loaded machine; 300 s is only a backstop)
+    watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "300"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(1.5)
     try:
         fly = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-log", "--duration", "25", "--zenoh-listen", endpoint,
                               "--json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
     finally:
+        time.sleep(0.5)  # the last samples on their way
+        watch.send_signal(signal.SIGINT)
         out, err = watch.communicate(timeout=60)
     assert fly.returncode == 0, fly.stderr
     msgs = [json.loads(line) for line in out.splitlines() if line.startswith("{")]

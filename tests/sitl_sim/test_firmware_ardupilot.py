@@ -123,7 +123,8 @@ def test_arming_before_ready_fails_with_arducopters_words_then_succeeds(rig):
 def test_prearm_failures_are_reported_every_30_s_while_not_ready():
     rig = Rig(model="paper", scenario="hover", firmware="ardupilot", ready_time=40.0)
     try:
-        rig.tick(3200)
+        for _ in range(3200):  # stepped without the client: nothing is streamed unasked, only heartbeats and texts
+            rig.server.step()
         texts = [t for t in _said(rig) if t.startswith("PreArm: ")]
         assert len(texts) == 2, texts  # at 1 s (initialised) and 31 s (AP_Arming's PREARM_DISPLAY_PERIOD)
     finally:

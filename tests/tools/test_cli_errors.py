@@ -183,9 +183,16 @@ def _write_logs(d: Path, flight: Path) -> dict[str, str]:
     truncated, damaged, foreign = d / "truncated.mcap", d / "damaged.mcap", d / "foreign.mcap"
     truncated.write_bytes(data[: len(data) * 6 // 10])  # what a killed writer leaves behind
     with open(flight, "rb") as fh:
-        chunk = make_reader(fh).get_summary().chunk_indexes[0]
-    mid = chunk.chunk_start_offset + chunk.chunk_length // 2  # inside the first chunk's compressed records
-    damaged.write_bytes(data[:mid] + bytes(b ^ 0x5A for b in data[mid:mid + 64]) + data[mid + 64:])
+        summary = make_reader(fh).get_summary()
+    # the first chunk that holds controller ticks (uav-replay info reads those; an earlier chunk, flushed
+    # before the flight, may hold none and is then never read: the test passed or failed with the machine's
+    # load), damaged from its records' first byte (MCAP Chunk: opcode, length, start and end time,
+    # uncompressed size, CRC, compression string, records length, records)
+    tick = next(c.id for c in summary.channels.values() if c.topic == "/controller/tick")
+    chunk = next(c for c in summary.chunk_indexes if tick in c.message_index_offsets)
+    at = chunk.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4
+    at += 4 + int.from_bytes(data[at:at + 4], "little") + 8
+    damaged.write_bytes(data[:at] + bytes(b ^ 0x5A for b in data[at:at + 64]) + data[at + 64:])
     with open(foreign, "wb") as fh:
         w = Writer(fh)
         w.start(profile="ros1", library="someone-else 1.0")
