@@ -14,8 +14,14 @@ $(VENV)/.installed: pyproject.toml | $(PY)
 	$(PIP) install -e .
 	@touch $@
 
+# MAVProxy (the ground station tests/tools/test_mavproxy_gcs.py talks to) without its declared
+# dependencies: they are for its GUI modules (vtk, opencv, wx: ~300 MB) that a headless session never
+# loads; pymavlink and numpy it shares with us, pyserial is all it adds
+MAVPROXY := MAVProxy==1.8.75 pyserial==3.5
+
 $(VENV)/.installed-test: pyproject.toml | $(PY)
 	$(PIP) install -e '.[test]'
+	$(PIP) install --no-deps $(MAVPROXY)
 	@touch $@ $(VENV)/.installed
 
 demo: $(VENV)/.installed

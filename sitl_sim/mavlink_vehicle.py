@@ -132,16 +132,41 @@ def telemetry(state: VehicleState, t_ms: int, gravity: float) -> list[mavlink2.M
 
 
 def sys_status(errors_comm: int, load_permille: int, prearm_present: bool = False,
-               ready: bool = True) -> mavlink2.MAVLink_sys_status_message:
+               ready: bool = True, fence_health: bool = False) -> mavlink2.MAVLink_sys_status_message:
     """SYS_STATUS. The pre-arm bit: PX4 sets it only in health, once it may arm (measured on PX4 SITL;
     docs/conformance/px4-752ecd3d.json); ArduPilot marks it present and enabled too
-    (``prearm_present``), healthy once its checks pass."""
+    (``prearm_present``), healthy once its checks pass. ``fence_health``: ArduPilot sets the geofence bit
+    in health whenever the fence has not failed, present or not (a ground station reads its absence
+    as a breach: MAVProxy says "fence breach")."""
     bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
     present = _SENSORS | (bit if prearm_present else 0)
-    health = _SENSORS | (bit if ready else 0)
+    health = _SENSORS | (bit if ready else 0) | (mavlink2.MAV_SYS_STATUS_GEOFENCE if fence_health else 0)
     return mavlink2.MAVLink_sys_status_message(
         present, present, health, min(load_permille, 1000), 0xFFFF, -1, -1, 0, min(errors_comm, 0xFFFF), 0, 0, 0, 0
     )
+
+
+FTP_ACK, FTP_NAK = 128, 129  # MAVLink FTP opcodes of a reply
+FTP_RESET_SESSIONS, FTP_TERMINATE_SESSION = 2, 1
+FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
+FTP_FILE_OPS = (3, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15, 16)  # list, open, read, create, remove, ... (by path)
+
+
+def ftp_reply(msg: mavlink2.MAVLink_file_transfer_protocol_message) -> mavlink2.MAVLink_file_transfer_protocol_message:
+    """The answer to a MAVLink FTP request of a vehicle that has no files: session resets acknowledged,
+    every file operation refused with FileNotFound, anything else UnknownCommand. A ground station then
+    falls back to the parameter protocol at once instead of waiting for FTP to time out."""
+    req = bytes(msg.payload)
+    seq = int.from_bytes(req[0:2], "little")
+    session, opcode = req[2], req[3]
+    if opcode in (FTP_RESET_SESSIONS, FTP_TERMINATE_SESSION):
+        reply, size, data = FTP_ACK, 0, b""
+    else:
+        err = FTP_ERR_FILE_NOT_FOUND if opcode in FTP_FILE_OPS else FTP_ERR_UNKNOWN_COMMAND
+        reply, size, data = FTP_NAK, 1, bytes([err])
+    payload = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + bytes([session, reply, size, opcode, 0, 0]) + req[8:12] + data
+    return mavlink2.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                           list(payload.ljust(251, b"\0")))
 
 
 def statustext(text: str, severity: int) -> mavlink2.MAVLink_statustext_message:

@@ -458,6 +458,10 @@ class SitlServer:
                                         self._state)
             self._flush_events()
             return
+        if mid == mavlink2.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+            if self._for_us(link, msg, msg.target_system):
+                link.send(mv.ftp_reply(msg))  # no files here: refused at once (a GCS falls back to parameters)
+            return
         if mid == mavlink2.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
             if self._for_us(link, msg, msg.target_system) and not self.firmware.request_data_stream(
                     msg.req_stream_id, float(msg.req_message_rate), bool(msg.start_stop)):

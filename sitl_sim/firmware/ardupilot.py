@@ -100,6 +100,7 @@ def copter_params(vehicle: VehicleParams) -> ParamTable:
         p("LAND_SPEED", 50, INT16, "[cm/s] final descent in LAND"),
         p("DISARM_DELAY", 10, INT8, "[s] auto-disarm after landing (other modes)"),
         p("FS_GCS_ENABLE", 0, INT8, "GCS failsafe (0: none)"),
+        p("ARMING_CHECK", 1, INT32, "pre-arm checks (1: all)"),
     ])
 
 
@@ -213,7 +214,8 @@ class ArduCopter(Firmware):
         (their stream; at the heartbeat's 1 Hz here)."""
         out: list[mavlink2.MAVLink_message] = []
         if self.streams.intervals.get(mavlink2.MAVLINK_MSG_ID_SYS_STATUS) is not None:
-            out.append(mv.sys_status(errors_comm, load_permille, prearm_present=True, ready=self.ready(self._t)))
+            out.append(mv.sys_status(errors_comm, load_permille, prearm_present=True, ready=self.ready(self._t),
+                                     fence_health=True))
         if self.streams.intervals.get(mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE) is not None:
             landed = (mavlink2.MAV_LANDED_STATE_ON_GROUND if on_ground else
                       mavlink2.MAV_LANDED_STATE_LANDING if self.landing else mavlink2.MAV_LANDED_STATE_IN_AIR)

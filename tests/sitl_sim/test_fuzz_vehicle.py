@@ -57,6 +57,7 @@ HANDLED = {
     m2.MAVLINK_MSG_ID_HEARTBEAT, m2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, m2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
     m2.MAVLINK_MSG_ID_COMMAND_LONG, m2.MAVLINK_MSG_ID_COMMAND_INT, m2.MAVLINK_MSG_ID_SET_MODE,
     m2.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, m2.MAVLINK_MSG_ID_PARAM_REQUEST_READ, m2.MAVLINK_MSG_ID_PARAM_SET,
+    m2.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
 }
 
 
@@ -434,6 +435,15 @@ def handle_and_check(server: SitlServer, sent: list[m2.MAVLink_message], msg: m2
             else:
                 assert versions == []
                 assert result == (m2.MAV_RESULT_ACCEPTED if wanted in mv.STREAMED else m2.MAV_RESULT_DENIED)
+        elif cmd == m2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            # PX4 takes it for the messages it streams (interval -1 stops one, 0 restores its default)
+            whole = math.isfinite(msg.param1) and math.isfinite(msg.param2) and msg.param1 == int(msg.param1)
+            if not whole:
+                assert d == {"rejected_fields": 1} and result == m2.MAV_RESULT_DENIED
+            else:
+                assert d == {}
+                assert result == (m2.MAV_RESULT_ACCEPTED if int(msg.param1) in mv.TELEMETRY else m2.MAV_RESULT_DENIED)
+            assert (c.armed, c.mode) == (armed0, mode0)
         else:
             assert d == {"unsupported": 1} and result == m2.MAV_RESULT_UNSUPPORTED
             assert (c.armed, c.mode) == (armed0, mode0)
@@ -472,6 +482,18 @@ def handle_and_check(server: SitlServer, sent: list[m2.MAVLink_message], msg: m2
                     assert values == []
         if not (mid == m2.MAVLINK_MSG_ID_PARAM_SET and not gate):
             assert {n: server.params[n] for n in names} == params0
+    elif mid == m2.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+        # no files here: one reply, the request's sequence number + 1, an ACK (session reset) or a NAK
+        unchanged_setpoints()
+        replies = [m for m in new if m.get_msgId() == m2.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL]
+        if gate:
+            assert d == gate and replies == []
+        else:
+            assert d == {} and len(replies) == 1
+            req, rep = bytes(msg.payload), bytes(replies[0].payload)
+            assert int.from_bytes(rep[0:2], "little") == (int.from_bytes(req[0:2], "little") + 1) & 0xFFFF
+            assert rep[3] in (128, 129) and rep[5] == req[3] and rep[2] == req[2]
+            assert replies[0].target_system == msg.get_srcSystem()
     else:
         assert mid not in HANDLED
         assert d == {"unsupported": 1} and new == []

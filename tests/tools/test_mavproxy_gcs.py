@@ -1,0 +1,104 @@
+"""A ground station on the `--gcs` link sees the ArduPilot personality as it would see ArduCopter: MAVProxy
+(headless, stock) connects, lists the parameters at once (MAVFTP is refused, not left to time out),
+follows mode changes and arming, and prints none of the false alarms it printed before (a "fence
+breach" from SYS_STATUS's geofence bit, which ArduPilot sets in health whenever the fence has not
+failed; "Arming checks disabled" for want of ARMING_CHECK; an FTP time-out).
+
+MAVProxy is installed by `make test` without its GUI dependencies (see the Makefile); without it this
+test skips and says so. The oracle is MAVProxy's own output.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl_sim.link import free_udp_port
+from tools.processes import stop
+
+BIN = Path(sys.executable).parent
+MAVPROXY = BIN / "mavproxy.py"
+FALSE_ALARMS = ("fence breach", "FTP: request timed out", "Arming checks disabled", "Traceback", "link 1 down")
+PARAMS = {"MOT_THST_HOVER", "GUID_OPTIONS", "GUID_TIMEOUT", "MOT_THST_EXPO", "ATC_ANGLE_BOOST", "ARMING_CHECK"}
+
+pytestmark = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy is not installed in this venv: `make test` "
+                                "installs it (pip install --no-deps MAVProxy pyserial)")
+
+
+class Session:
+    """MAVProxy's stdin and stdout, line by line."""
+
+    def __init__(self, cmd: list[str], cwd: Path) -> None:
+        self.proc = subprocess.Popen(cmd, cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        self.lines: list[str] = []
+        self._q: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:  # type: ignore[union-attr]
+            self._q.put(line.rstrip("\n"))
+
+    def expect(self, pattern: str, timeout: float = 15.0) -> str:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                line = self._q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.lines.append(line)
+            if re.search(pattern, line):
+                return line
+        raise AssertionError(f"MAVProxy never printed {pattern!r}; it printed:\n" + "\n".join(self.lines[-40:]))
+
+    def send(self, command: str) -> None:
+        self.proc.stdin.write(command + "\n")  # type: ignore[union-attr]
+        self.proc.stdin.flush()  # type: ignore[union-attr]
+
+    def drain(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                self.lines.append(self._q.get(timeout=0.1))
+            except queue.Empty:
+                pass
+
+
+def test_mavproxy_on_the_gcs_link_sees_arducopter_without_false_alarms(tmp_path):
+    vport, cport, gport = free_udp_port(), free_udp_port(), free_udp_port()
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
+                             "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--gcs", f"127.0.0.1:{gport}", "--quiet"])
+    mp = Session([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{gport}", "--nowait"], tmp_path)
+    try:
+        mp.expect(r"Detected vehicle 1:1")
+        mp.expect(r"Mode STABILIZE")
+        n = int(re.search(r"Saved (\d+) parameters", mp.expect(r"Saved \d+ parameters to mav.parm", 20.0)).group(1))
+        saved = {line.split()[0] for line in (tmp_path / "mav.parm").read_text().splitlines() if line.strip()}
+        assert n == len(saved) and PARAMS <= saved, saved
+        if not any("origin set" in line for line in mp.lines):  # the readiness phase, as STATUSTEXT ("AP: ...")
+            mp.expect(r"origin set")
+        mp.send("mode GUIDED_NOGPS")
+        mp.expect(r"Mode GUIDED_NOGPS")
+        mp.send("arm throttle")
+        mp.expect(r"^ARMED")
+        mp.send("param show GUID_TIMEOUT")
+        mp.expect(r"GUID_TIMEOUT\s+3(\.0)?")
+        mp.send("disarm")
+        mp.expect(r"^DISARMED")
+        mp.send("mode LAND")
+        mp.expect(r"Mode LAND")
+        mp.drain(2.0)  # a SYS_STATUS or two more (MAVProxy asked for the streams at its 4 Hz)
+    finally:
+        stop(mp.proc, timeout=5)
+        stop(sitl, timeout=5)
+    alarms = [ln for ln in mp.lines if any(a in ln for a in FALSE_ALARMS)]
+    assert not alarms, alarms
