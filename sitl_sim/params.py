@@ -1,7 +1,7 @@
 """The vehicle's MAVLink parameters (PARAM_REQUEST_LIST / _READ / PARAM_SET / PARAM_VALUE).
 
 Each firmware personality has its own table (:mod:`sitl_sim.firmware`). PX4's: PX4 names where PX4
-has the parameter, ``UAV_*`` for this SITL's own, all REAL32. Read-only entries (the airframe) answer
+has the parameter (REAL32, or INT32 where PX4's is), ``UAV_*`` for this SITL's own. Read-only entries (the airframe) answer
 a PARAM_SET with their unchanged value, which is how both autopilots signal a refusal.
 """
 
@@ -46,6 +46,9 @@ class ParamTable:
                 Param("COM_OF_LOSS_T", 1.0, True, 0.05, 60.0, "offboard loss time-out [s]"),
                 Param("COM_DISARM_LAND", 2.0, True, 0.0, 20.0, "auto-disarm delay after landing [s]"),
                 Param("MPC_LAND_SPEED", vehicle.autopilot.land_speed, True, 0.1, 3.0, "landing speed [m/s]"),
+                Param("COM_OBL_RC_ACT", 0, True, 0, 7, "offboard loss action (PX4's 0: position mode; "
+                      "this SITL holds, then lands)", INT32, integer=True),
+                Param("NAV_DLL_ACT", 0, True, 0, 6, "data link loss action (0: none)", INT32, integer=True),
                 Param("UAV_FS_HOLD_T", 2.0, True, 0.0, 120.0, "failsafe: hold time before landing [s]"),
                 Param("UAV_MASS", vehicle.body.mass, False, 0.0, math.inf, "vehicle mass [kg]"),
                 Param("UAV_THR_MAX", vehicle.thrust_max, False, 0.0, math.inf, "thrust at 1.0 [N]"),

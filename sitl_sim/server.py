@@ -354,14 +354,17 @@ class SitlServer:
         self._sample_lost = meas is None
         if meas is None:  # the estimator's output never left the vehicle this period
             return
-        streams, ready = self.firmware.streams, self.firmware.ready(self.t)
-        due = [mid for mid in mv.TELEMETRY if streams.due(mid, meas.time_ms)
-               and (ready or mid != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]  # no origin: no local position
-        self._unstreamed = not due
-        if not due:
+        msgs = mv.telemetry(meas.state, meas.time_ms, self.vehicle.body.gravity)
+        streams = self.firmware.streams
+        if not streams.every_step:  # (PX4's: all of them every step)
+            ready = self.firmware.ready(self.t)
+            due = [mid for mid in mv.TELEMETRY if streams.due(mid, meas.time_ms)
+                   and (ready or mid != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]  # no origin: no local position
+            msgs = [m for m in msgs if m.get_msgId() in due]
+        self._unstreamed = not msgs
+        if not msgs:
             return
         self._sent_ms = meas.time_ms
-        msgs = [m for m in mv.telemetry(meas.state, meas.time_ms, self.vehicle.body.gravity) if m.get_msgId() in due]
         self.main.send(*msgs)  # one datagram per step
         if len(self.links) > 1 and self.steps % self.cfg.gcs_decimation == 0:
             for link in self.links[1:]:

@@ -46,6 +46,11 @@ class Streams:
         self.period_ms = float(period_ms)
         self.max_rate = max_rate
         self._next: dict[int, float] = {}
+        self._update()
+
+    def _update(self) -> None:
+        # every_step: every message goes out every step (nothing to decide per message)
+        self.every_step = all(v is not None and v <= self.period_ms + 1e-9 for v in self.intervals.values())
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """SET_MESSAGE_INTERVAL: -1 stops it, 0 restores the default, > 0 sets it; False if unknown."""
@@ -58,6 +63,7 @@ class Streams:
         else:
             self.intervals[msg_id] = max(interval_us / 1000.0, 1000.0 / self.max_rate)
         self._next.pop(msg_id, None)
+        self._update()
         return True
 
     def set_group(self, group: int, rate_hz: float, start: bool) -> bool:

@@ -472,7 +472,8 @@ def handle_and_check(server: SitlServer, sent: list[m2.MAVLink_message], msg: m2
             else:
                 p = server.params.get(name)
                 value = float(msg.param_value)
-                ok = (p is not None and p.writable and math.isfinite(value) and p.minimum <= value <= p.maximum)
+                ok = (p is not None and p.writable and math.isfinite(value) and p.minimum <= value <= p.maximum
+                      and (not p.integer or value == round(value)))  # PX4's INT32 ones take whole numbers
                 assert d == ({} if ok else {"rejected_fields": 1}), (d, name, value)
                 if ok:
                     assert server.params[name] == value and values and values[-1].param_value == np.float32(value)

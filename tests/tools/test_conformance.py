@@ -100,3 +100,18 @@ def test_the_ardupilot_personality_answers_what_uav_ctl_relies_on_as_real_arduco
     drift = {k: v for k, v in rows.items() if not v[2] and k not in KNOWN_DIFFERENT_ARDUPILOT}
     assert not drift, drift
     assert ours["steps"]["land"]["disarmed_after_s"] is not None  # it did land and disarm
+
+
+def test_the_counts_on_the_pages_are_the_checked_in_records():
+    # README and docs/conformance.md say "N of M the same": each figure must be the diff of the records
+    # in docs/conformance/, and no other "N of M" may stand beside it
+    import re
+
+    root = REAL_ARDUPILOT.parents[2]
+    rec = lambda name: json.loads((root / "docs" / "conformance" / name).read_text())  # noqa: E731
+    for real, ours in (("ardupilot-5a54d9a2.json", "uav-sitl-ardupilot.json"), ("px4-752ecd3d.json", "uav-sitl-px4.json")):
+        rows = diff(rec(real), rec(ours))
+        same, total = sum(ok for *_, ok in rows), len(rows)
+        for page in (root / "README.md", root / "docs" / "conformance.md"):
+            found = set(re.findall(rf"(\d+) of {total}\b", page.read_text()))
+            assert found == {str(same)}, (page.name, real, found, same)
