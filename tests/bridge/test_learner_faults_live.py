@@ -64,7 +64,8 @@ def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path
     assert any(e.startswith("attitude: fault injected") for e in events)
     reverted = [e for e in events if e.startswith("attitude: learned policy misbehaved")]
     assert reverted and "running cost" in reverted[0]
-    assert s["attitude"]["status"] == "reverted" and s["position"]["status"] == "learned"
+    assert s["attitude"]["status"] == "reverted" and s["position"]["status"] == "learned", events  # (seen once: position
+    # reverted too, in a full `make test` on a slow, loaded 2-core machine; alone it passed 3 of 3: the events say why)
     assert "restored" in res.stderr  # said on the terminal
     # the log and Zenoh carry the same sentence, at the moment it happened
     logged = [r["event"] for r in _status_records(log) if "event" in r]
