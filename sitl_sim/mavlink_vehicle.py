@@ -169,6 +169,17 @@ def ftp_reply(msg: mavlink2.MAVLink_file_transfer_protocol_message) -> mavlink2.
                                                            list(payload.ljust(251, b"\0")))
 
 
+def extended_sys_state(on_ground: bool, landing: bool) -> mavlink2.MAVLink_extended_sys_state_message:
+    """EXTENDED_SYS_STATE: on the ground, landing, or in the air."""
+    if on_ground:
+        landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
+    elif landing:
+        landed = mavlink2.MAV_LANDED_STATE_LANDING
+    else:
+        landed = mavlink2.MAV_LANDED_STATE_IN_AIR
+    return mavlink2.MAVLink_extended_sys_state_message(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
 def statustext(text: str, severity: int) -> mavlink2.MAVLink_statustext_message:
     return mavlink2.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50])
 

@@ -182,9 +182,6 @@ class ArduCopter(Firmware):
     def ready(self, t: float) -> bool:
         return t >= self.ready_time
 
-    def say(self, text: str, severity: int = SEV_INFO) -> None:
-        self.events.append(StatusEvent(text[:50], severity))
-
     def _prearm_reason(self, t: float) -> str | None:
         if t < 0.5 * self.ready_time:
             return "AHRS: EKF3 not started"
@@ -217,9 +214,7 @@ class ArduCopter(Firmware):
             out.append(mv.sys_status(errors_comm, load_permille, prearm_present=True, ready=self.ready(self._t),
                                      fence_health=True))
         if self.streams.intervals.get(mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE) is not None:
-            landed = (mavlink2.MAV_LANDED_STATE_ON_GROUND if on_ground else
-                      mavlink2.MAV_LANDED_STATE_LANDING if self.landing else mavlink2.MAV_LANDED_STATE_IN_AIR)
-            out.append(mavlink2.MAVLink_extended_sys_state_message(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed))
+            out.append(mv.extended_sys_state(on_ground, self.landing))
         return out
 
     def set_message_interval(self, msg_id: int, interval_us: float) -> int:
@@ -275,9 +270,7 @@ class ArduCopter(Firmware):
                                 climb_rate=None if use_thrust else value)
 
     def mode_from_command(self, base_mode: float, custom: float, custom_sub: float) -> object | None:
-        if not mv.finite(base_mode, custom) or not int(base_mode) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return None
-        return int(custom)
+        return self.custom_mode_asked(base_mode, custom)
 
     def mode_from_set_mode(self, base_mode: int, custom_mode: int) -> object | None:
         return self.mode_from_command(base_mode, custom_mode, 0)

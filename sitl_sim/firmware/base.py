@@ -14,7 +14,8 @@ from abc import ABC, abstractmethod
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sitl_sim.autopilot import OffboardSetpoint, StatusEvent
+from sitl_sim import mavlink_vehicle as mv
+from sitl_sim.autopilot import SEV_INFO, OffboardSetpoint, StatusEvent
 from sitl_sim.params import ParamTable
 from sitl_sim.plant import ActuatorCommand, VehicleState
 
@@ -134,6 +135,17 @@ class Firmware(ABC):
     @abstractmethod
     def state_key(self) -> tuple:
         """What a HEARTBEAT reports (armed, mode, failsafe): a change sends one at once."""
+
+    def say(self, text: str, severity: int = SEV_INFO) -> None:
+        """Queue a STATUSTEXT sentence (at most 50 characters)."""
+        self.events.append(StatusEvent(text[:50], severity))
+
+    @staticmethod
+    def custom_mode_asked(base_mode: float, custom: float) -> int | None:
+        """DO_SET_MODE's custom mode number, or None without the CUSTOM_MODE flag or with non-finite params."""
+        if not mv.finite(base_mode, custom) or not int(base_mode) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        return int(custom)
 
     # ---------------------------------------------------------------- the wire
     @abstractmethod

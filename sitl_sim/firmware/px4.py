@@ -24,7 +24,6 @@ from sitl_sim.autopilot import (
     RESULT_TEMPORARILY_REJECTED,
     RESULT_UNSUPPORTED,
     SEV_CRITICAL,
-    SEV_INFO,
     SEV_WARNING,
     OffboardSetpoint,
     StatusEvent,
@@ -139,9 +138,6 @@ class PX4(Firmware):
         return (self.armed, self.mode, self.failsafe)
 
     # ------------------------------------------------------------------ inputs
-    def say(self, text: str, severity: int = SEV_INFO) -> None:
-        self.events.append(StatusEvent(text[:50], severity))
-
     def on_setpoint(self, t: float, sp: OffboardSetpoint) -> None:
         """Record a valid offboard setpoint received at simulated time t [s]."""
         if t - self._last_sp_time >= 0.5:  # a gap of 0.5 s is not "> 2 Hz": the stream starts over
@@ -301,14 +297,8 @@ class PX4(Firmware):
     def status_messages(self, errors_comm: int, load_permille: int, on_ground: bool) -> list[mavlink2.MAVLink_message]:
         """SYS_STATUS (the pre-arm bit only in health, once it may arm: at once here, as measured on PX4
         SITL, docs/conformance/px4-752ecd3d.json) and EXTENDED_SYS_STATE, with every heartbeat."""
-        if on_ground:
-            landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
-        elif self.landing:
-            landed = mavlink2.MAV_LANDED_STATE_LANDING
-        else:
-            landed = mavlink2.MAV_LANDED_STATE_IN_AIR
         return [mv.sys_status(errors_comm, load_permille, prearm_present=False, ready=True),
-                mavlink2.MAVLink_extended_sys_state_message(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed)]
+                mv.extended_sys_state(on_ground, self.landing)]
 
     def decode_setpoint(self, msg: mavlink2.MAVLink_message) -> OffboardSetpoint | str | None:
         """PX4's SET_ATTITUDE_TARGET semantics (thrust normalised 0..1), and our torque path
@@ -319,9 +309,8 @@ class PX4(Firmware):
 
     def mode_from_command(self, base_mode: float, custom: float, custom_sub: float) -> FlightMode | None:
         """DO_SET_MODE params -> FlightMode (None if not a PX4 custom mode we know)."""
-        if not mv.finite(base_mode, custom) or not int(base_mode) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return None
-        return FlightMode.from_px4(int(custom), int(custom_sub) if mv.finite(custom_sub) else 0)
+        main = self.custom_mode_asked(base_mode, custom)
+        return None if main is None else FlightMode.from_px4(main, int(custom_sub) if mv.finite(custom_sub) else 0)
 
     def mode_from_set_mode(self, base_mode: int, custom_mode: int) -> FlightMode | None:
         return self.mode_from_command(base_mode, (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)

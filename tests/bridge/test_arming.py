@@ -53,16 +53,21 @@ def test_a_refused_arm_is_explained_retried_at_a_bounded_rate_and_then_flown():
     assert rig.comp.phase is Phase.FLY and rig.comp.summary()["arm_refusals"] == 1
 
 
-def test_a_refusal_contradicted_by_an_acceptance_within_the_grace_was_not_ours():
-    # without signing, a sender with our ids (test_flood spoofs them with NaN commands) gets refusals
-    # addressed to us; the vehicle's acceptance of our own arm comes right after
+def _waiting_for_the_arm_ack(ack_grace: float) -> Rig:
     rig = Rig()
     rig.comp.cfg.progress = lambda s: None
-    rig.comp.cfg.ack_grace = 0.2
+    rig.comp.cfg.ack_grace = ack_grace
     rig.connect()
     rig.drive_to(Phase.ARM)
     while rig.pending() != m2.MAV_CMD_COMPONENT_ARM_DISARM:
         rig.clean_tick()
+    return rig
+
+
+def test_a_refusal_contradicted_by_an_acceptance_within_the_grace_was_not_ours():
+    # without signing, a sender with our ids (test_flood spoofs them with NaN commands) gets refusals
+    # addressed to us; the vehicle's acceptance of our own arm comes right after
+    rig = _waiting_for_the_arm_ack(ack_grace=0.2)
     stamp = rig.comp._arm_stamp
     rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_DENIED)
     rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_IN_PROGRESS)  # not an answer either way
@@ -77,13 +82,7 @@ def test_a_refusal_contradicted_by_an_acceptance_within_the_grace_was_not_ours()
 
 
 def test_a_refusal_nothing_contradicts_stands_after_the_grace():
-    rig = Rig()
-    rig.comp.cfg.progress = lambda s: None
-    rig.comp.cfg.ack_grace = 0.15
-    rig.connect()
-    rig.drive_to(Phase.ARM)
-    while rig.pending() != m2.MAV_CMD_COMPONENT_ARM_DISARM:
-        rig.clean_tick()
+    rig = _waiting_for_the_arm_ack(ack_grace=0.15)
     t = time.monotonic()
     rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_DENIED)
     while rig.comp.arm_refusals == 0 and time.monotonic() - t < 2.0:
