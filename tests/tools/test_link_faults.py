@@ -6,6 +6,7 @@ of it is the first 3 s, so it cannot see a fault that doubles the error later.""
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 import signal
 import socket
 import subprocess
@@ -46,8 +47,11 @@ def _flight(tmp_path: Path, name: str, faulty: bool) -> dict:
 
 
 def test_lossy_delayed_flooded_link_flight_completes_close_to_the_clean_one(tmp_path):
-    clean = _flight(tmp_path, "clean", False)
-    faulty = _flight(tmp_path, "faulty", True)
+    # the two real-time flights at once (each mostly waits for its clock): half the wall time
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        clean_f = pool.submit(_flight, tmp_path, "clean", False)
+        faulty_f = pool.submit(_flight, tmp_path, "faulty", True)
+        clean, faulty = clean_f.result(), faulty_f.result()
     assert faulty["exit_reason"] == "duration reached" and faulty["scenario_s"] >= DURATION - 0.1
     assert faulty["resumed"] == 0 and faulty["telemetry_timeouts"] == 0  # never lost offboard or telemetry
     # RMS position error over 10-20 s, measured: clean 0.0849 m (3 flights, all alike), faulty 0.0818-0.0852 m
