@@ -40,6 +40,11 @@ class Exploration:
         self._phi = rng.uniform(0.0, 2 * math.pi, (self.channels, self.terms))
         self._a = self.amplitude / math.sqrt(self.terms)
 
+    @property
+    def frequencies(self) -> np.ndarray:
+        """Every sinusoid's frequency [rad/s], all channels (channels, terms)."""
+        return self._w.copy()
+
     def stop(self, t: float) -> None:
         """Fade out from time t [s] (idempotent)."""
         if self._stop_t is None:

@@ -21,6 +21,7 @@ from controller.calm_gate import CalmGate
 from controller.frames import wrap_pi
 from controller.games import Costs
 from controller.irl import GAUSS_NODES, REGULAR, retime_nodes
+from controller.instruments import instrument_moments, project
 from controller.irl_kernels import accumulate_weak, interpolate
 from controller.learner import (LearnerConfig, PolicyIterationLearner, Validation, excitation)
 from controller.model_free import AxesLayout, Layout, MFMoments, NoiseBias, WeakWindow, noise_bias
@@ -86,7 +87,7 @@ def validate_model_free(it: Iteration, Xi: np.ndarray, C: np.ndarray, costs: Cos
 
 
 def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, costs: Costs, bias: NoiseBias,
-                      P: np.ndarray, scales: np.ndarray | None = None) -> float:
+                      P: np.ndarray, scales: np.ndarray | None = None, inst: MFMoments | None = None) -> float:
     """Half the relative distance between the P learned from the earlier and from the later part of
     the windows at the converged gains: a data-based estimate of how well the data determine P.
 
@@ -95,6 +96,7 @@ def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, cost
     residual shows that). They hold equal shares of the exploration's energy (``scales``: each
     window's exploration multiple; equal halves of the windows when it never changed): after the
     exploration was raised, the weakly excited start would otherwise be weighed against the rest.
+    ``inst``: the instruments' moments of the same windows (the halves are then solved by IV).
     """
     n = len(mom)
     if n < 20:
@@ -104,8 +106,10 @@ def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, cost
         energy = np.cumsum(np.asarray(scales, dtype=float) ** 2)
         k = int(np.clip(np.searchsorted(energy, 0.5 * energy[-1]), 10, n - 10))
     Ps = []
-    for part in (mom[:k], mom[k:]):
-        Xi, C = layout.rows(part, K, L, costs, bias)
+    for sl in (slice(None, k), slice(k, None)):
+        Xi, C = layout.rows(mom[sl], K, L, costs, bias)
+        if inst is not None:
+            Xi, C = project(layout.rows(inst[sl], K, L, costs, None)[0], Xi, C)
         cs = np.sqrt(np.mean(Xi * Xi, axis=0))
         cs = np.where(cs > 1e-12 * max(float(cs.max()), 1e-300), cs, 1.0)
         w = np.linalg.lstsq(Xi / cs, C, rcond=1e-12)[0] / cs
@@ -127,11 +131,13 @@ class ModelFreeLearner(PolicyIterationLearner):
     u_nodes (G, m): the input applied over the tick that ended at t, at its Gauss nodes (None at the
     first tick); ref (2, d): y_r, ẏ_r at t; ref_nodes (G, 3, d): y_r, ẏ_r, ÿ_r inside the coming tick.
     ``wrap``: components of y that are angles. ``gate``: a shared :class:`CalmGate` (``gate_index``
-    is this game's slot) or None to use every window.
+    is this game's slot) or None to use every window. ``probe_freqs`` [rad/s]: the frequencies of the
+    exploration the game is flown with, and of any other probe the controller injects (needed by ``estimator = "iv"``).
     """
 
     def __init__(self, name: str, costs: Costs, K0: np.ndarray, cfg: LearnerConfig | None = None, dt: float = 0.01,
-                 wrap: tuple[int, ...] = (), gate: CalmGate | None = None, gate_index: int = 0) -> None:
+                 wrap: tuple[int, ...] = (), gate: CalmGate | None = None, gate_index: int = 0,
+                 probe_freqs: np.ndarray | None = None) -> None:
         self.name = name
         self.costs = costs
         self.cfg = cfg or LearnerConfig(v_estimate="model-free")
@@ -172,13 +178,42 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._opened_at: float | None = None  # [s] when the last window opened (stamped sampling)
         # the stamps are the instants the samples were taken (a real autopilot's estimator): windows by
         # time from irregular samples; False: samples every dt, a stamp's error is jitter (our SITL)
-        self.stamped = False
+        self._stamped = False
         self.max_interval = self.cfg.max_interval
         self.dropped_windows = 0  # windows discarded (irregular sampling, angle error at ±π, bad samples)
         self.rejected_samples = 0  # ticks refused because an input was not finite
         self.gated_windows = 0  # complete windows the calm-phase gate refused
+        self._K0 = np.asarray(K0, dtype=float).copy()
         self._init_iteration(K0)
         self.max_retries = mf.max_retries
+        if mf.estimator not in ("ls", "iv"):
+            raise ValueError(f"model-free estimator must be 'ls' or 'iv', got {mf.estimator!r}")
+        self.iv = mf.estimator == "iv"
+        if self.iv:
+            if probe_freqs is None or not len(probe_freqs) or not np.all(np.isfinite(probe_freqs)):
+                raise ValueError("the 'iv' estimator needs the frequencies of the exploration the game is flown "
+                                 "with (probe_freqs); give them, or use estimator = 'ls'")
+            self.probe_freqs = np.unique(np.asarray(probe_freqs, dtype=float).ravel())
+            self._node_y: list[np.ndarray] = []  # per stored tick interval: the measured [ξ, u] at its nodes
+            self._node_t: list[np.ndarray] = []  # per stored tick interval: Gauss-node times (G,) [s]
+            self._node_ref: list[np.ndarray] = []  # and the reference there (G, 3, d)
+            self._act_first = np.zeros(cap, dtype=np.int64)  # the first interval of each open window
+            self._win_first: list[int] = []  # of each accepted window
+            self._inst: MFMoments | None = None
+            self._n_inst = 0
+        self._plain: tuple[np.ndarray, np.ndarray, int] | None = None  # IV: the last _rows unprojected, their windows
+
+    @property
+    def stamped(self) -> bool:
+        """Windows by the samples' stamps (irregular sampling) instead of by ticks."""
+        return self._stamped
+
+    @stamped.setter
+    def stamped(self, value: bool) -> None:
+        if value and getattr(self, "iv", False):
+            raise ValueError("the 'iv' estimator takes regularly sampled data only (not yet the stamped samples of a "
+                             "real autopilot); use estimator = 'ls' there")
+        self._stamped = bool(value)
 
     # ------------------------------------------------------------------ PolicyIterationLearner
     @property
@@ -206,9 +241,29 @@ class ModelFreeLearner(PolicyIterationLearner):
 
     def _rows(self, K: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # one noise estimate per iteration, taken when its rows are built: the same rows for every slice
-        return self.layout.rows(self.moments(), K, L, self.costs, self.bias())
+        Xi, C = self.layout.rows(self.moments(), K, L, self.costs, self.bias())
+        if not self.iv:
+            return Xi, C
+        self._plain = (Xi, C, len(self.moments()))
+        Z = self.layout.rows(self.instruments(), K, L, self.costs, None)[0]
+        return project(Z, Xi, C)
+
+    def instruments(self) -> MFMoments:
+        """The instruments' moments of all accepted windows (``estimator = "iv"``; cached): the windows
+        built from the first stage's prediction of ξ and u (:mod:`controller.instruments`)."""
+        if self._inst is None or self._n_inst != len(self._parts):
+            mom = self.moments()
+            self._inst = instrument_moments(np.array(self._node_t), np.array(self._node_ref), np.array(self._node_y),
+                                            np.array(self._win_first), self.probe_freqs, self.window, self._terms,
+                                            mom.t0, mom.t1)
+            self._n_inst = len(self._parts)
+        return self._inst
 
     def _iteration(self, j: int, w: np.ndarray, step: float, residual: float, windows: int) -> Iteration:
+        if self.iv and self._plain is not None and self._plain[2] == self._n_used:
+            # the projected rows fit exactly at the IV answer: report the residual of the measured rows
+            Xi, C, _ = self._plain
+            residual = relative_residual(Xi, C, w)
         P, K, L = self.layout.gains(w, self.costs)
         Wc = P_to_critic_weights(self.basis, P)
         return Iteration(j, Wc, -K.T, L.T.copy(), step, residual, windows,
@@ -226,7 +281,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             return v
         mom = self.moments()[: it.windows]
         u = split_uncertainty(self.layout, mom, it.K, it.L, self.costs, self.bias(), it.P(_Critic(self.basis)),
-                              np.array(self._scales[: it.windows]))
+                              np.array(self._scales[: it.windows]), self.instruments()[: it.windows] if self.iv else None)
         v.uncertainty = u
         limit = self.cfg.model_free.max_uncertainty
         if not u <= limit:
@@ -239,6 +294,18 @@ class ModelFreeLearner(PolicyIterationLearner):
         exact solution of the plant flown, for evaluation)."""
         Xi, C = self.layout.rows(self.moments(), K, L, self.costs, self.bias())
         return relative_residual(Xi, C, theta)
+
+    def learn_again(self, cfg: LearnerConfig) -> None:
+        """Policy iteration from the start gain again, on the windows held, with other settings (the
+        window and gate settings must stay; e.g. the other estimator, for an offline comparison; "iv"
+        only if this learner kept the instruments' data, i.e. was built with it)."""
+        mf = cfg.model_free
+        if mf.estimator == "iv" and not hasattr(self, "_node_t"):
+            raise ValueError("this learner kept no data for the instruments: build it with estimator = 'iv'")
+        self.cfg = cfg
+        self.iv = mf.estimator == "iv"
+        self._init_iteration(self._K0)
+        self.max_retries = mf.max_retries
 
     # ------------------------------------------------------------------ data
     def moments(self) -> MFMoments:
@@ -313,6 +380,8 @@ class ModelFreeLearner(PolicyIterationLearner):
         if self._run_tick % mf.hop_ticks == 0:
             free = np.flatnonzero(~self._act.used)
             self._act.open(int(free[0]), self._run_tick, t)
+            if self.iv:
+                self._act_first[free[0]] = len(self._node_t)  # the interval that comes next
 
     def _interval(self, h: float, prev: tuple, y: np.ndarray, yd: np.ndarray, u_nodes: np.ndarray) -> None:
         _, y0, yd0, refn = prev[:4]
@@ -334,6 +403,11 @@ class ModelFreeLearner(PolicyIterationLearner):
             accumulate_weak(self._xi, u_nodes, refn, idx, local, self._Wk, self._Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
             done = idx[local == M - 1]
+            if self.iv:  # the interval's nodes for the instruments, and the first stage's samples there
+                tn = prev[0] + h * GAUSS_NODES
+                self._node_t.append(tn)
+                self._node_ref.append(np.array(refn, dtype=float))
+                self._node_y.append(np.concatenate([self._xi, u_nodes], axis=1))
         self._run_tick += 1
         for slot in done:
             a.used[slot] = False
@@ -343,12 +417,12 @@ class ModelFreeLearner(PolicyIterationLearner):
             w = MFMoments(a.crit[slot][None].copy(), a.Sxx[slot][None].copy(), a.Sux[slot][None].copy(),
                           a.Sx[slot][None].copy(), a.Sxa[slot][None].copy(), a.Sxv[slot][None].copy(),
                           np.array([a.t0[slot]]), np.array([prev[0] + h]))
-            self._pending.append((w, self.gate_scale))
+            self._pending.append((w, self.gate_scale, int(self._act_first[slot]) if self.iv else 0))
 
     def _decide(self) -> None:
         """Move complete windows the gate has judged: accepted ones into the data, the others counted."""
         while self._pending:
-            w, scale = self._pending[0]
+            w, scale, first = self._pending[0]
             verdict = True if self.gate is None else self.gate.verdict(float(w.t0[0]), float(w.t1[0]))
             if verdict is None:
                 return
@@ -356,6 +430,8 @@ class ModelFreeLearner(PolicyIterationLearner):
             if verdict:
                 self._parts.append(w)
                 self._scales.append(scale)
+                if self.iv:
+                    self._win_first.append(first)
             else:
                 self.gated_windows += 1
 

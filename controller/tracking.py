@@ -143,11 +143,20 @@ class GameTheoreticController:
         self.K = [np.array(k, dtype=float) for k in self.K_behaviour]
         lc = self.cfg.learner
         self.model_free = lc.v_estimate == "model-free"
+        c = self.cfg
+        explore = c.learn
+        ep, ea, bp, ba = exploration_settings(c)
+        self.exploration = (
+            Exploration(ep if explore else 0.0, band=bp, seed=c.seed),
+            Exploration(ea if explore else 0.0, band=ba, seed=c.seed + 1),
+        )
         if self.model_free:
             mf = lc.model_free
             self.gate = CalmGate(2, mf.calm_block_s, mf.calm_z, mf.calm_margin_s, mf.calm_min_blocks)
+            # every tone the controller injects, both games': the attitude game's probe moves the position too
+            probes = np.concatenate([e.frequencies.ravel() for e in self.exploration])
             self.learners = tuple(
-                ModelFreeLearner(g.name, g.costs, k, lc, self.cfg.dt, wrap, self.gate, i)
+                ModelFreeLearner(g.name, g.costs, k, lc, self.cfg.dt, wrap, self.gate, i, probe_freqs=probes)
                 for i, (g, k, wrap) in enumerate(zip(self.games, self.K_behaviour, ((), (2,)))))
         else:
             self.gate = None
@@ -156,13 +165,6 @@ class GameTheoreticController:
             from controller.irl_kernels import warm_up, warm_up_model_free
 
             warm_up_model_free() if self.model_free else warm_up()  # compile now, not at the first learning tick
-        c = self.cfg
-        explore = c.learn
-        ep, ea, bp, ba = exploration_settings(c)
-        self.exploration = (
-            Exploration(ep if explore else 0.0, band=bp, seed=c.seed),
-            Exploration(ea if explore else 0.0, band=ba, seed=c.seed + 1),
-        )
         self.filter = CommandFilter(omega=c.filter_omega, dt=c.dt)
         self._started = False
         self._ticks = 0

@@ -202,6 +202,12 @@ MUTATIONS: tuple[Mutation, ...] = (
              "    vehicle_silent_report: float = 1.0",
              "    vehicle_silent_report: float = 3.0",
              ("tests/tools/test_process_faults.py::test_killing_the_vehicle_is_reported_within_a_second",)),
+    Mutation("iv-no-instruments", "the 'iv' estimator's instruments are the measured rows themselves (least squares again)",
+             "controller/model_free_learner.py",
+             "        Z = self.layout.rows(self.instruments(), K, L, self.costs, None)[0]",
+             "        Z = Xi",
+             ("tests/controller/test_model_free.py::"
+              "test_instrumental_variables_are_less_biased_by_slow_estimator_noise_than_least_squares",)),
 )
 
 

@@ -4,6 +4,8 @@
   x5; mass x1.3; motor lag 0.05 s) x seeds, for the model-free and the nominal-estimate learner:
   P, K against the GARE of the plant flown (derived from its file; for the rigid body the
   linearisation identified from the flight's truth), and the nominal model's distance from it.
+- ``estimators``: least squares and instrumental variables on the same windows (flights that only
+  collect, so both see the same data).
 - ``noise``: the model-free learner's error against the size of the estimator errors (a preset's
   σ scaled), with the outcome (learned, or refused because the data did not determine the game).
 
@@ -46,7 +48,8 @@ def make_plant(nominal, inertia: float, rot_drag: float, mass: float, lag: float
 
 
 def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duration: float, sensors: str = "none",
-             sensor_scale: float = 1.0, explore_boost: float = 1.0, velocity_bandwidth: float | None = None) -> dict:
+             sensor_scale: float = 1.0, explore_boost: float = 1.0, velocity_bandwidth: float | None = None,
+             estimator: str = "ls") -> dict:
     """One flight; the row of the study (runs in a worker process)."""
     from controller.games import NominalModel
     from controller.gare import relative_error, solve_gare
@@ -68,14 +71,15 @@ def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duratio
                                                       "velocity_white", "velocity_gm", "position_white")})
     cfg = ControllerConfig(seed=seed, thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
                            learner=LearnerConfig(v_estimate=v_estimate,
-                                                 model_free=ModelFreeSettings(explore_boost=explore_boost)))
+                                                 model_free=ModelFreeSettings(explore_boost=explore_boost,
+                                                                               estimator=estimator)))
     ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
     log = fly(ctrl, model=model, scenario=scenario, duration=duration, vehicle=veh, sensors=sm, sensor_seed=seed,
               velocity_bandwidth=velocity_bandwidth)
     truth = flown_games(veh, nominal) if model == "paper" else tuple(i.game for i in log.identified_games(veh, nominal))
     row = {"plant": plant_name, "model": model, "v_estimate": v_estimate, "seed": seed, "scenario": scenario,
            "sensors": sensors, "sensor_scale": sensor_scale, "explore_boost": explore_boost,
-           "velocity_bandwidth": velocity_bandwidth, "J1": log.metrics.J1, "J2": log.metrics.J2,
+           "velocity_bandwidth": velocity_bandwidth, "estimator": estimator, "J1": log.metrics.J1, "J2": log.metrics.J2,
            "rms_pos_after_10s": log.metrics.rms_pos_after_10s}
     for i, lr in enumerate(ctrl.learners):
         sol, nom = solve_gare(truth[i]), solve_gare(ctrl.games[i])
@@ -87,6 +91,43 @@ def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duratio
             "nominal_P_error": relative_error(nom.P, sol.P),
             "switched_at_s": float(log.t[log.learned[:, i].argmax()]) if log.learned[:, i].any() else None,
         }
+    return row
+
+
+def estimators_case(plant_name: str, seed: int, duration: float, sensors: str) -> dict:
+    """One flight that only collects (the behaviour policy throughout, the exploration never stops),
+    then both estimators on the same windows of each game: P against the flown plant's GARE."""
+    from controller.games import NominalModel
+    from controller.gare import relative_error, solve_gare
+    from controller.learner import LearnerConfig, ModelFreeSettings
+    from controller.reference import FigureEight
+    from controller.tracking import ControllerConfig, GameTheoreticController
+    from sitl_sim.sensors import load_sensors
+    from sitl_sim.vehicle import load_vehicle
+    from tools.ground_truth import flown_games
+    from tools.harness import fly
+
+    model, inertia, drag, mass, lag = PLANTS[plant_name]
+    nominal = load_vehicle()
+    veh = make_plant(nominal, inertia, drag, mass, lag)
+    mf = ModelFreeSettings(estimator="iv", min_windows=10**9)  # collect only; "iv" keeps what both need
+    cfg = ControllerConfig(seed=seed, thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
+                           learner=LearnerConfig(v_estimate="model-free", model_free=mf))
+    ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
+    log = fly(ctrl, model=model, scenario="calm", duration=duration, vehicle=veh, sensors=load_sensors(sensors),
+              sensor_seed=seed)
+    truth = flown_games(veh, nominal) if model == "paper" else tuple(i.game for i in log.identified_games(veh, nominal))
+    row = {"plant": plant_name, "seed": seed, "duration": duration, "sensors": sensors}
+    for i, lr in enumerate(ctrl.learners):
+        sol = solve_gare(truth[i])
+        row[lr.name] = {"windows": lr.windows}
+        for est in ("ls", "iv"):
+            settings = dataclasses.replace(mf, estimator=est, min_windows=200, max_uncertainty=1.0, max_retries=0)
+            lr.learn_again(dataclasses.replace(lr.cfg, model_free=settings))
+            lr.run_to_completion()
+            it = lr.history[-1]
+            row[lr.name][est] = {"status": lr.status.name.lower(), "P_error": relative_error(it.P(ctrl.bases), sol.P),
+                                 "K_error": relative_error(it.K, sol.K)}
     return row
 
 
@@ -198,24 +239,38 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--velocity-bandwidth", type=float, metavar="RAD_S",
                    help="fly on the estimator's velocity made consistent with its position below RAD_S, as uav-ctl "
                         "--velocity-bandwidth (default: as sent)")
-    for s in (a, b, c):
+    e = sub.add_parser("estimators", help="least squares and instrumental variables on the same windows of flights "
+                                          "that only collect")
+    e.add_argument("--plant", default="paper J x1.3, K_th x5", choices=list(PLANTS))
+    e.add_argument("--sensors", default="ekf-typical", help="preset or TOML file (default ekf-typical)")
+    e.add_argument("--seeds", type=count, default=2)
+    e.add_argument("--duration", type=float, default=600.0)
+    for s in (a, b):
+        s.add_argument("--estimator", choices=("ls", "iv"), default="ls",
+                       help="the model-free learner's estimator: least squares, or instrumental variables from the "
+                            "exploration and the reference (default ls)")
+    for s in (a, b, c, e):
         s.add_argument("--json", metavar="FILE")
         s.add_argument("--jobs", type=count, default=os.cpu_count() or 1)
     args = p.parse_args(argv)
     try:
         if args.json:
             check_writable(args.json, "--json", make_dirs=True)
-        if args.cmd == "noise":
+        if args.cmd in ("noise", "estimators"):
             from sitl_sim.sensors import load_sensors
 
-            load_sensors(args.preset)
+            load_sensors(args.preset if args.cmd == "noise" else args.sensors)
+        if args.cmd == "noise":
             scales = [float(x) for x in args.scales.split(",")]
     except INPUT_ERRORS as exc:
         return fail("uav-study", exc)
     fn = fly_case
     if args.cmd == "plants":
-        jobs = [(pl, v.strip(), s, args.scenario, args.duration) for pl in PLANTS for v in args.learners.split(",")
-                for s in range(args.seeds)]
+        jobs = [(pl, v.strip(), s, args.scenario, args.duration, "none", 1.0, 1.0, None, args.estimator)
+                for pl in PLANTS for v in args.learners.split(",") for s in range(args.seeds)]
+    elif args.cmd == "estimators":
+        fn = estimators_case
+        jobs = [(args.plant, s, args.duration, args.sensors) for s in range(args.seeds)]
     elif args.cmd == "policies":
         fn = fly_policy
         jobs = [(pl, w, ff, args.scenario, args.duration) for pl in ("paper J x1.3, K_th x5", "paper m x1.3",
@@ -223,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
                 for ff in (False, True) for w in ("nominal GARE", "flown plant's GARE")]
     else:
         jobs = [(args.plant, "model-free", s, "calm", args.duration, args.preset, x, args.explore_boost,
-                 args.velocity_bandwidth)
+                 args.velocity_bandwidth, args.estimator)
                 for x in scales for s in range(args.seeds)]
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -233,6 +288,15 @@ def main(argv: list[str] | None = None) -> int:
     print(file=sys.stderr)
     if args.cmd == "plants":
         print(plants_table(rows))
+    elif args.cmd == "estimators":
+        print(f"{args.plant}, {args.sensors}, {args.duration:g} s, the same windows for both; P error vs the flown plant's GARE")
+        print("| seed | game | windows | least squares | instrumental variables |")
+        print("|---|---|---|---|---|")
+        for r in rows:
+            for g in ("position", "attitude"):
+                x = r[g]
+                print(f"| {r['seed']} | {g} | {x['windows']} | {_pct(x['ls']['P_error'])} ({x['ls']['status']}) | "
+                      f"{_pct(x['iv']['P_error'])} ({x['iv']['status']}) |")
     elif args.cmd == "policies":
         print("| plant | gains | ff + comp. | J̄₁ | J̄₂ | RMS pos > 10 s [m] | max pos > 10 s [m] | RMS yaw > 10 s [rad] |")
         print("|---|---|---|---|---|---|---|---|")

@@ -43,7 +43,7 @@ def simulate(game, Kb, T=60.0, h=1e-3, every=10, seed=0, explore=1.0, v_amp=0.3)
 
 
 def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.4, 0.2, 2.0), noise=(0.0, 0.0),
-                      d=None, pattern=None):
+                      d=None, pattern=None, slow=None):
     """Per-axis double integrators ÿ = A22 ẏ + B (u + d), tracking y_r(t) = sin(0.3 t + i) (known to the
     learner, as the controller's own reference), u = -K_b ξ_m + e(t), ξ_m = [y - y_r; ẏ - ẏ_r] + noise.
 
@@ -53,6 +53,9 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
     ``noise``: white σ of the measured y and ẏ; ``d(t)``: an external input (3,). ``pattern``: steps
     between samples, cycled (e.g. (8, 12): PX4's stamps 8 and 12 ms apart), instead of ``every``; the
     reference nodes are still those of the nominal period every·h, as the controller computes them.
+    ``slow`` = (σ [m/s], τ [s], τ_p [s]): an estimator's slow error as well: a Gauss-Markov error of ẏ
+    and, on y, its integral pulled back with time constant τ_p (the error of position aided by GNSS).
+    The exploration's frequencies (3, 6) [rad/s] are returned as ``probe_freqs``.
     """
     from controller.irl import GAUSS_NODES
 
@@ -74,6 +77,7 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
         return np.concatenate([x[3:], A22 @ x[3:] + B @ (u + ext)])
 
     x = np.zeros(6)
+    nv, npos = np.zeros(3), np.zeros(3)  # the slow error of ẏ and of y
     out = {k: [] for k in ("t", "y", "yd", "u", "ref", "ref_nodes")}
     dt = h * every
     steps = int(round(T / h))
@@ -84,8 +88,8 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
     for k in range(steps + 1):
         t = k * h
         if (k % every == 0) if sample_at is None else (k in sample_at):
-            y_m = x[:3] + noise[0] * rng.normal(size=3)
-            yd_m = x[3:] + noise[1] * rng.normal(size=3)
+            y_m = x[:3] + noise[0] * rng.normal(size=3) + npos
+            yd_m = x[3:] + noise[1] * rng.normal(size=3) + nv
             r = ref(t)
             xi = np.concatenate([y_m - r[0], yd_m - r[1]])
             u = -Kb @ xi + e(t)
@@ -100,7 +104,13 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
         k3 = f(t + h / 2, x + h / 2 * k2, u)
         k4 = f(t + h, x + h * k3, u)
         x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return {k: np.array(v) for k, v in out.items()}
+        if slow is not None:
+            sv, tau, taup = slow
+            nv = nv * np.exp(-h / tau) + sv * np.sqrt(1 - np.exp(-2 * h / tau)) * rng.normal(size=3)
+            npos = npos + h * (nv - npos / taup)
+    res = {k: np.array(v) for k, v in out.items()}
+    res["probe_freqs"] = w
+    return res
 
 
 def feed_model_free(learner, data, work=True):

@@ -47,9 +47,10 @@ def clean():
 
 
 def test_the_learner_is_built_without_a_model():
-    # nothing it is constructed from can carry F, G or a vehicle file: costs, a start gain, settings
+    # nothing it is constructed from can carry F, G or a vehicle file: costs, a start gain, settings, and
+    # the frequencies of the tones the controller injects (signals it generates, not a model)
     params = set(inspect.signature(ModelFreeLearner).parameters)
-    assert params == {"name", "costs", "K0", "cfg", "dt", "wrap", "gate", "gate_index"}
+    assert params == {"name", "costs", "K0", "cfg", "dt", "wrap", "gate", "gate_index", "probe_freqs"}
 
 
 def test_it_learns_the_true_plants_game_where_the_nominal_one_is_far_away(clean):
@@ -203,3 +204,47 @@ def test_samples_at_irregular_instants_are_learned_from_by_time_when_their_stamp
     jitter = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01)
     feed_model_free(jitter, data, work=False)
     assert jitter.windows == 0 and jitter.dropped_windows > 1000
+
+
+def _learn_offline(data, **settings) -> ModelFreeLearner:
+    """All the data first, then policy iteration on every window (no early switch on the first 20 s)."""
+    cfg = LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(max_uncertainty=1.0, **settings))
+    lr = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01, probe_freqs=data["probe_freqs"])
+    feed_model_free(lr, data, work=False)
+    lr.run_to_completion()
+    return lr
+
+
+def test_instrumental_variables_learn_the_true_game_from_clean_data(clean):
+    lr = _learn_offline(clean, estimator="iv")
+    assert lr.status is LearnerStatus.LEARNED
+    assert relative_error(lr.history[-1].P(_Bases), solve_gare(TRUE).P) < 1e-3
+    # the residual reported is that of the measured rows, not of their projection (which IV fits exactly)
+    assert lr.history[-1].residual > 1e-9
+
+
+def test_instrumental_variables_are_less_biased_by_slow_estimator_noise_than_least_squares():
+    """An estimator's slow error (Gauss-Markov 0.1 m/s, τ 1 s, on ẏ; its integral, pulled back over
+    30 s, on y) is correlated with itself across a 1-s window: the second-difference correction cannot
+    see it and least squares is biased. The instruments (the prediction of ξ, u from the exploration
+    and the reference) are independent of it. Same data for both."""
+    sol = solve_gare(TRUE)
+    err = {"ls": [], "iv": []}
+    for seed in (3, 4):
+        data = simulate_tracking(A22, B, KB, T=100.0, seed=seed, slow=(0.1, 1.0, 30.0))
+        for est in err:
+            err[est].append(relative_error(_learn_offline(data, estimator=est).history[-1].P(_Bases), sol.P))
+    assert min(err["ls"]) > 0.05  # measured 7.5 % and 16.8 %
+    assert np.mean(err["iv"]) < 0.85 * np.mean(err["ls"])  # measured 6.1 % and 11.0 %
+
+
+def test_the_iv_estimator_says_what_it_needs():
+    cfg = LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(estimator="iv"))
+    with pytest.raises(ValueError, match="frequencies of the exploration"):
+        ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01)
+    lr = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01, probe_freqs=np.array([0.5, 1.0]))
+    with pytest.raises(ValueError, match="regularly sampled"):
+        lr.stamped = True
+    with pytest.raises(ValueError, match="'ls' or 'iv'"):
+        ModelFreeLearner("axes", Costs.paper(), KB, LearnerConfig(v_estimate="model-free",
+                                                                  model_free=ModelFreeSettings(estimator="tls")), 0.01)

@@ -1,0 +1,113 @@
+"""Instrumental variables for the model-free regression: rows that the measurement noise cannot reach.
+
+Least squares on the weak-form Bellman rows (:mod:`controller.model_free`) is biased when the
+measured ξ carries *slow* noise (an estimator's Gauss-Markov velocity error of τ ≈ 1 s, and the
+position error that integrates it): the noise in a regressor is correlated with the noise in the
+same row's equation error within a window, which no window length averages out, and the
+second-difference estimate of :mod:`controller.sample_noise` cannot see it (it finds white noise
+only). Measured: the error of P stays at 3-6 % however long the flight (docs/model-free.md).
+
+The instruments are the same rows built from a *noise-free* prediction ξ̂, û of the signals: a
+linear regression (the first stage) of the measured [ξ, u] on signals the learner knows exactly
+and the sensor noise does not touch — sines and cosines at the exploration's own frequencies (the
+learner injects it) and the reference with its derivatives (the controller generates it). For a
+linear time-invariant closed loop the steady response to those inputs lies in that span exactly.
+Any such prediction gives a consistent estimate (the noise is independent of the probe and of the
+reference); a better one gives a smaller variance. With Z the instrument rows and X, C the measured
+ones, θ = (ZᵀX)⁻¹ZᵀC, posed as least squares on the projections Π_Z X, Π_Z C so that any solver
+of the learner (R3F2 included) returns it. Pure functions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import fftconvolve
+
+from controller.model_free import MFMoments, WeakWindow
+
+
+def design(t: np.ndarray, freqs: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """First-stage regressors at times t (...,) [s]: [1, sin ω t, cos ω t (ω in ``freqs`` [rad/s]),
+    the reference ``ref`` (..., 3, d): y_r, ẏ_r, ÿ_r flattened] -> (..., 1 + 2·len(freqs) + 3d)."""
+    t = np.asarray(t, dtype=float)[..., None]
+    ph = t * np.asarray(freqs, dtype=float)
+    r = np.asarray(ref, dtype=float)
+    return np.concatenate([np.ones(t.shape), np.sin(ph), np.cos(ph), r.reshape(r.shape[:-2] + (-1,))], axis=-1)
+
+
+def first_stage(D: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """(p, q) least-squares coefficients of the signals Y (k, q) on the regressors D (k, p), minimum
+    norm where a regressor never varied (a reference component that stays constant)."""
+    s = np.sqrt(np.mean(D * D, axis=0))
+    s = np.where(s > 0, s, 1.0)
+    return np.linalg.lstsq(D / s, Y, rcond=1e-10)[0] / s[:, None]
+
+
+def instrument_moments(node_t: np.ndarray, node_ref: np.ndarray, node_y: np.ndarray, starts: np.ndarray,
+                       freqs: np.ndarray, window: WeakWindow, terms: np.ndarray,
+                       t0: np.ndarray, t1: np.ndarray) -> MFMoments:
+    """The weak-form moments of every window built from the first stage's prediction ξ̂, û = D·coef.
+
+    node_t (S, G) [s]: the Gauss-node times of each stored tick interval; node_ref (S, G, 3, d): the
+    reference there; node_y (S, G, n + m): the measured [ξ, u] there; starts (N,): the interval each
+    window begins at (a window covers ``ticks`` consecutive intervals); terms (nc, 2): the critic's
+    monomials. The first stage is fitted on the intervals the windows cover (not the take-off, nor a
+    disturbance the calm gate left out). Returns :class:`MFMoments`."""
+    starts = np.asarray(starts, dtype=np.int64)
+    D = design(node_t, freqs, node_ref)  # (S, G, p)
+    covered = np.zeros(len(node_t), dtype=np.int64)
+    np.add.at(covered, starts, 1)
+    np.add.at(covered, np.minimum(starts + window.ticks, len(node_t) - 1), -1)
+    covered = np.cumsum(covered) > 0
+    p = D.shape[-1]
+    coef = first_stage(D[covered].reshape(-1, p), node_y[covered].reshape(-1, node_y.shape[-1]))
+    n = 2 * node_ref.shape[-1]
+    V = D @ coef  # (S, G, n + m)
+    xi, u = V[..., :n], V[..., n:]
+    d = node_ref.shape[-1]
+    acc, vel = node_ref[:, :, 2, :], node_ref[:, :, 1, :]
+    chans = np.concatenate([
+        xi[..., terms[:, 0]] * xi[..., terms[:, 1]],  # nc: φ_c(ξ̂), for -∫k'φ
+        (xi[..., :, None] * xi[..., None, :]).reshape(xi.shape[:2] + (-1,)),  # n·n
+        (u[..., :, None] * xi[..., None, :]).reshape(xi.shape[:2] + (-1,)),  # m·n
+        xi,  # n
+        (xi[..., :, None] * acc[..., None, :]).reshape(xi.shape[:2] + (-1,)),  # n·d
+        (xi[..., :, None] * vel[..., None, :]).reshape(xi.shape[:2] + (-1,)),  # n·d
+    ], axis=-1)  # (S, G, c)
+    nc, m = terms.shape[0], u.shape[-1]
+    crit = -_windowed(chans[:, :, :nc], window.kd, starts)
+    rest = _windowed(chans[:, :, nc:], window.k, starts)
+    N = len(starts)
+    i = 0
+
+    def take(size: int, shape: tuple[int, ...]) -> np.ndarray:
+        nonlocal i
+        out = rest[:, i:i + size].reshape((N,) + shape)
+        i += size
+        return out
+
+    Sxx = take(n * n, (n, n))
+    Sux = take(m * n, (m, n))
+    Sx = take(n, (n,))
+    Sxa = take(n * d, (n, d))
+    Sxv = take(n * d, (n, d))
+    return MFMoments(crit, Sxx, Sux, Sx, Sxa, Sxv, np.asarray(t0, dtype=float), np.asarray(t1, dtype=float))
+
+
+def _windowed(chans: np.ndarray, w: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Σ_i Σ_g w[i, g]·chans[j + i, g, :] for each j in ``starts``: (N, c), by FFT convolution (all
+    windows at once, no (N, M, c) copy)."""
+    out = 0.0
+    for g in range(w.shape[1]):
+        out = out + fftconvolve(chans[:, g, :], w[::-1, g][:, None], mode="valid", axes=0)
+    return out[starts]
+
+
+def project(Z: np.ndarray, X: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Π_Z X, Π_Z C: least squares on them is the instrumental-variable estimate (ZᵀX)⁻¹ZᵀC when Z
+    has as many columns as X (two-stage least squares when it has more)."""
+    s = np.sqrt(np.mean(Z * Z, axis=0))
+    keep = s > 1e-12 * max(float(s.max()), 1e-300)
+    Zs = Z[:, keep] / s[keep]
+    Q, _ = np.linalg.qr(Zs)
+    return Q @ (Q.T @ X), Q @ (Q.T @ C)
