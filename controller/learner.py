@@ -63,6 +63,7 @@ class ModelFreeSettings:
     max_retries: int = 3  # collect half as much data again, this often, while the halves disagree
     explore_boost: float = 1.0  # and multiply the game's exploration by this at each retry (1: off; see docs/model-free.md)
     max_explore_scale: float = 4.0  # up to this multiple of the configured exploration
+    bridge_lost: bool = False  # one lost sample: integrate over the double interval instead of dropping the windows
     estimator: str = "ls"  # "ls": least squares on the rows; "iv": instrumental variables from the probe
     #   and the reference (removes the bias of slow sensor noise; see controller/instruments.py)
 

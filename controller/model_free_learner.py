@@ -183,6 +183,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         self.dropped_windows = 0  # windows discarded (irregular sampling, angle error at ±π, bad samples)
         self.rejected_samples = 0  # ticks refused because an input was not finite
         self.gated_windows = 0  # complete windows the calm-phase gate refused
+        self.bridged_samples = 0  # lost samples integrated over instead of dropping every open window
         self._K0 = np.asarray(K0, dtype=float).copy()
         self._init_iteration(K0)
         self.max_retries = mf.max_retries
@@ -352,6 +353,15 @@ class ModelFreeLearner(PolicyIterationLearner):
                     refn = prev[3] if abs(h - self.dt) <= REGULAR else retime_nodes(prev[4], prev[3], self.dt, h)
                     self._interval(h, (*prev[:3], refn), y, yd, np.asarray(u_nodes, dtype=float))
                     self.noise.add(np.concatenate([y, yd]), np.mean(u_nodes, axis=0))
+            elif (u_nodes is not None and not self.iv and self.cfg.model_free.bridge_lost
+                  and abs(h - 2 * self.dt) <= 0.45 * self.dt):
+                # one sample lost: the windows integrate over the double interval (the input was held
+                # over it, the reference is retimed to its nodes) instead of being dropped
+                refn = retime_nodes(prev[4], prev[3], self.dt, 2 * self.dt)
+                self._interval(2 * self.dt, (*prev[:3], refn), y, yd, np.asarray(u_nodes, dtype=float), ticks=2)
+                self.noise.reset()  # second differences assume the regular period
+                self.noise.add(np.concatenate([y, yd]), None)
+                self.bridged_samples += 1
             elif u_nodes is None or not abs(h - self.dt) <= 0.45 * self.dt:
                 # a lost or repeated sample: the windows assume the nominal period
                 self._restart()
@@ -383,7 +393,8 @@ class ModelFreeLearner(PolicyIterationLearner):
             if self.iv:
                 self._act_first[free[0]] = len(self._node_t)  # the interval that comes next
 
-    def _interval(self, h: float, prev: tuple, y: np.ndarray, yd: np.ndarray, u_nodes: np.ndarray) -> None:
+    def _interval(self, h: float, prev: tuple, y: np.ndarray, yd: np.ndarray, u_nodes: np.ndarray,
+                  ticks: int = 1) -> None:
         _, y0, yd0, refn = prev[:4]
         interpolate(h, y0, yd0, y, yd, refn, self._wmask, GAUSS_NODES, self._xi)
         a = self._act
@@ -399,6 +410,17 @@ class ModelFreeLearner(PolicyIterationLearner):
             accumulate_weak(self._xi, u_nodes, refn, idx, local_t, Wk, Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
             done = idx[tau0 + h >= self.window.T - REGULAR]
+        elif ticks > 1:
+            # an interval of several periods (a lost sample): the test function at its own nodes
+            Wk, Wd = self.window.weights_at(local * self.dt, h)
+            accumulate_weak(self._xi, u_nodes, refn, idx, np.arange(len(idx), dtype=np.int64), Wk, Wd, self._terms,
+                            a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
+            # a window that ends inside the interval is dropped: k' does not vanish at T, and Gauss
+            # nodes over that kink would mis-integrate it
+            over = idx[local + ticks > M]
+            a.used[over] = False
+            self.dropped_windows += len(over)
+            done = idx[local + ticks == M]
         else:
             accumulate_weak(self._xi, u_nodes, refn, idx, local, self._Wk, self._Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
@@ -408,7 +430,7 @@ class ModelFreeLearner(PolicyIterationLearner):
                 self._node_t.append(tn)
                 self._node_ref.append(np.array(refn, dtype=float))
                 self._node_y.append(np.concatenate([self._xi, u_nodes], axis=1))
-        self._run_tick += 1
+        self._run_tick += ticks
         for slot in done:
             a.used[slot] = False
             if a.wrapped[slot]:

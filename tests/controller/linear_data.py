@@ -43,7 +43,7 @@ def simulate(game, Kb, T=60.0, h=1e-3, every=10, seed=0, explore=1.0, v_amp=0.3)
 
 
 def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.4, 0.2, 2.0), noise=(0.0, 0.0),
-                      d=None, pattern=None, slow=None):
+                      d=None, pattern=None, slow=None, lost=0.0):
     """Per-axis double integrators ÿ = A22 ẏ + B (u + d), tracking y_r(t) = sin(0.3 t + i) (known to the
     learner, as the controller's own reference), u = -K_b ξ_m + e(t), ξ_m = [y - y_r; ẏ - ẏ_r] + noise.
 
@@ -55,7 +55,9 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
     reference nodes are still those of the nominal period every·h, as the controller computes them.
     ``slow`` = (σ [m/s], τ [s], τ_p [s]): an estimator's slow error as well: a Gauss-Markov error of ẏ
     and, on y, its integral pulled back with time constant τ_p (the error of position aided by GNSS).
-    The exploration's frequencies (3, 6) [rad/s] are returned as ``probe_freqs``.
+    The exploration's frequencies (3, 6) [rad/s] are returned as ``probe_freqs``. ``lost``: the
+    probability that a sample never reaches the controller (never two in a row): it is not returned,
+    and the input stays as it was over that tick, as a companion holds its last command.
     """
     from controller.irl import GAUSS_NODES
 
@@ -78,6 +80,8 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
 
     x = np.zeros(6)
     nv, npos = np.zeros(3), np.zeros(3)  # the slow error of ẏ and of y
+    loss = np.random.default_rng(seed + 1000)  # its own stream: the other signals are the same with or without
+    was_lost = True  # the first sample is never lost
     out = {k: [] for k in ("t", "y", "yd", "u", "ref", "ref_nodes")}
     dt = h * every
     steps = int(round(T / h))
@@ -90,15 +94,17 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
         if (k % every == 0) if sample_at is None else (k in sample_at):
             y_m = x[:3] + noise[0] * rng.normal(size=3) + npos
             yd_m = x[3:] + noise[1] * rng.normal(size=3) + nv
-            r = ref(t)
-            xi = np.concatenate([y_m - r[0], yd_m - r[1]])
-            u = -Kb @ xi + e(t)
-            out["t"].append(t)
-            out["y"].append(y_m)
-            out["yd"].append(yd_m)
-            out["u"].append(u.copy())
-            out["ref"].append(r[:2])
-            out["ref_nodes"].append(np.array([ref(t + dt * s) for s in GAUSS_NODES]))
+            was_lost = lost > 0 and not was_lost and loss.random() < lost
+            if not was_lost:
+                r = ref(t)
+                xi = np.concatenate([y_m - r[0], yd_m - r[1]])
+                u = -Kb @ xi + e(t)
+                out["t"].append(t)
+                out["y"].append(y_m)
+                out["yd"].append(yd_m)
+                out["u"].append(u.copy())
+                out["ref"].append(r[:2])
+                out["ref_nodes"].append(np.array([ref(t + dt * s) for s in GAUSS_NODES]))
         k1 = f(t, x, u)
         k2 = f(t + h / 2, x + h / 2 * k1, u)
         k3 = f(t + h / 2, x + h / 2 * k2, u)

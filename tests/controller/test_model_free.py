@@ -248,3 +248,20 @@ def test_the_iv_estimator_says_what_it_needs():
     with pytest.raises(ValueError, match="'ls' or 'iv'"):
         ModelFreeLearner("axes", Costs.paper(), KB, LearnerConfig(v_estimate="model-free",
                                                                   model_free=ModelFreeSettings(estimator="tls")), 0.01)
+
+
+def test_with_bridge_lost_a_lost_sample_no_longer_drops_the_open_windows():
+    """1 % of the samples never reach the controller (it holds its last input over that tick). By default
+    every open window is dropped at each; with ``bridge_lost`` they integrate over the double interval."""
+    data = simulate_tracking(A22, B, KB, T=100.0, seed=3, lost=0.01)
+    sol = solve_gare(TRUE)
+    out = {}
+    for bridge in (False, True):
+        cfg = LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(bridge_lost=bridge, max_uncertainty=1.0))
+        lr = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01)
+        feed_model_free(lr, data, work=False)
+        lr.run_to_completion()
+        out[bridge] = (lr.windows, lr.bridged_samples, relative_error(lr.history[-1].P(_Bases), sol.P))
+    assert out[False][1] == 0 and out[True][1] > 50  # measured: 100 lost samples
+    assert out[True][0] > 2 * out[False][0]  # measured: 975 windows against 415 (of 991 without losses)
+    assert out[True][2] < 1e-4 and out[False][2] < 1e-4  # both exact: measured 3.7e-6 and 3.5e-6
