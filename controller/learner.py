@@ -65,7 +65,8 @@ class ModelFreeSettings:
     max_explore_scale: float = 4.0  # up to this multiple of the configured exploration
     bridge_lost: bool = False  # one lost sample: integrate over the double interval instead of dropping the windows
     estimator: str = "ls"  # "ls": least squares on the rows; "iv": instrumental variables from the probe
-    #   and the reference (removes the bias of slow sensor noise; see controller/instruments.py)
+    #   and the reference (removes the bias of slow sensor noise; see controller/instruments.py);
+    #   "iv-position": the controller's, IV for the position game and least squares for the attitude game
 
 
 @dataclass(frozen=True)

@@ -188,7 +188,8 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._init_iteration(K0)
         self.max_retries = mf.max_retries
         if mf.estimator not in ("ls", "iv"):
-            raise ValueError(f"model-free estimator must be 'ls' or 'iv', got {mf.estimator!r}")
+            raise ValueError(f"model-free estimator must be 'ls' or 'iv' ('iv-position' is the controller's: IV for "
+                             f"the position game only), got {mf.estimator!r}")
         self.iv = mf.estimator == "iv"
         if self.iv:
             if probe_freqs is None or not len(probe_freqs) or not np.all(np.isfinite(probe_freqs)):
@@ -203,6 +204,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             self._inst: MFMoments | None = None
             self._n_inst = 0
         self._plain: tuple[np.ndarray, np.ndarray, int] | None = None  # IV: the last _rows unprojected, their windows
+        self._frozen: int | None = None  # IV: the windows this attempt's iterations use
 
     @property
     def stamped(self) -> bool:
@@ -242,22 +244,34 @@ class ModelFreeLearner(PolicyIterationLearner):
 
     def _rows(self, K: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # one noise estimate per iteration, taken when its rows are built: the same rows for every slice
-        Xi, C = self.layout.rows(self.moments(), K, L, self.costs, self.bias())
         if not self.iv:
-            return Xi, C
-        self._plain = (Xi, C, len(self.moments()))
-        Z = self.layout.rows(self.instruments(), K, L, self.costs, None)[0]
+            return self.layout.rows(self.moments(), K, L, self.costs, self.bias())
+        # IV: the windows held when this attempt began, for all its iterations (the instruments' first
+        # stage is refitted whenever the data change, and its noise would keep the steps from settling)
+        n = self._frozen
+        Xi, C = self.layout.rows(self.moments()[:n], K, L, self.costs, self.bias())
+        self._plain = (Xi, C, n)
+        Z = self.layout.rows(self.instruments(n), K, L, self.costs, None)[0]
         return project(Z, Xi, C)
 
-    def instruments(self) -> MFMoments:
-        """The instruments' moments of all accepted windows (``estimator = "iv"``; cached): the windows
-        built from the first stage's prediction of ξ and u (:mod:`controller.instruments`)."""
-        if self._inst is None or self._n_inst != len(self._parts):
-            mom = self.moments()
+    def _start_iteration(self) -> None:
+        if self.iv and (self._attempt_iterations == 0 or self._frozen is None):
+            self._frozen = self.windows
+        super()._start_iteration()
+        if self.iv:
+            self._n_used = self._frozen
+
+    def instruments(self, n: int | None = None) -> MFMoments:
+        """The instruments' moments of the first n accepted windows (all by default; ``estimator = "iv"``;
+        cached): the windows built from the first stage's prediction of ξ and u, fitted on those windows
+        (:mod:`controller.instruments`)."""
+        n = len(self._parts) if n is None else int(n)
+        if self._inst is None or self._n_inst != n:
+            mom = self.moments()[:n]
             self._inst = instrument_moments(np.array(self._node_t), np.array(self._node_ref), np.array(self._node_y),
-                                            np.array(self._win_first), self.probe_freqs, self.window, self._terms,
+                                            np.array(self._win_first[:n]), self.probe_freqs, self.window, self._terms,
                                             mom.t0, mom.t1)
-            self._n_inst = len(self._parts)
+            self._n_inst = n
         return self._inst
 
     def _iteration(self, j: int, w: np.ndarray, step: float, residual: float, windows: int) -> Iteration:
@@ -282,7 +296,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             return v
         mom = self.moments()[: it.windows]
         u = split_uncertainty(self.layout, mom, it.K, it.L, self.costs, self.bias(), it.P(_Critic(self.basis)),
-                              np.array(self._scales[: it.windows]), self.instruments()[: it.windows] if self.iv else None)
+                              np.array(self._scales[: it.windows]), self.instruments(it.windows) if self.iv else None)
         v.uncertainty = u
         limit = self.cfg.model_free.max_uncertainty
         if not u <= limit:
@@ -305,6 +319,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             raise ValueError("this learner kept no data for the instruments: build it with estimator = 'iv'")
         self.cfg = cfg
         self.iv = mf.estimator == "iv"
+        self._frozen = None
         self._init_iteration(self._K0)
         self.max_retries = mf.max_retries
 

@@ -22,7 +22,7 @@ Pure computation: no sockets, no pymavlink, no simulator truth.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg as sla
@@ -116,6 +116,16 @@ EXPLORATION = {
 }
 
 
+def game_learner_config(lc: LearnerConfig, game: str) -> LearnerConfig:
+    """The learner settings of one game: ``estimator = "iv-position"`` is instrumental variables for
+    the position game (whose least squares the estimator's slow velocity error biases) and least
+    squares for the attitude game (where IV's larger variance costs more than that bias)."""
+    mf = lc.model_free
+    if mf.estimator != "iv-position":
+        return lc
+    return replace(lc, model_free=replace(mf, estimator="iv" if game == "position" else "ls"))
+
+
 def exploration_settings(cfg: "ControllerConfig") -> tuple[float, float, tuple, tuple]:
     """The exploration a controller config flies: its own values, else its learner's defaults."""
     d = EXPLORATION[cfg.learner.v_estimate]
@@ -156,7 +166,8 @@ class GameTheoreticController:
             # every tone the controller injects, both games': the attitude game's probe moves the position too
             probes = np.concatenate([e.frequencies.ravel() for e in self.exploration])
             self.learners = tuple(
-                ModelFreeLearner(g.name, g.costs, k, lc, self.cfg.dt, wrap, self.gate, i, probe_freqs=probes)
+                ModelFreeLearner(g.name, g.costs, k, game_learner_config(lc, g.name), self.cfg.dt, wrap, self.gate, i,
+                                 probe_freqs=probes)
                 for i, (g, k, wrap) in enumerate(zip(self.games, self.K_behaviour, ((), (2,)))))
         else:
             self.gate = None

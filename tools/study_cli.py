@@ -49,7 +49,7 @@ def make_plant(nominal, inertia: float, rot_drag: float, mass: float, lag: float
 
 def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duration: float, sensors: str = "none",
              sensor_scale: float = 1.0, explore_boost: float = 1.0, velocity_bandwidth: float | None = None,
-             estimator: str = "ls") -> dict:
+             estimator: str = "ls", max_uncertainty: float | None = None, max_retries: int | None = None) -> dict:
     """One flight; the row of the study (runs in a worker process)."""
     from controller.games import NominalModel
     from controller.gare import relative_error, solve_gare
@@ -71,8 +71,11 @@ def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duratio
                                                       "velocity_white", "velocity_gm", "position_white")})
     cfg = ControllerConfig(seed=seed, thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
                            learner=LearnerConfig(v_estimate=v_estimate,
-                                                 model_free=ModelFreeSettings(explore_boost=explore_boost,
-                                                                               estimator=estimator)))
+                                                 model_free=ModelFreeSettings(
+                                                     explore_boost=explore_boost, estimator=estimator,
+                                                     **({} if max_uncertainty is None else
+                                                        {"max_uncertainty": max_uncertainty}),
+                                                     **({} if max_retries is None else {"max_retries": max_retries}))))
     ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
     log = fly(ctrl, model=model, scenario=scenario, duration=duration, vehicle=veh, sensors=sm, sensor_seed=seed,
               velocity_bandwidth=velocity_bandwidth)
@@ -236,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--explore-boost", type=float, default=1.0, metavar="X",
                    help="multiply a game's exploration by X each time the halves of its data disagree (up to x4; "
                         "default 1: off)")
+    b.add_argument("--max-uncertainty", type=float, metavar="F",
+                   help="validation: P from either half of the data within this fraction of P (default 0.02)")
+    b.add_argument("--max-retries", type=int, metavar="N",
+                   help="collect half as much again this often while the halves disagree (default 3)")
     b.add_argument("--velocity-bandwidth", type=float, metavar="RAD_S",
                    help="fly on the estimator's velocity made consistent with its position below RAD_S, as uav-ctl "
                         "--velocity-bandwidth (default: as sent)")
@@ -246,9 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--seeds", type=count, default=2)
     e.add_argument("--duration", type=float, default=600.0)
     for s in (a, b):
-        s.add_argument("--estimator", choices=("ls", "iv"), default="ls",
-                       help="the model-free learner's estimator: least squares, or instrumental variables from the "
-                            "exploration and the reference (default ls)")
+        s.add_argument("--estimator", choices=("ls", "iv", "iv-position"), default="ls",
+                       help="the model-free learner's estimator: least squares, instrumental variables from the "
+                            "exploration and the reference, or IV for the position game only (default ls)")
     for s in (a, b, c, e):
         s.add_argument("--json", metavar="FILE")
         s.add_argument("--jobs", type=count, default=os.cpu_count() or 1)
@@ -278,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
                 for ff in (False, True) for w in ("nominal GARE", "flown plant's GARE")]
     else:
         jobs = [(args.plant, "model-free", s, "calm", args.duration, args.preset, x, args.explore_boost,
-                 args.velocity_bandwidth, args.estimator)
+                 args.velocity_bandwidth, args.estimator, args.max_uncertainty, args.max_retries)
                 for x in scales for s in range(args.seeds)]
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:

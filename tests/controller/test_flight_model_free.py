@@ -142,3 +142,14 @@ def test_with_the_attitude_learner_disabled_the_position_game_is_still_learned()
     lr = ctrl.learners[0]
     assert lr.status is LearnerStatus.LEARNED, lr.describe()
     assert relative_error(lr.history[-1].P(ctrl.bases), solve_gare(flown_games(veh, NOMINAL)[0]).P) < 0.02
+
+
+def test_iv_position_gives_the_position_game_instruments_and_the_attitude_game_least_squares():
+    from controller.learner import ModelFreeSettings
+
+    cfg = ControllerConfig(learner=LearnerConfig(v_estimate="model-free",
+                                                 model_free=ModelFreeSettings(estimator="iv-position")))
+    ctrl = GameTheoreticController(NominalModel.from_vehicle(load_vehicle()), FigureEight(), cfg)
+    assert [lr.iv for lr in ctrl.learners] == [True, False]
+    # the instruments know every tone the controller injects: both games' explorations (3 axes x 6 each)
+    assert len(ctrl.learners[0].probe_freqs) == 36
