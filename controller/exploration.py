@@ -72,10 +72,15 @@ class Exploration:
     def active(self) -> bool:
         return self._stop_t is None
 
-    def __call__(self, t: float) -> np.ndarray:
+    def multiple(self, t: float) -> float:
+        """The amplitude's multiple of the configured one at time t [s]: the boost, and the fade after stop()."""
         fade = 1.0
         if self._stop_t is not None:
             fade = max(0.0, 1.0 - (t - self._stop_t) / self.fade_time) if self.fade_time > 0 else 0.0
-            if fade == 0.0:
-                return np.zeros(self.channels)
-        return fade * self.scale_at(t) * self._a * np.sin(self._w * t + self._phi).sum(axis=1)
+        return fade * self.scale_at(t)
+
+    def __call__(self, t: float) -> np.ndarray:
+        k = self.multiple(t)
+        if k == 0.0:
+            return np.zeros(self.channels)
+        return k * self._a * np.sin(self._w * t + self._phi).sum(axis=1)

@@ -26,13 +26,17 @@ from scipy.signal import fftconvolve
 from controller.model_free import MFMoments, WeakWindow
 
 
-def design(t: np.ndarray, freqs: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """First-stage regressors at times t (...,) [s]: [1, sin ω t, cos ω t (ω in ``freqs`` [rad/s]),
-    the reference ``ref`` (..., 3, d): y_r, ẏ_r, ÿ_r flattened] -> (..., 1 + 2·len(freqs) + 3d)."""
+def design(t: np.ndarray, freqs: np.ndarray, ref: np.ndarray, amp: np.ndarray | None = None) -> np.ndarray:
+    """First-stage regressors at times t (...,) [s]: [1, a·sin ω t, a·cos ω t (ω in ``freqs`` [rad/s],
+    a in ``amp`` (..., len(freqs)): each tone's amplitude multiple then, default 1), the reference
+    ``ref`` (..., 3, d): y_r, ẏ_r, ÿ_r flattened] -> (..., 1 + 2·len(freqs) + 3d)."""
     t = np.asarray(t, dtype=float)[..., None]
     ph = t * np.asarray(freqs, dtype=float)
+    sn, cs = np.sin(ph), np.cos(ph)
+    if amp is not None:
+        sn, cs = sn * amp, cs * amp
     r = np.asarray(ref, dtype=float)
-    return np.concatenate([np.ones(t.shape), np.sin(ph), np.cos(ph), r.reshape(r.shape[:-2] + (-1,))], axis=-1)
+    return np.concatenate([np.ones(t.shape), sn, cs, r.reshape(r.shape[:-2] + (-1,))], axis=-1)
 
 
 def first_stage(D: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -45,16 +49,17 @@ def first_stage(D: np.ndarray, Y: np.ndarray) -> np.ndarray:
 
 def instrument_moments(node_t: np.ndarray, node_ref: np.ndarray, node_y: np.ndarray, starts: np.ndarray,
                        freqs: np.ndarray, window: WeakWindow, terms: np.ndarray,
-                       t0: np.ndarray, t1: np.ndarray) -> MFMoments:
+                       t0: np.ndarray, t1: np.ndarray, amp: np.ndarray | None = None) -> MFMoments:
     """The weak-form moments of every window built from the first stage's prediction ξ̂, û = D·coef.
 
     node_t (S, G) [s]: the Gauss-node times of each stored tick interval; node_ref (S, G, 3, d): the
     reference there; node_y (S, G, n + m): the measured [ξ, u] there; starts (N,): the interval each
     window begins at (a window covers ``ticks`` consecutive intervals); terms (nc, 2): the critic's
-    monomials. The first stage is fitted on the intervals the windows cover (not the take-off, nor a
-    disturbance the calm gate left out). Returns :class:`MFMoments`."""
+    monomials; amp (S, len(freqs)): each tone's amplitude multiple over each interval (default 1). The
+    first stage is fitted on the intervals the windows cover (not the take-off, nor a disturbance the
+    calm gate left out). Returns :class:`MFMoments`."""
     starts = np.asarray(starts, dtype=np.int64)
-    D = design(node_t, freqs, node_ref)  # (S, G, p)
+    D = design(node_t, freqs, node_ref, None if amp is None else np.asarray(amp)[:, None, :])  # (S, G, p)
     covered = np.zeros(len(node_t), dtype=np.int64)
     np.add.at(covered, starts, 1)
     np.add.at(covered, np.minimum(starts + window.ticks, len(node_t) - 1), -1)

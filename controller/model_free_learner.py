@@ -132,7 +132,9 @@ class ModelFreeLearner(PolicyIterationLearner):
     first tick); ref (2, d): y_r, ẏ_r at t; ref_nodes (G, 3, d): y_r, ẏ_r, ÿ_r inside the coming tick.
     ``wrap``: components of y that are angles. ``gate``: a shared :class:`CalmGate` (``gate_index``
     is this game's slot) or None to use every window. ``probe_freqs`` [rad/s]: the frequencies of the
-    exploration the game is flown with, and of any other probe the controller injects (needed by ``estimator = "iv"``).
+    exploration the game is flown with, and of any other probe the controller injects (needed by ``estimator = "iv"``):
+    an array, or a list of arrays, one per probe, whose amplitude multiples the controller then sets in
+    ``probe_scale`` before each ``ingest``.
     """
 
     def __init__(self, name: str, costs: Costs, K0: np.ndarray, cfg: LearnerConfig | None = None, dt: float = 0.01,
@@ -192,10 +194,20 @@ class ModelFreeLearner(PolicyIterationLearner):
                              f"the position game only), got {mf.estimator!r}")
         self.iv = mf.estimator == "iv"
         if self.iv:
-            if probe_freqs is None or not len(probe_freqs) or not np.all(np.isfinite(probe_freqs)):
+            if probe_freqs is None or not len(probe_freqs) or not all(
+                    np.size(f) and np.all(np.isfinite(f)) for f in (probe_freqs if isinstance(probe_freqs, (list, tuple))
+                                                                  else [probe_freqs])):
                 raise ValueError("the 'iv' estimator needs the frequencies of the exploration the game is flown "
                                  "with (probe_freqs); give them, or use estimator = 'ls'")
-            self.probe_freqs = np.unique(np.asarray(probe_freqs, dtype=float).ravel())
+            groups = [np.asarray(f, dtype=float).ravel() for f in
+                      (probe_freqs if isinstance(probe_freqs, (list, tuple)) else [probe_freqs])]
+            self.probe_freqs = np.concatenate(groups)
+            self._probe_group = np.concatenate([np.full(len(f), i) for i, f in enumerate(groups)])
+            # each probe's amplitude multiple now (the controller raises and fades its explorations): the
+            # response scales with it, and so does the first stage's column of each tone
+            self.probe_scale = np.ones(len(groups))
+            self._scale_prev = self.probe_scale.copy()
+            self._node_amp: list[np.ndarray] = []  # per stored tick interval: each tone's multiple
             self._node_y: list[np.ndarray] = []  # per stored tick interval: the measured [ξ, u] at its nodes
             self._node_t: list[np.ndarray] = []  # per stored tick interval: Gauss-node times (G,) [s]
             self._node_ref: list[np.ndarray] = []  # and the reference there (G, 3, d)
@@ -270,7 +282,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             mom = self.moments()[:n]
             self._inst = instrument_moments(np.array(self._node_t), np.array(self._node_ref), np.array(self._node_y),
                                             np.array(self._win_first[:n]), self.probe_freqs, self.window, self._terms,
-                                            mom.t0, mom.t1)
+                                            mom.t0, mom.t1, np.array(self._node_amp))
             self._n_inst = n
         return self._inst
 
@@ -391,6 +403,8 @@ class ModelFreeLearner(PolicyIterationLearner):
             self._act.wrapped[self._act.used] = True  # the angle error is near ±π: V is not periodic there
         self._open_window(float(t))
         self._prev = (float(t), y.copy(), yd.copy(), ref_nodes.copy(), ref.copy())
+        if self.iv:
+            self._scale_prev = np.array(self.probe_scale, dtype=float)  # the probes over the coming interval
         self._decide()
 
     def _open_window(self, t: float) -> None:
@@ -445,6 +459,7 @@ class ModelFreeLearner(PolicyIterationLearner):
                 self._node_t.append(tn)
                 self._node_ref.append(np.array(refn, dtype=float))
                 self._node_y.append(np.concatenate([self._xi, u_nodes], axis=1))
+                self._node_amp.append(self._scale_prev[self._probe_group])
         self._run_tick += ticks
         for slot in done:
             a.used[slot] = False

@@ -164,7 +164,7 @@ class GameTheoreticController:
             mf = lc.model_free
             self.gate = CalmGate(2, mf.calm_block_s, mf.calm_z, mf.calm_margin_s, mf.calm_min_blocks)
             # every tone the controller injects, both games': the attitude game's probe moves the position too
-            probes = np.concatenate([e.frequencies.ravel() for e in self.exploration])
+            probes = [e.frequencies.ravel() for e in self.exploration]
             self.learners = tuple(
                 ModelFreeLearner(g.name, g.costs, k, game_learner_config(lc, g.name), self.cfg.dt, wrap, self.gate, i,
                                  probe_freqs=probes)
@@ -284,6 +284,8 @@ class GameTheoreticController:
                     # the calm gate judges the error per unit of exploration: a raised exploration is
                     # not a disturbance
                     lr.gate_scale = self.exploration[i].scale_at(tel.t)
+                    if lr.iv:
+                        lr.probe_scale = np.array([e.multiple(tel.t) for e in self.exploration])
                     lr.ingest(*args[:6])
                 else:
                     lr.ingest_tick(*args)
