@@ -5,12 +5,13 @@ measured ξ carries *slow* noise (an estimator's Gauss-Markov velocity error of 
 position error that integrates it): the noise in a regressor is correlated with the noise in the
 same row's equation error within a window, which no window length averages out, and the
 second-difference estimate of :mod:`controller.sample_noise` cannot see it (it finds white noise
-only). Measured: the error of P stays at 3-6 % however long the flight (docs/model-free.md).
+only). Measured: the error of P stays at 3-13 % however long the flight (docs/model-free.md).
 
 The instruments are the same rows built from a *noise-free* prediction ξ̂, û of the signals: a
 linear regression (the first stage) of the measured [ξ, u] on signals the learner knows exactly
-and the sensor noise does not touch — sines and cosines at the exploration's own frequencies (the
-learner injects it) and the reference with its derivatives (the controller generates it). For a
+and the sensor noise does not touch — sines and cosines at every tone the controller injects (both
+games' explorations, each scaled by its amplitude multiple at the time) and the reference with its
+derivatives (the controller generates it). For a
 linear time-invariant closed loop the steady response to those inputs lies in that span exactly.
 Any such prediction gives a consistent estimate (the noise is independent of the probe and of the
 reference); a better one gives a smaller variance. With Z the instrument rows and X, C the measured
@@ -60,10 +61,10 @@ def instrument_moments(node_t: np.ndarray, node_ref: np.ndarray, node_y: np.ndar
     calm gate left out). Returns :class:`MFMoments`."""
     starts = np.asarray(starts, dtype=np.int64)
     D = design(node_t, freqs, node_ref, None if amp is None else np.asarray(amp)[:, None, :])  # (S, G, p)
-    covered = np.zeros(len(node_t), dtype=np.int64)
+    covered = np.zeros(len(node_t) + 1, dtype=np.int64)
     np.add.at(covered, starts, 1)
-    np.add.at(covered, np.minimum(starts + window.ticks, len(node_t) - 1), -1)
-    covered = np.cumsum(covered) > 0
+    np.add.at(covered, starts + window.ticks, -1)
+    covered = np.cumsum(covered[:-1]) > 0
     p = D.shape[-1]
     coef = first_stage(D[covered].reshape(-1, p), node_y[covered].reshape(-1, node_y.shape[-1]))
     n = 2 * node_ref.shape[-1]
