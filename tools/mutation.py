@@ -146,9 +146,9 @@ MUTATIONS: tuple[Mutation, ...] = (
              ("tests/controller/test_learning.py",)),
     Mutation("model-leak", "the model-free learner's game depends on the vehicle file (its η² scaled by G)",
              "controller/tracking.py",
-             "ModelFreeLearner(g.name, g.costs, k, lc,",
+             "ModelFreeLearner(g.name, g.costs, k, game_learner_config(lc, g.name),",
              "ModelFreeLearner(g.name, __import__('dataclasses').replace(g.costs, eta2=g.costs.eta2 * float(abs(g.G).max())), "
-             "k, lc,",
+             "k, game_learner_config(lc, g.name),",
              ("tests/controller/test_flight_model_free.py::test_a_wildly_wrong_vehicle_file_changes_nothing_the_learner_"
               "sees",)),
     Mutation("relearn-verdict", "uav-replay relearn calls any relearned history identical to the flight's",
@@ -204,7 +204,7 @@ MUTATIONS: tuple[Mutation, ...] = (
              ("tests/tools/test_process_faults.py::test_killing_the_vehicle_is_reported_within_a_second",)),
     Mutation("iv-no-instruments", "the 'iv' estimator's instruments are the measured rows themselves (least squares again)",
              "controller/model_free_learner.py",
-             "        Z = self.layout.rows(self.instruments(), K, L, self.costs, None)[0]",
+             "        Z = self.layout.rows(self.instruments(n), K, L, self.costs, None)[0]",
              "        Z = Xi",
              ("tests/controller/test_model_free.py::"
               "test_instrumental_variables_are_less_biased_by_slow_estimator_noise_than_least_squares",)),
