@@ -73,7 +73,10 @@ def main(argv: list[str] | None = None) -> int:
         sitl_json = Path(tmp) / "sitl.json"
         sitl = program("uav-sitl") + ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                                    "--model", args.model, "--scenario", args.scenario,
-                                   "--duration", f"{args.duration + 10:g}", "--summary-json", str(sitl_json), "--quiet",
+                                   # the vehicle outlives the flight by 30 s: after the companion's last setpoint
+                                   # it free-runs at clock pace, and the companion still lands, disarms and closes
+                                   # its log (seconds on a loaded machine); uav-fly stops it as soon as uav-ctl ends
+                                   "--duration", f"{args.duration + 30:g}", "--summary-json", str(sitl_json), "--quiet",
                                    "--allow-sysid", "245", "--allow-compid", "191",  # only our uav-ctl commands it
                                    "--sensors", args.sensors, "--sensor-seed", str(args.seed),
                                    *(["--vehicle", args.vehicle] if args.vehicle else [])]
