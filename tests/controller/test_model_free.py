@@ -110,7 +110,7 @@ def test_the_removed_noise_terms_are_the_ones_white_noise_adds(clean):
     sig = np.array([0.0, 0.0, 0.0, 0.05, 0.05, 0.05])
     noisy = simulate_tracking(A22, B, KB, T=100.0, seed=3, noise=(0.0, 0.05))
     a = _learn(noisy, min_windows=10**9, calm_z=1e9)
-    c = _learn(simulate_tracking(A22, B, KB, T=100.0, seed=3), min_windows=10**9, calm_z=1e9)
+    c = _learn(clean, min_windows=10**9, calm_z=1e9)  # the same data as the fixture, simulated once
     # the same windows (the same starts): the differences of their moments are the noise's parts
     assert np.array_equal(a.moments().t0, c.moments().t0)
     dxx = (a.moments().Sxx - c.moments().Sxx).mean(axis=0)
