@@ -1,12 +1,13 @@
 """Data from the linear error system ξ̇ = Fξ + G(u + v) of a game, for learner tests.
 
-RK4 at 1 kHz with continuous signals; samples at 100 Hz as telemetry gives them. The behaviour
+``simulate``: RK4 at 1 kHz with continuous signals; samples at 100 Hz as telemetry gives them. The behaviour
 policy is u = -K_b ξ + e(t) (e: a sum of sinusoids, the exploration), v a sum of sinusoids.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import expm
 
 
 def simulate(game, Kb, T=60.0, h=1e-3, every=10, seed=0, explore=1.0, v_amp=0.3):
@@ -47,7 +48,8 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
     """Per-axis double integrators ÿ = A22 ẏ + B (u + d), tracking y_r(t) = sin(0.3 t + i) (known to the
     learner, as the controller's own reference), u = -K_b ξ_m + e(t), ξ_m = [y - y_r; ẏ - ẏ_r] + noise.
 
-    RK4 at 1 kHz, u held over each 10-ms tick; samples every ``every`` steps. Returns per tick: t, the
+    Exact steps of 1 ms (the plant is linear, u held over each 10-ms tick, ``d`` over each step);
+    samples every ``every`` steps. Returns per tick: t, the
     measured y, ẏ, the input held over the tick, the reference (y_r, ẏ_r) at the tick and (y_r, ẏ_r, ÿ_r)
     at the tick's Gauss nodes. ``explore``: amplitude and band [rad/s] of six sinusoids per axis;
     ``noise``: white σ of the measured y and ẏ; ``d(t)``: an external input (3,). ``pattern``: steps
@@ -74,9 +76,13 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
     def e(t):
         return amp / np.sqrt(6) * np.sin(w * t + ph).sum(1)
 
-    def f(t, x, u):
-        ext = np.zeros(3) if d is None else d(t)
-        return np.concatenate([x[3:], A22 @ x[3:] + B @ (u + ext)])
+    # the plant is linear and its input is held over each step: the exact discretisation, not RK4
+    Z3 = np.zeros((3, 3))
+    aug = np.zeros((9, 9))
+    aug[:6, :6] = h * np.block([[Z3, np.eye(3)], [Z3, A22]])
+    aug[:6, 6:] = h * np.vstack([Z3, B])
+    E = expm(aug)
+    Phi, Gam = E[:6, :6], E[:6, 6:]
 
     x = np.zeros(6)
     nv, npos = np.zeros(3), np.zeros(3)  # the slow error of ẏ and of y
@@ -105,11 +111,7 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
                 out["u"].append(u.copy())
                 out["ref"].append(r[:2])
                 out["ref_nodes"].append(np.array([ref(t + dt * s) for s in GAUSS_NODES]))
-        k1 = f(t, x, u)
-        k2 = f(t + h / 2, x + h / 2 * k1, u)
-        k3 = f(t + h / 2, x + h / 2 * k2, u)
-        k4 = f(t + h, x + h * k3, u)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = Phi @ x + Gam @ (u if d is None else u + d(t))
         if slow is not None:
             sv, tau, taup = slow
             nv = nv * np.exp(-h / tau) + sv * np.sqrt(1 - np.exp(-2 * h / tau)) * rng.normal(size=3)
