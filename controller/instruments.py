@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import fftconvolve
 
+from controller.irl import GAUSS_NODES
 from controller.model_free import MFMoments, WeakWindow
 
 
@@ -117,3 +118,41 @@ def project(Z: np.ndarray, X: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np
     Zs = Z[:, keep] / s[keep]
     Q, _ = np.linalg.qr(Zs)
     return Q @ (Q.T @ X), Q @ (Q.T @ C)
+
+
+class InstrumentRecord:
+    """What the instruments are built from, kept per tick interval of a learner's regular samples: the
+    interval's start [s], the reference at its Gauss nodes (G, 3, d), the measured [ξ, u] there
+    (G, n + m) and each tone's amplitude multiple over it; and, per accepted window, the interval it
+    begins at. ``moments(n, mom)`` gives the instruments of the first n windows (cached)."""
+
+    def __init__(self, freqs: list[np.ndarray], dt: float, window: WeakWindow, terms: np.ndarray) -> None:
+        self.freqs = np.concatenate(freqs)
+        self._group = np.concatenate([np.full(len(f), i) for i, f in enumerate(freqs)])
+        self.dt, self.window, self.terms = float(dt), window, terms
+        self._t: list[float] = []
+        self._ref: list[np.ndarray] = []
+        self._y: list[np.ndarray] = []
+        self._amp: list[np.ndarray] = []
+        self.first: list[int] = []  # per accepted window: the interval it begins at
+        self._cache: tuple[int, MFMoments] | None = None
+
+    @property
+    def intervals(self) -> int:
+        return len(self._t)
+
+    def add(self, t0: float, ref_nodes: np.ndarray, y_nodes: np.ndarray, scale: np.ndarray) -> None:
+        """One interval of dt from t0 [s]; ``scale``: each probe's amplitude multiple over it."""
+        self._t.append(float(t0))
+        self._ref.append(np.array(ref_nodes, dtype=float))
+        self._y.append(np.array(y_nodes, dtype=float))
+        self._amp.append(np.asarray(scale, dtype=float)[self._group])
+
+    def moments(self, n: int, mom: MFMoments) -> MFMoments:
+        """The instruments' moments of the first n accepted windows (``mom``: their measured moments)."""
+        if self._cache is None or self._cache[0] != n:
+            node_t = np.array(self._t)[:, None] + self.dt * GAUSS_NODES[None, :]
+            inst = instrument_moments(node_t, np.array(self._ref), np.array(self._y), np.array(self.first[:n]),
+                                      self.freqs, self.window, self.terms, mom.t0[:n], mom.t1[:n], np.array(self._amp))
+            self._cache = (n, inst)
+        return self._cache[1]

@@ -21,7 +21,7 @@ from controller.calm_gate import CalmGate
 from controller.frames import wrap_pi
 from controller.games import Costs
 from controller.irl import GAUSS_NODES, REGULAR, retime_nodes
-from controller.instruments import instrument_moments, project
+from controller.instruments import InstrumentRecord, project
 from controller.irl_kernels import accumulate_weak, interpolate
 from controller.learner import (LearnerConfig, PolicyIterationLearner, Validation, excitation)
 from controller.model_free import AxesLayout, Layout, MFMoments, NoiseBias, WeakWindow, noise_bias
@@ -193,29 +193,21 @@ class ModelFreeLearner(PolicyIterationLearner):
             raise ValueError(f"model-free estimator must be 'ls' or 'iv' ('iv-position' is the controller's: IV for "
                              f"the position game only), got {mf.estimator!r}")
         self.iv = mf.estimator == "iv"
+        self.record: InstrumentRecord | None = None  # IV: what the instruments are built from
         if self.iv:
-            if probe_freqs is None or not len(probe_freqs) or not all(
-                    np.size(f) and np.all(np.isfinite(f)) for f in (probe_freqs if isinstance(probe_freqs, (list, tuple))
-                                                                  else [probe_freqs])):
+            groups = [np.asarray(f, dtype=float).ravel() for f in
+                      (probe_freqs if isinstance(probe_freqs, (list, tuple)) else [] if probe_freqs is None else [probe_freqs])]
+            if not groups or not all(len(f) and np.all(np.isfinite(f)) for f in groups):
                 raise ValueError("the 'iv' estimator needs the frequencies of the exploration the game is flown "
                                  "with (probe_freqs); give them, or use estimator = 'ls'")
-            groups = [np.asarray(f, dtype=float).ravel() for f in
-                      (probe_freqs if isinstance(probe_freqs, (list, tuple)) else [probe_freqs])]
-            self.probe_freqs = np.concatenate(groups)
-            self._probe_group = np.concatenate([np.full(len(f), i) for i, f in enumerate(groups)])
+            self.record = InstrumentRecord(groups, self.dt, self.window, self._terms)
+            self.probe_freqs = self.record.freqs
             # each probe's amplitude multiple now (the controller raises and fades its explorations): the
             # response scales with it, and so does the first stage's column of each tone
             self.probe_scale = np.ones(len(groups))
             self._scale_prev = self.probe_scale.copy()
-            self._node_amp: list[np.ndarray] = []  # per stored tick interval: each tone's multiple
-            self._node_y: list[np.ndarray] = []  # per stored tick interval: the measured [ξ, u] at its nodes
-            self._node_t: list[np.ndarray] = []  # per stored tick interval: Gauss-node times (G,) [s]
-            self._node_ref: list[np.ndarray] = []  # and the reference there (G, 3, d)
             self._act_first = np.zeros(cap, dtype=np.int64)  # the first interval of each open window
-            self._win_first: list[int] = []  # of each accepted window
-            self._inst: MFMoments | None = None
-            self._n_inst = 0
-        self._plain: tuple[np.ndarray, np.ndarray, int] | None = None  # IV: the last _rows unprojected, their windows
+        self._plain: tuple[np.ndarray, np.ndarray] | None = None  # IV: the last rows, unprojected
         self._frozen: int | None = None  # IV: the windows this attempt's iterations use
 
     @property
@@ -225,7 +217,7 @@ class ModelFreeLearner(PolicyIterationLearner):
 
     @stamped.setter
     def stamped(self, value: bool) -> None:
-        if value and getattr(self, "iv", False):
+        if value and self.iv:
             raise ValueError("the 'iv' estimator takes regularly sampled data only (not yet the stamped samples of a "
                              "real autopilot); use estimator = 'ls' there")
         self._stamped = bool(value)
@@ -262,7 +254,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         # stage is refitted whenever the data change, and its noise would keep the steps from settling)
         n = self._frozen
         Xi, C = self.layout.rows(self.moments()[:n], K, L, self.costs, self.bias())
-        self._plain = (Xi, C, n)
+        self._plain = (Xi, C)
         Z = self.layout.rows(self.instruments(n), K, L, self.costs, None)[0]
         return project(Z, Xi, C)
 
@@ -274,23 +266,13 @@ class ModelFreeLearner(PolicyIterationLearner):
             self._n_used = self._frozen
 
     def instruments(self, n: int | None = None) -> MFMoments:
-        """The instruments' moments of the first n accepted windows (all by default; ``estimator = "iv"``;
-        cached): the windows built from the first stage's prediction of ξ and u, fitted on those windows
-        (:mod:`controller.instruments`)."""
-        n = len(self._parts) if n is None else int(n)
-        if self._inst is None or self._n_inst != n:
-            mom = self.moments()[:n]
-            self._inst = instrument_moments(np.array(self._node_t), np.array(self._node_ref), np.array(self._node_y),
-                                            np.array(self._win_first[:n]), self.probe_freqs, self.window, self._terms,
-                                            mom.t0, mom.t1, np.array(self._node_amp))
-            self._n_inst = n
-        return self._inst
+        """The instruments' moments of the first n accepted windows (all by default; ``estimator = "iv"``):
+        the windows built from the first stage's prediction of ξ and u, fitted on those windows."""
+        return self.record.moments(len(self._parts) if n is None else int(n), self.moments())
 
     def _iteration(self, j: int, w: np.ndarray, step: float, residual: float, windows: int) -> Iteration:
-        if self.iv and self._plain is not None and self._plain[2] == self._n_used:
-            # the projected rows fit exactly at the IV answer: report the residual of the measured rows
-            Xi, C, _ = self._plain
-            residual = relative_residual(Xi, C, w)
+        if self.iv:  # the projected rows fit exactly at the IV answer: report the residual of the measured rows
+            residual = relative_residual(*self._plain, w)
         P, K, L = self.layout.gains(w, self.costs)
         Wc = P_to_critic_weights(self.basis, P)
         return Iteration(j, Wc, -K.T, L.T.copy(), step, residual, windows,
@@ -327,7 +309,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         window and gate settings must stay; e.g. the other estimator, for an offline comparison; "iv"
         only if this learner kept the instruments' data, i.e. was built with it)."""
         mf = cfg.model_free
-        if mf.estimator == "iv" and not hasattr(self, "_node_t"):
+        if mf.estimator == "iv" and self.record is None:
             raise ValueError("this learner kept no data for the instruments: build it with estimator = 'iv'")
         self.cfg = cfg
         self.iv = mf.estimator == "iv"
@@ -420,7 +402,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             free = np.flatnonzero(~self._act.used)
             self._act.open(int(free[0]), self._run_tick, t)
             if self.iv:
-                self._act_first[free[0]] = len(self._node_t)  # the interval that comes next
+                self._act_first[free[0]] = self.record.intervals  # the interval that comes next
 
     def _interval(self, h: float, prev: tuple, y: np.ndarray, yd: np.ndarray, u_nodes: np.ndarray,
                   ticks: int = 1) -> None:
@@ -454,12 +436,8 @@ class ModelFreeLearner(PolicyIterationLearner):
             accumulate_weak(self._xi, u_nodes, refn, idx, local, self._Wk, self._Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
             done = idx[local == M - 1]
-            if self.iv:  # the interval's nodes for the instruments, and the first stage's samples there
-                tn = prev[0] + h * GAUSS_NODES
-                self._node_t.append(tn)
-                self._node_ref.append(np.array(refn, dtype=float))
-                self._node_y.append(np.concatenate([self._xi, u_nodes], axis=1))
-                self._node_amp.append(self._scale_prev[self._probe_group])
+            if self.iv:  # the interval for the instruments: its reference, and the first stage's samples
+                self.record.add(prev[0], refn, np.concatenate([self._xi, u_nodes], axis=1), self._scale_prev)
         self._run_tick += ticks
         for slot in done:
             a.used[slot] = False
@@ -483,7 +461,7 @@ class ModelFreeLearner(PolicyIterationLearner):
                 self._parts.append(w)
                 self._scales.append(scale)
                 if self.iv:
-                    self._win_first.append(first)
+                    self.record.first.append(first)
             else:
                 self.gated_windows += 1
 
