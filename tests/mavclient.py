@@ -19,7 +19,8 @@ def free_port() -> int:
 
 
 class Client:
-    """UDP MAVLink 2 client bound to 127.0.0.1:port, talking to a vehicle at 127.0.0.1:vehicle_port."""
+    """UDP MAVLink 2 client bound to 127.0.0.1:port (0: a free one, see ``port``), talking to a vehicle at
+    127.0.0.1:vehicle_port."""
 
     def __init__(self, port: int, vehicle_port: int, sysid: int = 245, compid: int = 191, key: bytes | None = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -35,6 +36,10 @@ class Client:
         self.last: dict[str, m2.MAVLink_message] = {}
         self.texts: list[tuple[int, str]] = []
         self.t_ms = 0
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
 
     def close(self) -> None:
         self.sock.close()

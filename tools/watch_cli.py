@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
+import signal
 import sys
 import threading
 import time
@@ -55,8 +57,11 @@ def main(argv: list[str] | None = None) -> int:
         return fail("uav-watch", exc)
     latest: dict[str, dict] = {}
     lock = threading.Lock()
+    lines: queue.SimpleQueue[str] = queue.SimpleQueue()
 
     def on_sample(sample) -> None:  # noqa: ANN001
+        # runs on a Zenoh thread: it must never block (a slow reader of our stdout would stall the session
+        # and, at exit, its undeclare), so the lines are written by the main thread
         key = str(sample.key_expr)
         try:
             obj = json.loads(sample.payload.to_bytes())
@@ -65,25 +70,38 @@ def main(argv: list[str] | None = None) -> int:
         with lock:
             latest[key] = obj
         if args.json_lines:
-            print(json.dumps({"key": key, **obj}), flush=True)
+            lines.put(json.dumps({"key": key, **obj}))
 
+    def write_lines() -> None:
+        out = []
+        while True:
+            try:
+                out.append(lines.get_nowait())
+            except queue.Empty:
+                break
+        if out:
+            sys.stdout.write("\n".join(out) + "\n")
+            sys.stdout.flush()
+
+    # SIGINT and SIGTERM end the watch between two writes (an exception raised inside a write could
+    # leave a torn line behind)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     sub = session.declare_subscriber(f"uav/{args.sysid}/**", on_sample)
     end = time.monotonic() + args.duration if args.duration else None
     try:
-        while end is None or time.monotonic() < end:
-            time.sleep(0.5)
-            if not args.json_lines:
-                with lock:
-                    view = _render(latest)
-                sys.stdout.write("\x1b[2J\x1b[H" + view + "\n" if sys.stdout.isatty() else view + "\n")
-                sys.stdout.flush()
-    except KeyboardInterrupt:
-        pass
+        while not stop.wait(0.1 if args.json_lines else 0.5) and (end is None or time.monotonic() < end):
+            if args.json_lines:
+                write_lines()
+                continue
+            with lock:
+                view = _render(latest)
+            sys.stdout.write("\x1b[2J\x1b[H" + view + "\n" if sys.stdout.isatty() else view + "\n")
+            sys.stdout.flush()
     finally:
         sub.undeclare()
         session.close()
+    if args.json_lines:
+        write_lines()  # what arrived before the subscriber was undeclared
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -65,8 +65,14 @@ def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path
     assert any(e.startswith("attitude: fault injected") for e in events)
     reverted = [e for e in events if e.startswith("attitude: learned policy misbehaved")]
     assert reverted and "running cost" in reverted[0]
-    assert s["attitude"]["status"] == "reverted" and s["position"]["status"] == "learned", events  # (seen once: position
-    # reverted too, in a full `make test` on a slow, loaded 2-core machine; alone it passed 3 of 3: the events say why)
+    assert s["attitude"]["status"] == "reverted", events
+    # the position game keeps its learned gain, or gives it up too *after* the attitude game did: the faulty
+    # attitude gain also drives the position error up, and the position watch cannot tell whose gain caused it
+    # (seen in 2 of 4 runs on this loaded 2-core machine, 2026-12-22; the proxy's timing makes the flight vary)
+    assert s["position"]["status"] in ("learned", "reverted"), events
+    if s["position"]["status"] == "reverted":
+        position_reverted = [e for e in events if e.startswith("position: learned policy misbehaved")]
+        assert position_reverted and events.index(position_reverted[0]) > events.index(reverted[0]), events
     assert "restored" in res.stderr  # said on the terminal
     # the log and Zenoh carry the same sentence, at the moment it happened
     logged = [r["event"] for r in _status_records(log) if "event" in r]

@@ -29,10 +29,11 @@ class Rig:
     """A server bound to a free port and a client; ``tick`` = client's datagrams processed + one step."""
 
     def __init__(self, **kw):
-        cport = free_port()
-        cfg = SitlConfig(local=("127.0.0.1", 0), remote=("127.0.0.1", cport), **kw)
+        # the client's socket is bound first: a port only chosen free could be given to the server as well
+        self.client = Client(0, 0, key=kw.get("signing_key"))
+        cfg = SitlConfig(local=("127.0.0.1", 0), remote=("127.0.0.1", self.client.port), **kw)
         self.server = SitlServer(cfg)
-        self.client = Client(cport, self.server.main.local[1], key=kw.get("signing_key"))
+        self.client.vehicle = ("127.0.0.1", self.server.main.local[1])
 
     def process(self):
         time.sleep(0.002)
@@ -259,7 +260,7 @@ def test_commands_for_other_systems_and_disallowed_senders_are_ignored(rig_facto
     c.attitude(0, 0.5, target=0)  # broadcast target: obeyed
     rig.process()
     assert rig.server.commander._last_attitude is not None
-    other = Client(free_port(), rig.server.main.local[1], sysid=77)
+    other = Client(0, rig.server.main.local[1], sysid=77)
     try:
         other.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         rig.process()
@@ -320,8 +321,8 @@ def test_signing_rejects_unsigned_and_wrongly_signed(rig_factory):
     key = bytes(range(32))
     rig = rig_factory(model="paper", scenario="hover", signing_key=key)
     signed_client = rig.client
-    unsigned = Client(free_port(), rig.server.main.local[1])
-    wrong = Client(free_port(), rig.server.main.local[1], key=bytes(32))
+    unsigned = Client(0, rig.server.main.local[1])
+    wrong = Client(0, rig.server.main.local[1], key=bytes(32))
     try:
         for cl in (unsigned, wrong):
             cl.command(m2.MAV_CMD_DO_SET_MODE, 1, 4, 6)
@@ -384,9 +385,9 @@ def test_torque_path_applies_actuator_controls_directly(rig_factory):
 
 
 def test_hold_as_mavsdk_offboard_stop_asks_and_statustext_on_the_gcs_link(rig_factory):
-    gport = free_port()
-    rig = rig_factory(model="rigid", scenario="hover", gcs=("127.0.0.1", gport))
-    gcs = Client(gport, rig.server.links[1].local[1])
+    gcs = Client(0, 0)
+    rig = rig_factory(model="rigid", scenario="hover", gcs=("127.0.0.1", gcs.port))
+    gcs.vehicle = ("127.0.0.1", rig.server.links[1].local[1])
     try:
         hover = rig.server.vehicle.hover_thrust
         rig.to_offboard_armed(thrust=hover * 1.3)
