@@ -197,10 +197,11 @@ REGULAR = 1e-9
 
 
 @lru_cache(maxsize=64)
-def _retime_basis(dt: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+def _retime_basis(dt: float, h: float, start: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Lagrange bases (G, 4) and (G, 3) from the known points of a nominal interval dt to the Gauss
-    nodes of one of h: cached, since a vehicle's intervals take a few values (PX4: 4, 8, 12, 16 ms)."""
-    tau, new = dt * GAUSS_NODES, h * GAUSS_NODES
+    nodes of one of h that begins ``start`` later: cached, since a vehicle's intervals take a few
+    values (PX4: 4, 8, 12, 16 ms)."""
+    tau, new = dt * GAUSS_NODES, start + h * GAUSS_NODES
     out = []
     for x in (np.concatenate([[0.0], tau]), tau):
         B = np.ones((len(new), len(x)))
@@ -212,18 +213,18 @@ def _retime_basis(dt: float, h: float) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-def retime_nodes(ref: np.ndarray, nodes: np.ndarray, dt: float, h: float) -> np.ndarray:
+def retime_nodes(ref: np.ndarray, nodes: np.ndarray, dt: float, h: float, start: float = 0.0) -> np.ndarray:
     """The reference at the Gauss nodes of an interval of h [s], from its values at t and at the nodes
     of the nominal interval dt [s] that were computed before the interval's end was known.
 
     ref (2, d): y_r, ẏ_r at t; nodes (G, 3, d): y_r, ẏ_r, ÿ_r at t + dt·GAUSS_NODES. Each is the
     polynomial through what is known (y_r and ẏ_r: t and the three nodes, cubic; ÿ_r: the nodes,
-    quadratic), evaluated at t + h·GAUSS_NODES: exact for references of those degrees, and for a
-    smooth one (the figure eight) within 1e-9 of it for h up to 5·dt (measured). Returns (G, 3, d).
+    quadratic), evaluated at t + start + h·GAUSS_NODES: exact for references of those degrees, and for
+    a smooth one (the figure eight) within 1e-9 of it for start + h up to 5·dt (measured). Returns (G, 3, d).
     """
     nodes = np.asarray(nodes, dtype=float)
     ref = np.asarray(ref, dtype=float)
-    B4, B3 = _retime_basis(float(dt), float(h))
+    B4, B3 = _retime_basis(float(dt), float(h), float(start))
     out = np.empty_like(nodes)
     for q in range(2):
         out[:, q] = B4 @ np.concatenate([ref[q][None], nodes[:, q]], axis=0)

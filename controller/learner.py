@@ -173,6 +173,9 @@ class PolicyIterationLearner:
     name: str
     costs: Costs
     cfg: LearnerConfig
+    #: an attempt that does not settle in max_iterations counts as a retry (more data, from K₀ again)
+    #: instead of ending the learning (the model-free learner: noisy data may need more of it)
+    retry_unsettled: bool = False
 
     def _init_iteration(self, K0: np.ndarray) -> None:
         self.status = LearnerStatus.COLLECTING
@@ -180,6 +183,7 @@ class PolicyIterationLearner:
         self.validations: list[Validation] = []
         self.gain: np.ndarray | None = None
         self._K = np.asarray(K0, dtype=float).copy()  # target gains of the next iteration
+        self._K_start = self._K.copy()
         self._L = np.zeros_like(self._K)
         self._w_prev = np.zeros(self.n_weights)
         self._solver: Solver | None = None
@@ -331,7 +335,19 @@ class PolicyIterationLearner:
             else:
                 self.status = LearnerStatus.REJECTED
         elif self._attempt_iterations >= self.cfg.max_iterations:
-            self.status = LearnerStatus.NOT_CONVERGED
+            if self.retry_unsettled and self.retries < self.max_retries:
+                # the data did not settle the iteration (too few for the noise they carry): collect half as
+                # much again and start over from the behaviour gain, not from where the steps wandered to
+                self.retries += 1
+                self.waiting = (f"policy iteration did not settle in {self._attempt_iterations} iterations on "
+                                f"{self._n_used} windows")
+                self._attempt_iterations = 0
+                self._next_try = int(self.windows * 1.5)
+                self._K, self._L = self._K_start.copy(), np.zeros_like(self._K_start)
+                self._w_prev = np.zeros(self.n_weights)
+                self.status = LearnerStatus.COLLECTING
+            else:
+                self.status = LearnerStatus.NOT_CONVERGED
         return it
 
     def describe(self) -> str:

@@ -137,6 +137,8 @@ class ModelFreeLearner(PolicyIterationLearner):
     ``probe_scale`` before each ``ingest``.
     """
 
+    retry_unsettled = True
+
     def __init__(self, name: str, costs: Costs, K0: np.ndarray, cfg: LearnerConfig | None = None, dt: float = 0.01,
                  wrap: tuple[int, ...] = (), gate: CalmGate | None = None, gate_index: int = 0,
                  probe_freqs: np.ndarray | None = None) -> None:
@@ -362,12 +364,15 @@ class ModelFreeLearner(PolicyIterationLearner):
                     refn = prev[3] if abs(h - self.dt) <= REGULAR else retime_nodes(prev[4], prev[3], self.dt, h)
                     self._interval(h, (*prev[:3], refn), y, yd, np.asarray(u_nodes, dtype=float))
                     self.noise.add(np.concatenate([y, yd]), np.mean(u_nodes, axis=0))
-            elif (u_nodes is not None and not self.iv and self.cfg.model_free.bridge_lost
+            elif (u_nodes is not None and self.cfg.model_free.bridge_lost
                   and abs(h - 2 * self.dt) <= 0.45 * self.dt):
                 # one sample lost: the windows integrate over the double interval (the input was held
                 # over it, the reference is retimed to its nodes) instead of being dropped
                 refn = retime_nodes(prev[4], prev[3], self.dt, 2 * self.dt)
-                self._interval(2 * self.dt, (*prev[:3], refn), y, yd, np.asarray(u_nodes, dtype=float), ticks=2)
+                # the instruments keep regular intervals: the reference at the nodes of each half
+                halves = (prev[3], retime_nodes(prev[4], prev[3], self.dt, self.dt, start=self.dt)) if self.iv else ()
+                self._interval(2 * self.dt, (*prev[:3], refn), y, yd, np.asarray(u_nodes, dtype=float), ticks=2,
+                               halves=halves)
                 self.noise.reset()  # second differences assume the regular period
                 self.noise.add(np.concatenate([y, yd]), None)
                 self.bridged_samples += 1
@@ -405,7 +410,7 @@ class ModelFreeLearner(PolicyIterationLearner):
                 self._act_first[free[0]] = self.record.intervals  # the interval that comes next
 
     def _interval(self, h: float, prev: tuple, y: np.ndarray, yd: np.ndarray, u_nodes: np.ndarray,
-                  ticks: int = 1) -> None:
+                  ticks: int = 1, halves: tuple[np.ndarray, ...] = ()) -> None:
         _, y0, yd0, refn = prev[:4]
         interpolate(h, y0, yd0, y, yd, refn, self._wmask, GAUSS_NODES, self._xi)
         a = self._act
@@ -432,6 +437,12 @@ class ModelFreeLearner(PolicyIterationLearner):
             a.used[over] = False
             self.dropped_windows += len(over)
             done = idx[local + ticks == M]
+            if self.iv:  # the instruments' record stays regular: one entry per period, ξ interpolated at its nodes
+                xi = np.empty_like(self._xi)
+                for q, ref_q in enumerate(halves):
+                    interpolate(h, y0, yd0, y, yd, ref_q, self._wmask, (q + GAUSS_NODES) / ticks, xi)
+                    self.record.add(prev[0] + q * self.dt, ref_q, np.concatenate([xi, u_nodes], axis=1),
+                                    self._scale_prev)
         else:
             accumulate_weak(self._xi, u_nodes, refn, idx, local, self._Wk, self._Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)

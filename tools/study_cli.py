@@ -21,7 +21,10 @@ import json
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from controller.learner import ModelFreeSettings
 
 from tools.cli_errors import INPUT_ERRORS, check_writable, count, fail
 
@@ -47,13 +50,28 @@ def make_plant(nominal, inertia: float, rot_drag: float, mass: float, lag: float
     return dataclasses.replace(nominal, body=body, rotors=rotors, name="study-plant")
 
 
-def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duration: float, sensors: str = "none",
-             sensor_scale: float = 1.0, explore_boost: float = 1.0, velocity_bandwidth: float | None = None,
-             estimator: str = "ls", max_uncertainty: float | None = None, max_retries: int | None = None) -> dict:
+@dataclass(frozen=True)
+class Case:
+    """One study flight: the plant (a key of :data:`PLANTS`), the learner and its model-free settings,
+    the seed (exploration and sensors), the scenario and its length [s], the sensors (preset or file,
+    their σ scaled by ``sensor_scale``) and the velocity the controller flies on."""
+
+    plant: str
+    v_estimate: str = "model-free"
+    seed: int = 0
+    scenario: str = "calm"
+    duration: float = 150.0
+    sensors: str = "none"
+    sensor_scale: float = 1.0
+    velocity_bandwidth: float | None = None
+    model_free: ModelFreeSettings = field(default_factory=ModelFreeSettings)
+
+
+def fly_case(case: Case) -> dict:
     """One flight; the row of the study (runs in a worker process)."""
     from controller.games import NominalModel
     from controller.gare import relative_error, solve_gare
-    from controller.learner import LearnerConfig, ModelFreeSettings
+    from controller.learner import LearnerConfig
     from controller.reference import FigureEight
     from controller.tracking import ControllerConfig, GameTheoreticController
     from sitl_sim.sensors import load_sensors
@@ -61,28 +79,25 @@ def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duratio
     from tools.ground_truth import flown_games
     from tools.harness import fly
 
-    model, inertia, drag, mass, lag = PLANTS[plant_name]
+    model, inertia, drag, mass, lag = PLANTS[case.plant]
     nominal = load_vehicle()
     veh = make_plant(nominal, inertia, drag, mass, lag)
-    sm = load_sensors(sensors)
-    if sensor_scale != 1.0:
-        sm = dataclasses.replace(sm, **{f.name: getattr(sm, f.name) * sensor_scale for f in dataclasses.fields(sm)
+    sm = load_sensors(case.sensors)
+    if case.sensor_scale != 1.0:
+        sm = dataclasses.replace(sm, **{f.name: getattr(sm, f.name) * case.sensor_scale for f in dataclasses.fields(sm)
                                         if f.name in ("rate_white", "rate_bias", "attitude_white", "attitude_drift",
                                                       "velocity_white", "velocity_gm", "position_white")})
-    cfg = ControllerConfig(seed=seed, thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
-                           learner=LearnerConfig(v_estimate=v_estimate,
-                                                 model_free=ModelFreeSettings(
-                                                     explore_boost=explore_boost, estimator=estimator,
-                                                     **({} if max_uncertainty is None else
-                                                        {"max_uncertainty": max_uncertainty}),
-                                                     **({} if max_retries is None else {"max_retries": max_retries}))))
+    cfg = ControllerConfig(seed=case.seed, thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
+                           learner=LearnerConfig(v_estimate=case.v_estimate, model_free=case.model_free))
     ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
-    log = fly(ctrl, model=model, scenario=scenario, duration=duration, vehicle=veh, sensors=sm, sensor_seed=seed,
-              velocity_bandwidth=velocity_bandwidth)
+    log = fly(ctrl, model=model, scenario=case.scenario, duration=case.duration, vehicle=veh, sensors=sm,
+              sensor_seed=case.seed, velocity_bandwidth=case.velocity_bandwidth)
     truth = flown_games(veh, nominal) if model == "paper" else tuple(i.game for i in log.identified_games(veh, nominal))
-    row = {"plant": plant_name, "model": model, "v_estimate": v_estimate, "seed": seed, "scenario": scenario,
-           "sensors": sensors, "sensor_scale": sensor_scale, "explore_boost": explore_boost,
-           "velocity_bandwidth": velocity_bandwidth, "estimator": estimator, "J1": log.metrics.J1, "J2": log.metrics.J2,
+    mf = case.model_free
+    row = {"plant": case.plant, "model": model, "v_estimate": case.v_estimate, "seed": case.seed,
+           "scenario": case.scenario, "sensors": case.sensors, "sensor_scale": case.sensor_scale,
+           "explore_boost": mf.explore_boost, "velocity_bandwidth": case.velocity_bandwidth, "estimator": mf.estimator,
+           "bridge_lost": mf.bridge_lost, "J1": log.metrics.J1, "J2": log.metrics.J2,
            "rms_pos_after_10s": log.metrics.rms_pos_after_10s}
     for i, lr in enumerate(ctrl.learners):
         sol, nom = solve_gare(truth[i]), solve_gare(ctrl.games[i])
@@ -97,12 +112,12 @@ def fly_case(plant_name: str, v_estimate: str, seed: int, scenario: str, duratio
     return row
 
 
-def estimators_case(plant_name: str, seed: int, duration: float, sensors: str) -> dict:
+def estimators_case(plant_name: str, seed: int, duration: float, sensors: str, bridge_lost: bool = False) -> dict:
     """One flight that only collects (the behaviour policy throughout, the exploration never stops),
     then both estimators on the same windows of each game: P against the flown plant's GARE."""
     from controller.games import NominalModel
     from controller.gare import relative_error, solve_gare
-    from controller.learner import LearnerConfig, ModelFreeSettings
+    from controller.learner import LearnerConfig
     from controller.reference import FigureEight
     from controller.tracking import ControllerConfig, GameTheoreticController
     from sitl_sim.sensors import load_sensors
@@ -113,14 +128,15 @@ def estimators_case(plant_name: str, seed: int, duration: float, sensors: str) -
     model, inertia, drag, mass, lag = PLANTS[plant_name]
     nominal = load_vehicle()
     veh = make_plant(nominal, inertia, drag, mass, lag)
-    mf = ModelFreeSettings(estimator="iv", min_windows=10**9)  # collect only; "iv" keeps what both need
+    # collect only; "iv" keeps what both need
+    mf = ModelFreeSettings(estimator="iv", min_windows=10**9, bridge_lost=bridge_lost)
     cfg = ControllerConfig(seed=seed, thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
                            learner=LearnerConfig(v_estimate="model-free", model_free=mf))
     ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
     log = fly(ctrl, model=model, scenario="calm", duration=duration, vehicle=veh, sensors=load_sensors(sensors),
               sensor_seed=seed)
     truth = flown_games(veh, nominal) if model == "paper" else tuple(i.game for i in log.identified_games(veh, nominal))
-    row = {"plant": plant_name, "seed": seed, "duration": duration, "sensors": sensors}
+    row = {"plant": plant_name, "seed": seed, "duration": duration, "sensors": sensors, "bridge_lost": bridge_lost}
     for i, lr in enumerate(ctrl.learners):
         sol = solve_gare(truth[i])
         row[lr.name] = {"windows": lr.windows}
@@ -252,6 +268,9 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--sensors", default="ekf-typical", help="preset or TOML file (default ekf-typical)")
     e.add_argument("--seeds", type=count, default=2)
     e.add_argument("--duration", type=float, default=600.0)
+    for s in (b, e):
+        s.add_argument("--bridge-lost", action="store_true",
+                       help="integrate a window over one lost sample instead of dropping it (default: dropped)")
     for s in (a, b):
         s.add_argument("--estimator", choices=("ls", "iv", "iv-position"), default="ls",
                        help="the model-free learner's estimator: least squares, instrumental variables from the "
@@ -273,19 +292,23 @@ def main(argv: list[str] | None = None) -> int:
         return fail("uav-study", exc)
     fn = fly_case
     if args.cmd == "plants":
-        jobs = [(pl, v.strip(), s, args.scenario, args.duration, "none", 1.0, 1.0, None, args.estimator)
+        mf = ModelFreeSettings(estimator=args.estimator)
+        jobs = [(Case(pl, v.strip(), s, args.scenario, args.duration, model_free=mf),)
                 for pl in PLANTS for v in args.learners.split(",") for s in range(args.seeds)]
     elif args.cmd == "estimators":
         fn = estimators_case
-        jobs = [(args.plant, s, args.duration, args.sensors) for s in range(args.seeds)]
+        jobs = [(args.plant, s, args.duration, args.sensors, args.bridge_lost) for s in range(args.seeds)]
     elif args.cmd == "policies":
         fn = fly_policy
         jobs = [(pl, w, ff, args.scenario, args.duration) for pl in ("paper J x1.3, K_th x5", "paper m x1.3",
                                                                        "rigid J x1.3, K_th x5")
                 for ff in (False, True) for w in ("nominal GARE", "flown plant's GARE")]
     else:
-        jobs = [(args.plant, "model-free", s, "calm", args.duration, args.preset, x, args.explore_boost,
-                 args.velocity_bandwidth, args.estimator, args.max_uncertainty, args.max_retries)
+        limits = {k: v for k, v in (("max_uncertainty", args.max_uncertainty), ("max_retries", args.max_retries))
+                  if v is not None}
+        mf = ModelFreeSettings(explore_boost=args.explore_boost, estimator=args.estimator, bridge_lost=args.bridge_lost,
+                               **limits)
+        jobs = [(Case(args.plant, "model-free", s, "calm", args.duration, args.preset, x, args.velocity_bandwidth, mf),)
                 for x in scales for s in range(args.seeds)]
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:

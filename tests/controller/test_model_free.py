@@ -6,6 +6,7 @@ Riccati solver on its F, G), the noise the test itself injected, and the data th
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 
 import numpy as np
@@ -252,16 +253,45 @@ def test_the_iv_estimator_says_what_it_needs():
 
 def test_with_bridge_lost_a_lost_sample_no_longer_drops_the_open_windows():
     """1 % of the samples never reach the controller (it holds its last input over that tick). By default
-    every open window is dropped at each; with ``bridge_lost`` they integrate over the double interval."""
+    every open window is dropped at each; with ``bridge_lost`` they integrate over the double interval,
+    for either estimator (the instruments' record keeps one entry per period: ξ interpolated at the
+    nodes of each half)."""
     data = simulate_tracking(A22, B, KB, T=100.0, seed=3, lost=0.01)
     sol = solve_gare(TRUE)
     out = {}
-    for bridge in (False, True):
-        cfg = LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(bridge_lost=bridge, max_uncertainty=1.0))
-        lr = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01)
-        feed_model_free(lr, data, work=False)
-        lr.run_to_completion()
-        out[bridge] = (lr.windows, lr.bridged_samples, relative_error(lr.history[-1].P(_Bases), sol.P))
-    assert out[False][1] == 0 and out[True][1] > 50  # measured: 100 lost samples
-    assert out[True][0] > 2 * out[False][0]  # measured: 975 windows against 415 (of 991 without losses)
-    assert out[True][2] < 1e-4 and out[False][2] < 1e-4  # both exact: measured 3.7e-6 and 3.5e-6
+    for est, bridge in (("ls", False), ("ls", True), ("iv", True)):
+        lr = _learn_offline(data, bridge_lost=bridge, estimator=est)
+        out[est, bridge] = (lr.windows, lr.bridged_samples, relative_error(lr.history[-1].P(_Bases), sol.P))
+    assert out["ls", False][1] == 0 and out["ls", True][1] > 50  # measured: 100 lost samples
+    assert out["ls", True][0] > 2 * out["ls", False][0]  # measured: 975 windows against 415 (of 991 without losses)
+    assert out["iv", True][0] == out["ls", True][0]
+    assert all(err < 1e-4 for _, _, err in out.values())  # all exact: measured 3.5e-6, 3.7e-6 and 3.7e-6 (IV)
+    # the instruments of bridged windows line up with them: after the opening transient (which no tone
+    # predicts), the first stage's windows equal the measured ones on clean data. Measured: 1.2e-4 on
+    # average; 9.8e-3 with one record entry for a double interval instead of two (every later window shifted)
+    k0 = int(np.searchsorted(data["t"], 10.0))
+    late = {k: (v[k0:] if k != "probe_freqs" else v) for k, v in data.items()}
+    lr = _learn_offline(late, bridge_lost=True, estimator="iv")
+    inst, mom = lr.instruments(), lr.moments()
+    mismatch = np.linalg.norm((inst.Sux - mom.Sux).reshape(len(mom), -1), axis=1) / \
+        np.linalg.norm(mom.Sux.reshape(len(mom), -1), axis=1)
+    assert lr.bridged_samples > 50 and np.mean(mismatch) < 1e-3
+
+
+def test_an_attempt_that_does_not_settle_is_tried_again_on_more_data_from_the_behaviour_gain(clean):
+    """Noisy data too few for policy iteration to settle are not the end of learning: the model-free
+    learner collects half as much again (``max_retries`` times) and starts over from K₀. Forced here by
+    allowing 2 iterations, too few to converge on any data."""
+    cfg = LearnerConfig(v_estimate="model-free", max_iterations=2, model_free=ModelFreeSettings(max_retries=2))
+    lr = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01)
+    feed_model_free(lr, clean)
+    assert lr.status is LearnerStatus.NOT_CONVERGED and lr.retries == 2
+    assert len(lr.history) == 6
+    starts = lr.history[::2]
+    assert [it.step for it in starts] == [1.0, 1.0, 1.0]  # each attempt from K₀ (no warm start from where it was)
+    assert starts[1].windows >= 1.5 * starts[0].windows and starts[2].windows >= 1.5 * starts[1].windows
+    # without retries left, the first unsettled attempt ends it, as for the nominal-estimate learner
+    once = ModelFreeLearner("axes", Costs.paper(), KB, dataclasses.replace(
+        cfg, model_free=ModelFreeSettings(max_retries=0)), 0.01)
+    feed_model_free(once, clean)
+    assert once.status is LearnerStatus.NOT_CONVERGED and len(once.history) == 2

@@ -13,7 +13,7 @@ from controller.attitude_filter import CommandFilter
 from controller.disturbance_estimate import DisturbanceObserver
 from controller.frames import euler_to_rotation
 from controller.games import NominalModel, attitude_game
-from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS
+from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS, retime_nodes
 from controller.reference import Circle, FigureEight, Hover
 from controller.tracking import ControllerConfig, GameTheoreticController
 from controller.virtual_control import solve_virtual_control
@@ -77,6 +77,19 @@ def test_reference_derivatives_are_consistent(traj):
         assert (c.yaw_rate - a.yaw_rate) / (2 * h) == pytest.approx(b.yaw_acc, abs=1e-6)
     p = FigureEight().sample(0.0)
     assert p.pos == pytest.approx([0.0, 0.0, 8.0]) and p.yaw == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("h, start", [(0.008, 0.0), (0.016, 0.0), (0.01, 0.01), (0.02, 0.0)])
+def test_the_reference_is_retimed_to_the_nodes_of_another_interval(h, start):
+    """What the controller gave for the nominal 10-ms tick (the reference at t and at the tick's nodes),
+    carried to the nodes of an interval of h that begins ``start`` after t (a late sample, or the second
+    half of a lost one): the figure eight itself there, to 1e-9."""
+    traj, dt, t = FigureEight(), 0.01, 13.37
+    at = traj.sample(t)
+    nodes = np.array([[r.pos, r.vel, r.acc] for r in (traj.sample(t + dt * g) for g in GAUSS_NODES)])
+    got = retime_nodes(np.stack([at.pos, at.vel]), nodes, dt, h, start=start)
+    want = np.array([[r.pos, r.vel, r.acc] for r in (traj.sample(t + start + h * g) for g in GAUSS_NODES)])
+    assert np.abs(got - want).max() < 1e-9
 
 
 def test_attitude_lumped_disturbance_from_telemetry_matches_the_physics():
