@@ -22,7 +22,6 @@ of the learner (R3F2 included) returns it. Pure functions.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import fftconvolve
 
 from controller.irl import GAUSS_NODES
 from controller.model_free import MFMoments, WeakWindow
@@ -102,12 +101,15 @@ def instrument_moments(node_t: np.ndarray, node_ref: np.ndarray, node_y: np.ndar
 
 
 def _windowed(chans: np.ndarray, w: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Σ_i Σ_g w[i, g]·chans[j + i, g, :] for each j in ``starts``: (N, c), by FFT convolution (all
-    windows at once, no (N, M, c) copy)."""
-    out = 0.0
+    """Σ_i Σ_g w[i, g]·chans[j + i, g, :] for each j in ``starts``: (N, c), by FFT correlation (all
+    windows at once, no (N, M, c) copy; numpy's FFT: scipy.signal would cost every program that
+    imports the controller a second at start-up)."""
+    S, M = chans.shape[0], w.shape[0]
+    n = S + M - 1
+    acc = 0.0
     for g in range(w.shape[1]):
-        out = out + fftconvolve(chans[:, g, :], w[::-1, g][:, None], mode="valid", axes=0)
-    return out[starts]
+        acc = acc + np.fft.rfft(chans[:, g, :], n, axis=0) * np.fft.rfft(w[::-1, g], n)[:, None]
+    return np.fft.irfft(acc, n, axis=0)[M - 1:S][starts]
 
 
 def project(Z: np.ndarray, X: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -26,6 +26,7 @@ from controller.irl_kernels import accumulate_weak, interpolate
 from controller.learner import (LearnerConfig, PolicyIterationLearner, Validation, excitation)
 from controller.model_free import AxesLayout, Layout, MFMoments, NoiseBias, WeakWindow, noise_bias
 from controller.policy_iteration import Iteration, relative_residual
+from controller.sample_clock import SampleClock
 from controller.sample_noise import SampleNoise
 
 
@@ -178,6 +179,9 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._moments: MFMoments | None = None
         self._n_stacked = 0
         self._prev: tuple | None = None  # (t, y, yd, ref_nodes) of the previous tick
+        # samples every dt whose stamps carry jitter: judged against the clock, not the previous stamp
+        self._clock = SampleClock(self.dt)
+        self._prev_tick: int | None = None  # the clock tick of the previous sample
         self._run_tick = 0  # ticks since the current run of regular samples began
         self._opened_at: float | None = None  # [s] when the last window opened (stamped sampling)
         # the stamps are the instants the samples were taken (a real autopilot's estimator): windows by
@@ -355,8 +359,10 @@ class ModelFreeLearner(PolicyIterationLearner):
         if self.gate is not None:
             self.gate.observe(self.gate_index, float(t), e / self.gate_scale)
         prev = self._prev
+        k = None if self.stamped else self._clock.tick(float(t))
         if prev is not None:
             h = t - prev[0]
+            steps = self._steps(h, k)
             if self.stamped:
                 if u_nodes is None or not 0.0 < h <= self.max_interval:
                     self._restart()  # a gap longer than a slow vehicle's period, or a repeated stamp
@@ -364,8 +370,7 @@ class ModelFreeLearner(PolicyIterationLearner):
                     refn = prev[3] if abs(h - self.dt) <= REGULAR else retime_nodes(prev[4], prev[3], self.dt, h)
                     self._interval(h, (*prev[:3], refn), y, yd, np.asarray(u_nodes, dtype=float))
                     self.noise.add(np.concatenate([y, yd]), np.mean(u_nodes, axis=0))
-            elif (u_nodes is not None and self.cfg.model_free.bridge_lost
-                  and abs(h - 2 * self.dt) <= 0.45 * self.dt):
+            elif (u_nodes is not None and self.cfg.model_free.bridge_lost and steps == 2):
                 # one sample lost: the windows integrate over the double interval (the input was held
                 # over it, the reference is retimed to its nodes) instead of being dropped
                 refn = retime_nodes(prev[4], prev[3], self.dt, 2 * self.dt)
@@ -376,8 +381,8 @@ class ModelFreeLearner(PolicyIterationLearner):
                 self.noise.reset()  # second differences assume the regular period
                 self.noise.add(np.concatenate([y, yd]), None)
                 self.bridged_samples += 1
-            elif u_nodes is None or not abs(h - self.dt) <= 0.45 * self.dt:
-                # a lost or repeated sample: the windows assume the nominal period
+            elif u_nodes is None or steps != 1:
+                # a lost, repeated or off-clock sample: the windows assume the nominal period
                 self._restart()
             else:
                 # a timestamp a little off is jitter in the stamp, not in the sampling: the nominal
@@ -390,9 +395,20 @@ class ModelFreeLearner(PolicyIterationLearner):
             self._act.wrapped[self._act.used] = True  # the angle error is near ±π: V is not periodic there
         self._open_window(float(t))
         self._prev = (float(t), y.copy(), yd.copy(), ref_nodes.copy(), ref.copy())
+        self._prev_tick = k
         if self.iv:
             self._scale_prev = np.array(self.probe_scale, dtype=float)  # the probes over the coming interval
         self._decide()
+
+    def _steps(self, h: float, k: int | None) -> int | None:
+        """Sampling periods between the previous sample and this one (None: not a whole number): by the
+        clock's ticks once it is locked (``k``: this sample's), else by the interval h [s] between stamps."""
+        if k is not None and self._prev_tick is not None:
+            return k - self._prev_tick
+        if k is None and self._clock.locked:
+            return None  # off the clock
+        n = round(h / self.dt)
+        return n if abs(h - n * self.dt) <= 0.45 * self.dt else None
 
     def _open_window(self, t: float) -> None:
         mf = self.cfg.model_free
