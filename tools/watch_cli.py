@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
+import select
 import signal
 import sys
 import threading
@@ -33,6 +35,17 @@ def _render(latest: dict) -> str:
             lines.append(f"  {game:8s} it {w.get('iteration', 0):2d}  res {w.get('residual') or 0:.1e}  "
                          f"K(pos/rate per axis) {kdiag}  — {w.get('status_text', '')}")
     return "\n".join(lines)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """All of ``data`` to fd, also when the pipe is full and the descriptor non-blocking (seen in a loaded
+    test run: a block of lines lost mid-line, as a buffered write to such a pipe loses its rest)."""
+    view = memoryview(data)
+    while view:
+        try:
+            view = view[os.write(fd, view):]
+        except BlockingIOError:
+            select.select([], [fd], [], 1.0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,8 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             except queue.Empty:
                 break
         if out:
-            sys.stdout.write("\n".join(out) + "\n")
-            sys.stdout.flush()
+            _write_all(sys.stdout.fileno(), ("\n".join(out) + "\n").encode())
 
     # SIGINT and SIGTERM end the watch between two writes (an exception raised inside a write could
     # leave a torn line behind)
