@@ -38,8 +38,8 @@ def _render(latest: dict) -> str:
 
 
 def _write_all(fd: int, data: bytes) -> None:
-    """All of ``data`` to fd, also when the pipe is full and the descriptor non-blocking (seen in a loaded
-    test run: a block of lines lost mid-line, as a buffered write to such a pipe loses its rest)."""
+    """All of ``data`` to fd, retrying while a non-blocking descriptor is full. (Through sys.stdout, a
+    block of lines went missing mid-line in loaded test runs, cause not found; written this way, none.)"""
     view = memoryview(data)
     while view:
         try:
