@@ -3,8 +3,9 @@
 An estimator samples on its own clock, every dt; the stamp a sample arrives with may be off by a few
 milliseconds (our SITL's ``jitter``: up to 4 ms at 100 Hz). Judged against the previous stamp, the
 interval carries the jitter of both and a 10-ms tick can look like 2 ms or 18 ms (a repeated or a lost
-sample). Judged against the clock, whose phase the stamps themselves give (their running mean, then a
-slow average), the error is that of one stamp. Pure computation, no I/O.
+sample). Judged against the clock, whose phase the stamps themselves give (the circular mean of the
+first stamps, then a slow average of each stamp's offset), the error is that of one stamp. Pure
+computation, no I/O.
 """
 
 from __future__ import annotations

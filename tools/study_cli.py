@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from controller.learner import ModelFreeSettings
-
 from tools.cli_errors import INPUT_ERRORS, check_writable, count, fail
 
 #: name -> (model, inertia scale, rotational drag scale, mass scale, motor time constant or None)
