@@ -208,6 +208,22 @@ MUTATIONS: tuple[Mutation, ...] = (
              "        Z = Xi",
              ("tests/controller/test_model_free.py::"
               "test_instrumental_variables_are_less_biased_by_slow_estimator_noise_than_least_squares",)),
+    Mutation("iv-bridge-one-entry", "a bridged lost sample gives the instruments' record one entry instead of one per period",
+             "controller/model_free_learner.py",
+             "                for q, ref_q in enumerate(halves):",
+             "                for q, ref_q in enumerate(halves[:1]):",
+             ("tests/controller/test_model_free.py::test_with_bridge_lost_a_lost_sample_no_longer_drops_the_open_windows",)),
+    Mutation("unsettled-final", "an attempt that does not settle ends the model-free learning (no retry on more data)",
+             "controller/model_free_learner.py",
+             "    retry_unsettled = True",
+             "    retry_unsettled = False",
+             ("tests/controller/test_model_free.py::"
+              "test_an_attempt_that_does_not_settle_is_tried_again_on_more_data_from_the_behaviour_gain",)),
+    Mutation("clock-by-interval", "samples are judged by the interval from the previous stamp, not by the sampling clock",
+             "controller/model_free_learner.py",
+             "        if k is not None and self._prev_tick is not None:\n            return k - self._prev_tick",
+             "        if False:\n            return k - self._prev_tick",
+             ("tests/controller/test_model_free.py::test_jittered_stamps_are_judged_against_the_sampling_clock",)),
 )
 
 

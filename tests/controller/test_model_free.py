@@ -295,3 +295,21 @@ def test_an_attempt_that_does_not_settle_is_tried_again_on_more_data_from_the_be
         cfg, model_free=ModelFreeSettings(max_retries=0)), 0.01)
     feed_model_free(once, clean)
     assert once.status is LearnerStatus.NOT_CONVERGED and len(once.history) == 2
+
+
+def test_jittered_stamps_are_judged_against_the_sampling_clock(clean):
+    """Samples every 10 ms whose stamps are up to 4 ms off (ekf-poor's 3-ms jitter, whole ms, as our SITL
+    stamps them): judged by the interval from the previous stamp, 23 % of the intervals would look like a
+    lost or a repeated sample and drop every open window; judged against the clock, none does."""
+    rng = np.random.default_rng(11)
+    data = dict(clean)
+    data["t"] = clean["t"] + np.clip(np.round(rng.normal(0.0, 3.0, len(clean["t"]))), -4, 4) / 1000.0
+    cfg = LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(max_uncertainty=1.0))
+    lr = ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01)
+    feed_model_free(lr, data, work=False)
+    # only before the clock is locked (its first 50 stamps) is the interval the judge: measured 18 windows
+    # dropped then, and 976 kept of the 991 without jitter; judged by the interval throughout, none is kept
+    # (2449 dropped)
+    assert lr.dropped_windows <= 30 and lr.windows >= 950
+    lr.run_to_completion()
+    assert relative_error(lr.history[-1].P(_Bases), solve_gare(TRUE).P) < 1e-4  # measured 3.5e-6
