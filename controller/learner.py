@@ -183,7 +183,7 @@ class PolicyIterationLearner:
         self.validations: list[Validation] = []
         self.gain: np.ndarray | None = None
         self._K = np.asarray(K0, dtype=float).copy()  # target gains of the next iteration
-        self._K_start = self._K.copy()
+        self._K_start = self._K.copy()  # the behaviour gain every attempt from scratch starts from
         self._L = np.zeros_like(self._K)
         self._w_prev = np.zeros(self.n_weights)
         self._solver: Solver | None = None
@@ -326,29 +326,28 @@ class PolicyIterationLearner:
                 self.gain = it.K
                 self.status = LearnerStatus.LEARNED
             elif v.retry and self.retries < self.max_retries:
-                # not determined yet: collect half as much again and iterate from here
-                self.retries += 1
-                self._attempt_iterations = 0
-                self._next_try = int(self.windows * 1.5)
-                self.waiting = v.reason
-                self.status = LearnerStatus.COLLECTING
+                self._collect_more(v.reason)  # not determined yet: iterate on from here
             else:
                 self.status = LearnerStatus.REJECTED
         elif self._attempt_iterations >= self.cfg.max_iterations:
             if self.retry_unsettled and self.retries < self.max_retries:
-                # the data did not settle the iteration (too few for the noise they carry): collect half as
-                # much again and start over from the behaviour gain, not from where the steps wandered to
-                self.retries += 1
-                self.waiting = (f"policy iteration did not settle in {self._attempt_iterations} iterations on "
-                                f"{self._n_used} windows")
-                self._attempt_iterations = 0
-                self._next_try = int(self.windows * 1.5)
+                # the data did not settle the iteration (too few for the noise they carry): start over from
+                # the behaviour gain, not from where the steps wandered to
+                self._collect_more(f"policy iteration did not settle in {self._attempt_iterations} iterations on "
+                                   f"{self._n_used} windows")
                 self._K, self._L = self._K_start.copy(), np.zeros_like(self._K_start)
                 self._w_prev = np.zeros(self.n_weights)
-                self.status = LearnerStatus.COLLECTING
             else:
                 self.status = LearnerStatus.NOT_CONVERGED
         return it
+
+    def _collect_more(self, why: str) -> None:
+        """A retry: collect half as much data again before the next attempt (``why`` is shown meanwhile)."""
+        self.retries += 1
+        self._attempt_iterations = 0
+        self._next_try = int(self.windows * 1.5)
+        self.waiting = why
+        self.status = LearnerStatus.COLLECTING
 
     def describe(self) -> str:
         """One line for logs and status: what it does and why."""

@@ -181,7 +181,6 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._prev: tuple | None = None  # (t, y, yd, ref_nodes) of the previous tick
         # samples every dt whose stamps carry jitter: judged against the clock, not the previous stamp
         self._clock = SampleClock(self.dt)
-        self._prev_tick: int | None = None  # the clock tick of the previous sample
         self._run_tick = 0  # ticks since the current run of regular samples began
         self._opened_at: float | None = None  # [s] when the last window opened (stamped sampling)
         # the stamps are the instants the samples were taken (a real autopilot's estimator): windows by
@@ -192,7 +191,6 @@ class ModelFreeLearner(PolicyIterationLearner):
         self.rejected_samples = 0  # ticks refused because an input was not finite
         self.gated_windows = 0  # complete windows the calm-phase gate refused
         self.bridged_samples = 0  # lost samples integrated over instead of dropping every open window
-        self._K0 = np.asarray(K0, dtype=float).copy()
         self._init_iteration(K0)
         self.max_retries = mf.max_retries
         if mf.estimator not in ("ls", "iv"):
@@ -320,7 +318,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         self.cfg = cfg
         self.iv = mf.estimator == "iv"
         self._frozen = None
-        self._init_iteration(self._K0)
+        self._init_iteration(self._K_start)
         self.max_retries = mf.max_retries
 
     # ------------------------------------------------------------------ data
@@ -359,10 +357,9 @@ class ModelFreeLearner(PolicyIterationLearner):
         if self.gate is not None:
             self.gate.observe(self.gate_index, float(t), e / self.gate_scale)
         prev = self._prev
-        k = None if self.stamped else self._clock.tick(float(t))
+        steps = None if self.stamped else self._clock.periods(float(t))
         if prev is not None:
             h = t - prev[0]
-            steps = self._steps(h, k)
             if self.stamped:
                 if u_nodes is None or not 0.0 < h <= self.max_interval:
                     self._restart()  # a gap longer than a slow vehicle's period, or a repeated stamp
@@ -395,20 +392,9 @@ class ModelFreeLearner(PolicyIterationLearner):
             self._act.wrapped[self._act.used] = True  # the angle error is near ±π: V is not periodic there
         self._open_window(float(t))
         self._prev = (float(t), y.copy(), yd.copy(), ref_nodes.copy(), ref.copy())
-        self._prev_tick = k
         if self.iv:
             self._scale_prev = np.array(self.probe_scale, dtype=float)  # the probes over the coming interval
         self._decide()
-
-    def _steps(self, h: float, k: int | None) -> int | None:
-        """Sampling periods between the previous sample and this one (None: not a whole number): by the
-        clock's ticks once it is locked (``k``: this sample's), else by the interval h [s] between stamps."""
-        if k is not None and self._prev_tick is not None:
-            return k - self._prev_tick
-        if k is None and self._clock.locked:
-            return None  # off the clock
-        n = round(h / self.dt)
-        return n if abs(h - n * self.dt) <= 0.45 * self.dt else None
 
     def _open_window(self, t: float) -> None:
         mf = self.cfg.model_free

@@ -36,6 +36,7 @@ class SampleClock:
     _sum: complex = field(default=0j, init=False)
     _seen: int = field(default=0, init=False)
     _misses: int = field(default=0, init=False)
+    _last: tuple[float, int | None] | None = field(default=None, init=False)  # the previous stamp and its tick
 
     def __post_init__(self) -> None:
         if not self.dt > 0 or not 0 < self.tolerance < 0.5 or self.acquire < 1:
@@ -45,6 +46,22 @@ class SampleClock:
     @property
     def locked(self) -> bool:
         return self._phase is not None
+
+    def periods(self, t: float) -> int | None:
+        """Sampling periods from the previous stamp given to the clock to stamp t [s] (None: not a whole
+        number, or the first stamp): by the clock's ticks once it is locked, before that by the interval
+        between the two stamps (within 0.45·dt of a whole number of periods)."""
+        last = self._last
+        k = self.tick(t)
+        self._last = (float(t), k)
+        if last is None:
+            return None
+        if k is not None and last[1] is not None:
+            return k - last[1]
+        if k is None and self.locked:
+            return None  # off the clock
+        n = round((t - last[0]) / self.dt)
+        return n if abs(t - last[0] - n * self.dt) <= 0.45 * self.dt else None
 
     def tick(self, t: float) -> int | None:
         t = float(t)

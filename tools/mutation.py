@@ -220,9 +220,9 @@ MUTATIONS: tuple[Mutation, ...] = (
              ("tests/controller/test_model_free.py::"
               "test_an_attempt_that_does_not_settle_is_tried_again_on_more_data_from_the_behaviour_gain",)),
     Mutation("clock-by-interval", "samples are judged by the interval from the previous stamp, not by the sampling clock",
-             "controller/model_free_learner.py",
-             "        if k is not None and self._prev_tick is not None:\n            return k - self._prev_tick",
-             "        if False:\n            return k - self._prev_tick",
+             "controller/sample_clock.py",
+             "        if k is not None and last[1] is not None:\n            return k - last[1]",
+             "        if False:\n            return k - last[1]",
              ("tests/controller/test_model_free.py::test_jittered_stamps_are_judged_against_the_sampling_clock",)),
 )
 

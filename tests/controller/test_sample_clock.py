@@ -45,3 +45,13 @@ def test_a_stamp_off_the_clock_is_refused_and_a_shifted_clock_is_locked_to_again
     assert [clock.tick(t) for t in shifted] == [None, None, None, 0, 1]
     with pytest.raises(ValueError, match="tolerance"):
         SampleClock(0.01, tolerance=0.5)
+
+
+def test_periods_between_stamps_by_the_interval_until_locked_then_by_the_clock():
+    clock = SampleClock(0.01, acquire=3)
+    # not locked: the interval decides (a whole number of periods within 0.45 dt, else None)
+    assert [clock.periods(t) for t in (1.000, 1.010, 1.030)] == [None, 1, 2]  # the third stamp locks it
+    assert clock.locked
+    assert clock.periods(1.044) == 1  # 14 ms after the previous stamp, but the clock's next tick (which moves
+    #                                   its phase by a quarter of that 4-ms offset, to 1.031 s)
+    assert clock.periods(1.056) is None  # half a period off the clock
