@@ -10,71 +10,30 @@ feedforward + compensation of the disturbance estimated from telemetry).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-import numpy as np
-
 from controller.factory import CONTROLLERS
 from tools.cli_errors import INPUT_ERRORS, check_writable, count, fail, positive
+from tools.flight_case import MF, FlightCase, build, fly_case  # noqa: F401 - build: uav-plot's
 
 PAPER_TABLE2 = {"gd-rl": {"J1": 10.20, "J2": 0.0576}, "r3f2-irl": {"J1": 7.6775, "J2": 0.0582}}
 
 
-MF = "/mf"  # suffix of a learning controller's row with the model-free learner
 LEARNING = ("r3f2-irl", "gd-rl", "ls-irl", "r3f2-irl-ff")
-
-
-def build(name: str, vehicle, nominal, seed: int):  # noqa: ANN001, ANN201
-    """The controller called ``name`` (``NAME/mf``: with the model-free learner) for this plant,
-    believing the ``nominal`` vehicle file."""
-    from controller.factory import make_controller
-    from controller.games import NominalModel
-
-    base = name.removesuffix(MF)
-    return make_controller(base, NominalModel.from_vehicle(nominal), thrust_max=vehicle.thrust_max,
-                           torque_max=tuple(vehicle.torque_max), seed=seed,
-                           v_estimate="model-free" if name.endswith(MF) else "nominal")
 
 
 def run_one(name: str, duration: float, seed: int, mass_scale: float = 1.0, inertia_scale: float = 1.0,
             vehicle_file: str | None = None, sensors: str = "none") -> dict:
     """Fly one controller; returns its row (runs in a worker process). P and K errors are against the
-    GARE of the plant flown (tools.ground_truth, evaluation only) and against the nominal model's."""
-    from controller.gare import relative_error, solve_gare
-    from sitl_sim.sensors import load_sensors
-    from sitl_sim.vehicle import load_vehicle
-    from tools.ground_truth import flown_games
-    from tools.harness import fly
-
-    nominal = load_vehicle(vehicle_file)
-    body = dataclasses.replace(nominal.body, mass=nominal.body.mass * mass_scale,
-                               inertia=tuple(j * inertia_scale for j in nominal.body.inertia))
-    vehicle = dataclasses.replace(nominal, body=body)
-    ctrl = build(name, vehicle, nominal, seed)
-    log = fly(ctrl, duration=duration, vehicle=vehicle, sensors=load_sensors(sensors), sensor_seed=seed)
-    row = {"name": name, **log.metrics.as_dict(), "mass_scale": mass_scale, "inertia_scale": inertia_scale,
-           "sensors": sensors, "compute_per_tick_us": 1e6 * log.controller_s / len(log.t), "wall_s": log.wall_s}
-    learners = getattr(ctrl, "learners", ())
-    truth = flown_games(vehicle, nominal)  # in process both ends of the normalisation use the plant's maxima
-    for i, (game, lr) in enumerate(zip(("position", "attitude"), learners)):
-        sol, nom = solve_gare(truth[i]), solve_gare(ctrl.games[i])
-        it = lr.history[-1] if lr.history else None
-        switch = log.t[np.argmax(log.learned[:, i])] if log.learned[:, i].any() else None
-        row[game] = {
-            "status": lr.status.name.lower(),
-            "iterations": len(lr.history),
-            "P_error": relative_error(it.P(ctrl.bases), sol.P) if it else None,
-            "K_error": relative_error(it.K, sol.K) if it else None,
-            "P_error_vs_nominal": relative_error(it.P(ctrl.bases), nom.P) if it else None,
-            "nominal_vs_flown_P": relative_error(nom.P, sol.P),
-            "switched_at_s": float(switch) if switch is not None and lr.gain is not None else None,
-        }
-    return row
+    GARE of the plant flown (tools.ground_truth, evaluation only) and against the nominal model's
+    (the flight is :func:`tools.flight_case.fly_case`, as uav-campaign's)."""
+    case = FlightCase(name, duration, seed, mass_scale=mass_scale, inertia_scale=inertia_scale,
+                      sensors=sensors, vehicle_file=vehicle_file)
+    return fly_case(case).row
 
 
 def _fmt(v, spec: str) -> str:  # noqa: ANN001

@@ -1,0 +1,101 @@
+"""One in-process flight of one controller on a perturbed plant, and its row of results.
+
+The flight ``uav-compare`` flies for each of its rows and ``uav-campaign`` for each of its flights:
+the plant is the nominal vehicle file with its mass, inertia and rotational drag scaled (the
+controller keeps believing the nominal file), flown with :func:`tools.harness.fly`; the learners'
+P and K are compared with the GARE of the plant flown (:func:`tools.ground_truth.flown_games`,
+evaluation only) and with the nominal model's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MF = "/mf"  # suffix of a learning controller's name with the model-free learner
+GAMES = ("position", "attitude")
+
+
+@dataclass(frozen=True)
+class FlightCase:
+    """What a flight is: a pure function of these fields (lockstep, seeded).
+
+    ``controller``: a name of :data:`controller.factory.CONTROLLERS` (``NAME/mf``: the model-free learner);
+    ``duration`` [s] simulated; ``seed``: exploration and sensor noise; ``mass_scale``,
+    ``inertia_scale``, ``drag_rot_scale``: the plant's body mass, inertia and rotational drag over the
+    nominal file's (dimensionless); ``model``: plant ``paper`` or ``rigid``; ``scenario``: ``paper`` or
+    ``calm`` (no disturbance windows); ``sensors``: a preset or sensor file; ``vehicle_file``: the nominal
+    vehicle file (None: the paper's)."""
+
+    controller: str
+    duration: float
+    seed: int = 0
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    drag_rot_scale: float = 1.0
+    model: str = "paper"
+    scenario: str = "paper"
+    sensors: str = "none"
+    vehicle_file: str | None = None
+
+
+@dataclass
+class FlownCase:
+    """A flown case: ``row`` is uav-compare's row (metrics, learner outcomes, P/K errors); the
+    controller and the log are there for what a caller adds to it."""
+
+    case: FlightCase
+    row: dict
+    controller: object
+    log: object = field(repr=False)
+
+
+def build(name: str, vehicle, nominal, seed: int):  # noqa: ANN001, ANN201
+    """The controller called ``name`` (``NAME/mf``: with the model-free learner) for this plant,
+    believing the ``nominal`` vehicle file."""
+    from controller.factory import make_controller
+    from controller.games import NominalModel
+
+    base = name.removesuffix(MF)
+    return make_controller(base, NominalModel.from_vehicle(nominal), thrust_max=vehicle.thrust_max,
+                           torque_max=tuple(vehicle.torque_max), seed=seed,
+                           v_estimate="model-free" if name.endswith(MF) else "nominal")
+
+
+def fly_case(case: FlightCase) -> FlownCase:
+    """Fly ``case`` in this process and return its row (see :class:`FlownCase`)."""
+    from controller.gare import relative_error, solve_gare
+    from sitl_sim.sensors import load_sensors
+    from sitl_sim.vehicle import load_vehicle
+    from tools.ground_truth import flown_games
+    from tools.harness import fly
+
+    nominal = load_vehicle(case.vehicle_file)
+    body = dataclasses.replace(nominal.body, mass=nominal.body.mass * case.mass_scale,
+                               inertia=tuple(j * case.inertia_scale for j in nominal.body.inertia),
+                               drag_rotational=tuple(d * case.drag_rot_scale for d in nominal.body.drag_rotational))
+    vehicle = dataclasses.replace(nominal, body=body)
+    ctrl = build(case.controller, vehicle, nominal, case.seed)
+    log = fly(ctrl, model=case.model, scenario=case.scenario, duration=case.duration, vehicle=vehicle,
+              sensors=load_sensors(case.sensors), sensor_seed=case.seed)
+    row = {"name": case.controller, **log.metrics.as_dict(), "mass_scale": case.mass_scale,
+           "inertia_scale": case.inertia_scale, "sensors": case.sensors,
+           "compute_per_tick_us": 1e6 * log.controller_s / len(log.t), "wall_s": log.wall_s}
+    learners = getattr(ctrl, "learners", ())
+    truth = flown_games(vehicle, nominal)  # in process both ends of the normalisation use the plant's maxima
+    for i, (game, lr) in enumerate(zip(GAMES, learners)):
+        sol, nom = solve_gare(truth[i]), solve_gare(ctrl.games[i])
+        it = lr.history[-1] if lr.history else None
+        switch = log.t[np.argmax(log.learned[:, i])] if log.learned[:, i].any() else None
+        row[game] = {
+            "status": lr.status.name.lower(),
+            "iterations": len(lr.history),
+            "P_error": relative_error(it.P(ctrl.bases), sol.P) if it else None,
+            "K_error": relative_error(it.K, sol.K) if it else None,
+            "P_error_vs_nominal": relative_error(it.P(ctrl.bases), nom.P) if it else None,
+            "nominal_vs_flown_P": relative_error(nom.P, sol.P),
+            "switched_at_s": float(switch) if switch is not None and lr.gain is not None else None,
+        }
+    return FlownCase(case, row, ctrl, log)
