@@ -16,6 +16,7 @@ import numpy as np
 
 MF = "/mf"  # suffix of a learning controller's name with the model-free learner
 GAMES = ("position", "attitude")
+LEARNING = ("r3f2-irl", "gd-rl", "ls-irl", "r3f2-irl-ff")  # the controllers that learn (and have a NAME/mf twin)
 
 
 @dataclass(frozen=True)
