@@ -80,6 +80,7 @@ def client_for(cfg: EngineConfig) -> Iterator[object]:
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host=HOST, dashboard_address=None,
                                env=dict(BLAS_ENV), silence_logs=40)
         client = Client(cluster)
+    pids: list[int] = []
     try:
         try:
             client.wait_for_workers(1, timeout=cfg.worker_timeout)
@@ -95,11 +96,29 @@ def client_for(cfg: EngineConfig) -> Iterator[object]:
         if multi:
             print(f"uav-campaign: warning: {len(multi)} worker(s) without OMP_NUM_THREADS=OPENBLAS_NUM_THREADS="
                   f"MKL_NUM_THREADS=1 (e.g. {multi[0]}): BLAS may use several threads per flight", file=sys.stderr)
+        if cluster is not None:
+            pids = list(client.run(os.getpid).values())
         yield client
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+            _reap(pids)
+
+
+def _reap(pids: list[int], timeout: float = 10.0) -> None:
+    """Wait for our LocalCluster's worker processes to end (they are stopped by then), else kill them."""
+    import psutil  # a dependency of distributed
+
+    procs = []
+    for pid in pids:
+        try:
+            procs.append(psutil.Process(pid))
+        except psutil.NoSuchProcess:
+            pass
+    _, alive = psutil.wait_procs(procs, timeout=timeout)
+    for p in alive:
+        p.kill()
 
 
 def _clock(seconds: float) -> str:

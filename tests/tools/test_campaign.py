@@ -273,7 +273,8 @@ def test_an_interrupted_campaign_resumes_to_the_uninterrupted_results(tmp_path, 
         _stop([first])
     assert first.returncode == 130, err
     assert "run the same command again" in err.strip().splitlines()[-1]
-    assert not [c for c in family if c.is_running() and c.status() != psutil.STATUS_ZOMBIE], "workers outlived the run"
+    _, alive = psutil.wait_procs(family, timeout=10)  # the workers (and multiprocessing's resource tracker)
+    assert not alive, f"outlived the run: {[' '.join(c.cmdline())[:120] for c in alive]}"
     partial = _raw_ids(out)
     assert 6 <= len(partial) < len(reference) and len(set(partial)) == len(partial)
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT)
