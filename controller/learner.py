@@ -119,6 +119,7 @@ class Validation:
     residual: float
     excitation: float
     retry: bool = False  # more data may settle it: collect and iterate again (model-free learner)
+    restart: bool = False  # and start that attempt from the behaviour gain, not from these weights' gains
     uncertainty: float = float("nan")  # data-based relative uncertainty of P (model-free learner)
 
 
@@ -327,6 +328,8 @@ class PolicyIterationLearner:
                 self.status = LearnerStatus.LEARNED
             elif v.retry and self.retries < self.max_retries:
                 self._collect_more(v.reason)  # not determined yet: iterate on from here
+                if v.restart:  # or, where the iteration ended on nonsense, from K₀ again
+                    self._start_over()
             else:
                 self.status = LearnerStatus.REJECTED
         elif self._attempt_iterations >= self.cfg.max_iterations:
@@ -335,8 +338,7 @@ class PolicyIterationLearner:
                 # the behaviour gain, not from where the steps wandered to
                 self._collect_more(f"policy iteration did not settle in {self._attempt_iterations} iterations on "
                                    f"{self._n_used} windows")
-                self._K, self._L = self._K_start.copy(), np.zeros_like(self._K_start)
-                self._w_prev = np.zeros(self.n_weights)
+                self._start_over()
             else:
                 self.status = LearnerStatus.NOT_CONVERGED
         return it
@@ -348,6 +350,11 @@ class PolicyIterationLearner:
         self._next_try = int(self.windows * 1.5)
         self.waiting = why
         self.status = LearnerStatus.COLLECTING
+
+    def _start_over(self) -> None:
+        """The next attempt starts from the behaviour gain, not from where this one's steps went."""
+        self._K, self._L = self._K_start.copy(), np.zeros_like(self._K_start)
+        self._w_prev = np.zeros(self.n_weights)
 
     def describe(self) -> str:
         """One line for logs and status: what it does and why."""

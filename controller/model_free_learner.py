@@ -57,6 +57,12 @@ class _Active:
             a[slot] = 0.0
 
 
+NOT_POSITIVE_DEFINITE = "critic not positive definite"
+NO_STAGE_COST = "learned saddle point has no positive stage cost (η² too small for the data)"
+#: validation failures that too few noisy data also produce: the model-free learner collects more and retries
+DATA_SHORT = (NOT_POSITIVE_DEFINITE, NO_STAGE_COST)
+
+
 def validate_model_free(it: Iteration, Xi: np.ndarray, C: np.ndarray, costs: Costs, basis: PolynomialBasis,
                         cfg: LearnerConfig, core: tuple[int, ...] | None = None) -> Validation:
     """Checks that need no model: finite weights; a positive-definite critic; a positive stage cost
@@ -73,12 +79,11 @@ def validate_model_free(it: Iteration, Xi: np.ndarray, C: np.ndarray, costs: Cos
     theta_res = it.residual
     P = critic_weights_to_P(basis, it.Wc)
     if np.min(np.linalg.eigvalsh(P)) <= 0:
-        return Validation(False, "critic not positive definite", theta_res, exc)
+        return Validation(False, NOT_POSITIVE_DEFINITE, theta_res, exc)
     K, L = it.K, it.L
     stage = costs.Q + K.T @ costs.R @ K - costs.eta2 * L.T @ L
     if np.min(np.linalg.eigvalsh(0.5 * (stage + stage.T))) <= 0:
-        return Validation(False, "learned saddle point has no positive stage cost (η² too small for the data)",
-                          theta_res, exc)
+        return Validation(False, NO_STAGE_COST, theta_res, exc)
     limit = cfg.model_free.max_residual
     if theta_res > limit:
         return Validation(False, f"Bellman residual {theta_res:.1%} above {limit:.1%}", theta_res, exc)
@@ -291,6 +296,8 @@ class ModelFreeLearner(PolicyIterationLearner):
     def _validate(self, it: Iteration, Xi: np.ndarray, C: np.ndarray) -> Validation:
         v = validate_model_free(it, Xi, C, self.costs, self.basis, self.cfg, self.layout.core)
         if not v.ok:
+            if v.reason in DATA_SHORT:  # noisy data too few to hold the game: more of them may, from K₀ again
+                v.retry = v.restart = True
             return v
         mom = self.moments()[: it.windows]
         u = split_uncertainty(self.layout, mom, it.K, it.L, self.costs, self.bias(), it.P(_Critic(self.basis)),

@@ -219,6 +219,12 @@ MUTATIONS: tuple[Mutation, ...] = (
              "    retry_unsettled = False",
              ("tests/controller/test_model_free.py::"
               "test_an_attempt_that_does_not_settle_is_tried_again_on_more_data_from_the_behaviour_gain",)),
+    Mutation("not-pd-final", "a critic that is not positive definite ends the model-free learning (no retry on more data)",
+             "controller/model_free_learner.py",
+             "                v.retry = v.restart = True",
+             "                pass",
+             ("tests/controller/test_model_free.py::"
+              "test_a_critic_that_is_not_positive_definite_is_tried_again_on_more_data_from_the_behaviour_gain",)),
     Mutation("clock-by-interval", "samples are judged by the interval from the previous stamp, not by the sampling clock",
              "controller/sample_clock.py",
              "        if k is not None and last[1] is not None:\n            return k - last[1]",

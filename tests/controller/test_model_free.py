@@ -297,6 +297,34 @@ def test_an_attempt_that_does_not_settle_is_tried_again_on_more_data_from_the_be
     assert once.status is LearnerStatus.NOT_CONVERGED and len(once.history) == 2
 
 
+def test_a_critic_that_is_not_positive_definite_is_tried_again_on_more_data_from_the_behaviour_gain(clean, monkeypatch):
+    """A critic that is not positive definite (or a saddle point without a positive stage cost) is what
+    too few noisy windows also give (ekf-typical, seed 2: 30 % off on the first 210 windows, 1.2 % on
+    more). The model-free learner then collects half as much again and starts over from K₀, within
+    ``max_retries``; without retries left, the weights are rejected with that reason. Forced here by
+    failing the first validation only."""
+    import controller.model_free_learner as mfl
+
+    real, calls = mfl.validate_model_free, []
+
+    def first_fails(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        calls.append(1)
+        v = real(*args, **kwargs)
+        return dataclasses.replace(v, ok=False, reason=mfl.NOT_POSITIVE_DEFINITE) if len(calls) == 1 else v
+
+    monkeypatch.setattr(mfl, "validate_model_free", first_fails)
+    lr = _learn(clean)
+    assert lr.status is LearnerStatus.LEARNED and lr.retries == 1
+    first = lr.validations[0]
+    assert first.reason == mfl.NOT_POSITIVE_DEFINITE and first.retry and first.restart
+    starts = [it for it in lr.history if it.step == 1.0]  # an attempt from K₀ (no warm start from where it was)
+    assert len(starts) == 2 and starts[1].windows >= 1.5 * starts[0].windows
+    assert relative_error(lr.history[-1].P(_Bases), solve_gare(TRUE).P) < 1e-3
+    calls.clear()
+    once = _learn(clean, max_retries=0)
+    assert once.status is LearnerStatus.REJECTED and once.validations[-1].reason == mfl.NOT_POSITIVE_DEFINITE
+
+
 def test_jittered_stamps_are_judged_against_the_sampling_clock(clean):
     """Samples every 10 ms whose stamps are up to 4 ms off (ekf-poor's 3-ms jitter, whole ms, as our SITL
     stamps them): judged by the interval from the previous stamp, 23 % of the intervals would look like a
