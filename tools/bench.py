@@ -354,6 +354,65 @@ def bench_telemetry(duration: float) -> dict:
             "machine": {"python": platform.python_version(), "cpus": os.cpu_count()}}
 
 
+def bench_campaign(flights: int, duration: float, workers: tuple[int, ...]) -> dict:
+    """uav-campaign's engine: the same ``flights`` flights (r3f2-irl-ff, ``duration`` s, mass and inertia
+    drawn ±20 %) flown directly in this process, then on a LocalCluster of each number of ``workers``
+    (the real engine: tasks, Parquet part files). Each worker flies one other flight first (imports and
+    compiled kernels loaded); the cluster's start-up is reported apart."""
+    from tools.campaign_flight import fly_flight
+    from tools.campaign_run import EngineConfig, Progress, client_for, run_campaign
+    from tools.campaign_spec import parse_campaign
+    from tools.campaign_store import CampaignDir
+
+    def plan(first: int, n: int):  # noqa: ANN202
+        return parse_campaign({"campaign": {"name": "bench", "duration": duration},
+                               "factors": {"controller": "r3f2-irl-ff", "mass_scale": {"uniform": [0.8, 1.2]},
+                                           "inertia_scale": {"uniform": [0.8, 1.2]},
+                                           "seed": {"first": first, "count": n}}}, "bench").plan()
+
+    todo, warm = plan(0, flights), plan(10_000, 1)[0]
+    metrics = ("J1", "J2")
+    load = os.getloadavg()
+    fly_flight(warm, metrics)
+    t0 = time.perf_counter()
+    direct = [fly_flight(f, metrics)["wall_s"] for f in todo]
+    direct_s = time.perf_counter() - t0
+    print(f"  direct, in process: {flights} flights in {direct_s:.1f} s", file=sys.stderr, flush=True)
+    runs = []
+    for w in workers:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            with client_for(EngineConfig(workers=w)) as client:
+                start_s = time.perf_counter() - t0
+                client.gather([client.submit(fly_flight, warm, metrics, workers=[a], pure=False)  # imports, kernels
+                               for a in client.scheduler_info()["workers"]])
+                store = CampaignDir(tmp)
+                t1 = time.perf_counter()
+                out = run_campaign(store, todo, metrics, client, EngineConfig(workers=w),
+                                   Progress(len(todo), 0, stream=open(os.devnull, "w")))
+                wall = time.perf_counter() - t1
+                assert out.flown == flights and store.read().num_rows == flights
+        runs.append({"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall,
+                     "wall_per_flight_s": wall / flights, "flights_per_min": flights / wall * 60.0})
+        print(f"  {w} worker(s): {flights} flights in {wall:.1f} s ({runs[-1]['flights_per_min']:.1f} flights/min), "
+              f"cluster start-up {start_s:.1f} s", file=sys.stderr, flush=True)
+    by = {r["workers"]: r for r in runs}
+    ratio = by[2]["flights_per_min"] / by[1]["flights_per_min"] if 1 in by and 2 in by else None
+    overhead = by[1]["campaign_wall_s"] / direct_s - 1.0 if 1 in by else None
+    return {
+        "benchmark": "campaign", "flights": flights, "flight_duration_s": duration, "controller": "r3f2-irl-ff",
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
+                    "load_average_1_5_15_min_before": list(load)},
+        "direct_in_process": {"wall_s": direct_s, "wall_per_flight_s": direct_s / flights,
+                              "flights_per_min": flights / direct_s * 60.0, "flight_wall_s_all": direct},
+        "local_cluster": runs,
+        "throughput_ratio_2_vs_1_workers": ratio,
+        "engine_overhead_1_worker_vs_direct": overhead,
+        "targets": {"throughput_ratio_2_vs_1_min": 1.8, "engine_overhead_max": 0.05,
+                    "met": (ratio is None or ratio >= 1.8) and (overhead is None or overhead <= 0.05)},
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uav-bench", description="Benchmarks (JSON on stdout or --json FILE).")
     sub = p.add_subparsers(dest="what", required=True)
@@ -372,13 +431,28 @@ def main(argv: list[str] | None = None) -> int:
     te = sub.add_parser("telemetry", help="per-tick cost of MCAP logging and Zenoh publishing, with and without")
     te.add_argument("--duration", type=positive, default=150.0)
     te.add_argument("--json", metavar="FILE", help="write the result here as well")
+    ca = sub.add_parser("campaign", help="uav-campaign's engine: 1 vs 2 workers, overhead vs in process, flights/min")
+    ca.add_argument("--flights", type=count, default=16, help="flights per run (default 16)")
+    ca.add_argument("--duration", type=positive, default=30.0, help="simulated seconds per flight (default 30)")
+    ca.add_argument("--workers", default="1,2", metavar="N[,N]",
+                    help="local cluster sizes to fly them on (default 1,2: the ratio and the overhead need 1 and 2)")
+    ca.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
+    if args.what == "campaign":
+        try:
+            sizes = tuple(int(x) for x in args.workers.split(","))
+            if not sizes or min(sizes) < 1:
+                raise ValueError
+        except ValueError:
+            p.error(f"--workers: expected whole numbers >= 1 separated by commas, got {args.workers!r}")
     if args.json:
         try:  # fail now, not after minutes of measuring
             check_writable(args.json, "--json")
         except OSError as exc:
             return fail("uav-bench", exc)
-    if args.what == "telemetry":
+    if args.what == "campaign":
+        result = bench_campaign(args.flights, args.duration, sizes)
+    elif args.what == "telemetry":
         result = bench_telemetry(args.duration)
     elif args.what == "loop":
         result = bench_loop(args.duration, max(1, args.repeat))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import struct
 import subprocess
@@ -286,6 +287,19 @@ def test_an_interrupted_campaign_resumes_to_the_uninterrupted_results(tmp_path, 
     status = subprocess.run([str(BIN / "uav-campaign"), "status", str(out)], capture_output=True, text=True,
                             timeout=TIMEOUT)
     assert "24/24 flights done, 0 to fly, 0 failed" in status.stdout
+    # the report, and the command it gives to fly the worst flight again, as written
+    rep = subprocess.run([str(BIN / "uav-campaign"), "report", str(out), "--worst", "3"], capture_output=True,
+                         text=True, timeout=TIMEOUT)
+    assert rep.returncode == 0, rep.stderr
+    page = (out / "report" / "report.md").read_text()
+    assert (out / "report" / "distributions.png").stat().st_size > 10_000
+    worst = max(reference.values(), key=lambda r: r["J1"])
+    cmd = next(line.split("`")[1] for line in page.splitlines() if line.startswith(f"| {worst['id']} |"))
+    assert cmd.startswith("uav-campaign run ") and f"--only {worst['id']}" in cmd
+    again = subprocess.run([str(BIN / "uav-campaign"), *shlex.split(cmd)[1:]], capture_output=True, text=True,
+                           timeout=TIMEOUT)
+    assert again.returncode == 0, again.stderr
+    assert _results([json.loads(again.stdout)]) == _results([worst])
 
 
 def test_progress_on_a_pipe_is_a_line_every_tenth():
