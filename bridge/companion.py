@@ -505,6 +505,13 @@ class Companion:
                 raise CompanionError(f"the vehicle did not answer {name}; it is needed to fly {self.dialect.name}")
             value = float(int(current) | int(bit))
             self.link.send(mavlink2.MAVLink_param_set_message(sys_, comp, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32))
+        if self.stamped_samples() and hasattr(self.ctrl, "set_sample_times"):
+            try:  # before arming: a learner that cannot take this autopilot's samples says so on the ground
+                self.ctrl.set_sample_times(True)
+            except ValueError as exc:
+                raise CompanionError(f"{self.dialect.name} stamps its samples with its estimator's instants, and "
+                                     f"the learner cannot take them ({exc}): fly --learner model-free, or a learner "
+                                     "file whose model_free.estimator is \"ls\"") from None
         if not self.torque_path and getattr(self.ctrl, "learners", ()):
             # the attitude game's torque is not what flies: its data would not be its own
             from controller.learner import LearnerStatus
@@ -617,8 +624,6 @@ class Companion:
             return
         self._t0_ms = stamp
         self.phase = Phase.FLY
-        if self.stamped_samples() and hasattr(self.ctrl, "set_sample_times"):
-            self.ctrl.set_sample_times(True)
         self.say("armed in offboard: scenario clock started, the controller flies")
         if bw is not None:
             self.say(f"flying on the vehicle's velocity made consistent with its position below {bw:g} rad/s "

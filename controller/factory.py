@@ -31,10 +31,12 @@ def make_controller(
     explore_scale: float = 1.0,
     gains: tuple | None = None,
     v_estimate: str = "nominal",
+    learner: LearnerConfig | None = None,
 ):  # noqa: ANN201 - GameTheoreticController | CascadedPID
     """The controller called ``name`` (see :data:`CONTROLLERS`); ``gains`` (K₁, K₂) replace the
     behaviour gains (e.g. weights learned in an earlier flight); ``v_estimate`` picks the learner
-    ("nominal": the lumped disturbance through the vehicle model, as the paper; "model-free")."""
+    ("nominal": the lumped disturbance through the vehicle model, as the paper; "model-free");
+    ``learner``: all learning settings instead (its solver is the one ``name`` says)."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
     trajectory = trajectory or FigureEight()
@@ -43,7 +45,7 @@ def make_controller(
     ff = name.endswith("-ff")
     base = name.removesuffix("-ff")
     cfg = ControllerConfig(thrust_max=thrust_max, torque_max=tuple(torque_max), feedforward=ff, compensate=ff, seed=seed,
-                           learner=LearnerConfig(v_estimate=v_estimate))
+                           learner=learner if learner is not None else LearnerConfig(v_estimate=v_estimate))
     ep, ea, _, _ = exploration_settings(cfg)
     cfg = replace(cfg, explore_position=ep * explore_scale, explore_attitude=ea * explore_scale)
     if base == "gare-hinf":

@@ -15,6 +15,8 @@ from controller.games import NominalModel
 from controller.reference import make_trajectory
 from sitl_sim.vehicle import load_vehicle
 from tools.cli_errors import INPUT_ERRORS, check_readable, check_writable, fail, fraction, non_negative, positive
+from tools.learner_file import PRESETS as LEARNER_PRESETS
+from tools.learner_file import learner_settings
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,9 +31,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=positive, default=150.0, help="scenario seconds to fly, then hold (default 150)")
     p.add_argument("--controller", choices=CONTROLLERS, default="r3f2-irl")
     p.add_argument("--no-learn", action="store_true", help="fly the behaviour policy only")
-    p.add_argument("--v-estimate", choices=("nominal", "model-free"), default="nominal",
+    p.add_argument("--v-estimate", choices=("nominal", "model-free"),
                    help="the learner: nominal (the lumped disturbance through the vehicle file, as the paper; "
-                        "default) or model-free (no model: learns the game of the vehicle it flies)")
+                        "default) or model-free (no model: learns the game of the vehicle it flies); "
+                        "overrides --learner's")
+    p.add_argument("--learner", metavar="PRESET|FILE",
+                   help=f"learning settings: a preset ({', '.join(LEARNER_PRESETS)}) or a TOML file "
+                        "(docs/model-free.md; default paper)")
     p.add_argument("--explore-scale", type=non_negative, default=1.0, help="scale of the exploration signal (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto",
@@ -80,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         key = load_signing_key(args.signing_key) if args.signing_key else None
         trajectory = make_trajectory(args.reference)
         gains = load_gains(args.weights_in) if args.weights_in else None
+        learner = learner_settings(args.learner, args.v_estimate)
         for path, option in ((args.json, "--json"), (args.weights_out, "--weights-out"), (args.log, "--log")):
             if path:
                 check_writable(path, option, make_dirs=option == "--log")
@@ -91,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     model = NominalModel.from_vehicle(vehicle)
     ctrl = make_controller(args.controller, model, trajectory, thrust_max=vehicle.thrust_max,
                            torque_max=tuple(vehicle.torque_max), seed=args.seed, learn=not args.no_learn,
-                           explore_scale=args.explore_scale, gains=gains, v_estimate=args.v_estimate)
+                           explore_scale=args.explore_scale, gains=gains, learner=learner)
     if args.inject_gain_fault:
         from tools.fault_injection import LearnedGainFault, parse_gain_fault
 

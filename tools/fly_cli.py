@@ -21,6 +21,8 @@ from sitl_sim.vehicle import load_vehicle
 from tools.cli_errors import INPUT_ERRORS, check_writable, fail, positive
 from tools.compare_cli import PAPER_TABLE2
 from tools.programs import program
+from tools.learner_file import PRESETS as LEARNER_PRESETS
+from tools.learner_file import learner_settings
 
 
 
@@ -50,7 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-zenoh", action="store_true", help="no Zenoh telemetry")
     p.add_argument("--vehicle", metavar="FILE", help="the plant's vehicle file, for uav-sitl (default: the paper's)")
     p.add_argument("--nominal", metavar="FILE", help="the vehicle file uav-ctl believes (default: --vehicle)")
-    p.add_argument("--v-estimate", choices=("nominal", "model-free"), default="nominal", help="uav-ctl's learner")
+    p.add_argument("--v-estimate", choices=("nominal", "model-free"), help="uav-ctl's learner (default nominal)")
+    p.add_argument("--learner", metavar="PRESET|FILE",
+                   help=f"uav-ctl's learning settings: a preset ({', '.join(LEARNER_PRESETS)}) or a TOML file")
     p.add_argument("--sensors", default="none", metavar="PRESET|FILE", help="uav-sitl's estimator errors (default none)")
     p.add_argument("--seed", type=int, default=0, help="exploration and sensor seed (default 0)")
     p.add_argument("--quiet", action="store_true")
@@ -61,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         plant = load_vehicle(args.vehicle)
         nominal = load_vehicle(args.nominal or args.vehicle)
         load_sensors(args.sensors)
+        learner_settings(args.learner, args.v_estimate)
         for path, option in ((args.json, "--json"), (log_path, "--log")):
             if path:
                 check_writable(path, option, make_dirs=option == "--log")
@@ -85,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         ctl = program("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
                                  "--controller", args.controller, "--attitude-loop", args.attitude_loop,
                                  "--reference", args.reference, *(["--log", log_path] if log_path else []),
-                                 "--v-estimate", args.v_estimate, "--seed", str(args.seed),
+                                 *(["--v-estimate", args.v_estimate] if args.v_estimate else []),
+                                 *(["--learner", args.learner] if args.learner else []), "--seed", str(args.seed),
                                  *(["--vehicle", args.nominal or args.vehicle] if (args.nominal or args.vehicle) else []),
                                  *(["--no-zenoh"] if args.no_zenoh else []),
                                  *(["--zenoh-listen", args.zenoh_listen] if args.zenoh_listen else []),

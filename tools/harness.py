@@ -55,7 +55,8 @@ class FlightLog:
         """The games of the plant as flown, identified from this flight's truth (tools.ground_truth).
 
         ``calm_margin``: leave out the intervals within this many seconds of an external disturbance
-        (the conditions a model-free learner learns in; None keeps them)."""
+        (the conditions a model-free learner learns in; None keeps them). Raises ValueError when fewer
+        than 500 ticks are left to identify from (a flight shorter than about ``t_from`` + 5 s)."""
         from tools.ground_truth import identify_games
 
         tr = self.truth
@@ -63,8 +64,13 @@ class FlightLog:
         if calm_margin is not None:
             on = np.any(self.truth_disturbance != 0.0, axis=1)
             k = int(round(calm_margin / max(float(self.t[1] - self.t[0]), 1e-9)))
-            near = np.convolve(on.astype(float), np.ones(2 * k + 1), mode="same") > 0
+            c = np.concatenate([[0], np.cumsum(on)])  # any disturbance within k ticks either side of each tick
+            i = np.arange(len(on))
+            near = c[np.minimum(i + k + 1, len(on))] - c[np.maximum(i - k, 0)] > 0
             mask &= ~near[:-1]
+        if np.count_nonzero(mask) < 500:
+            raise ValueError(f"only {np.count_nonzero(mask)} ticks after {t_from:g} s away from disturbances: too few to "
+                             "identify the plant's games from")
         return identify_games(self.t, tr["velocity"], tr["euler"], tr["euler_rates"], self.thrust, self.u2,
                               self.truth_disturbance[:, :3], self.truth_disturbance[:, 3:], nominal.body.mass,
                               vehicle.body.gravity, mask=mask)

@@ -88,3 +88,28 @@ def test_the_flight_over_tcp_equals_the_flight_over_udp_to_the_last_digit(flight
     (a, _, _), (b, sitl_b, _) = flights
     assert (a["J1"], a["J2"], a["ticks"]) == (b["J1"], b["J2"], b["ticks"])
     assert b["link"]["accepted"] > 0 and sitl_b["links"]["offboard"]["bad_crc"] == 0
+
+
+def test_a_learner_that_cannot_take_stamped_samples_is_refused_before_arming(tmp_path):
+    """ArduPilot stamps its samples with its estimator's instants; the instruments (``--learner
+    model-free-ekf``: IV for the position game) take regular samples only. uav-ctl says so on the ground,
+    after the dialect is known and before it arms, instead of failing once the flight has started."""
+    vport, cport = free_udp_port(), free_udp_port()
+    sitl_json = tmp_path / "sitl.json"
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
+                             "--vehicle", str(VEHICLE), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--lockstep", "--lockstep-timeout", "2", "--duration", "20",
+                             "--summary-json", str(sitl_json), "--quiet"])
+    try:
+        ctl = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "5",
+                              "--vehicle", str(VEHICLE), "--no-zenoh", "--learner", "model-free-ekf"],
+                             capture_output=True, text=True, timeout=120)
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(timeout=10)
+    finally:
+        stop(sitl, timeout=5)
+    assert ctl.returncode == 1
+    last = ctl.stderr.strip().splitlines()[-1]
+    assert last.startswith("uav-ctl: error: ardupilot stamps its samples") and "--learner model-free" in last, ctl.stderr
+    summary = json.loads(sitl_json.read_text())
+    assert summary["armed"] is False and summary["scenario_time"] == 0.0 and summary["final_mode"] == "STABILIZE"
