@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 from collections import Counter
@@ -131,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error("run: --out DIR is required (the campaign directory); --dry-run only prints the plan")
     try:
         return {"run": cmd_run, "status": cmd_status, "report": cmd_report}[args.what](args)
+    except BrokenPipeError:  # stdout's reader left (`| head`): nothing more to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except INPUT_ERRORS as exc:
         return fail(PROG, exc)
 
