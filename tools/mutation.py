@@ -230,6 +230,20 @@ MUTATIONS: tuple[Mutation, ...] = (
              "        if k is not None and last[1] is not None:\n            return k - last[1]",
              "        if False:\n            return k - last[1]",
              ("tests/controller/test_model_free.py::test_jittered_stamps_are_judged_against_the_sampling_clock",)),
+    Mutation("campaign-draws-by-order", "a campaign's drawn factors come from one generator in plan order (adding a "
+             "seed changes the other flights)", "tools/campaign_spec.py",
+             'rng = np.random.default_rng(int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little"))',
+             "rng = np.random.default_rng(len(out))",
+             ("tests/tools/test_campaign.py::test_the_plan_is_a_function_of_the_file_and_flight_ids_are_stable",)),
+    Mutation("campaign-no-dedupe", "reading a campaign's results keeps a flight found in two part files twice",
+             "tools/campaign_store.py",
+             "    keep = sorted(first.values(), key=lambda i: ids[i])",
+             "    keep = sorted(range(len(ids)), key=lambda i: ids[i])",
+             ("tests/tools/test_campaign.py::test_a_flight_found_twice_counts_once_and_a_disagreeing_twin_is_refused",)),
+    Mutation("campaign-refly-done", "a resumed campaign flies again the flights already done", "tools/campaign_run.py",
+             "    todo = [f for f in flights if f.id not in done]",
+             "    todo = list(flights)",
+             ("tests/tools/test_campaign.py::test_an_interrupted_campaign_resumes_to_the_uninterrupted_results",)),
 )
 
 
