@@ -360,7 +360,7 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...]) -> d
     (the real engine: tasks, Parquet part files). Each worker flies one other flight first (imports and
     compiled kernels loaded); the cluster's start-up is reported apart."""
     from tools.campaign_flight import fly_flight
-    from tools.campaign_run import EngineConfig, Progress, client_for, run_campaign
+    from tools.campaign_run import EngineConfig, client_for, run_campaign
     from tools.campaign_spec import parse_campaign
     from tools.campaign_store import CampaignDir
 
@@ -388,8 +388,7 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...]) -> d
                                for a in client.scheduler_info()["workers"]])
                 store = CampaignDir(tmp)
                 t1 = time.perf_counter()
-                out = run_campaign(store, todo, metrics, client, EngineConfig(workers=w),
-                                   Progress(len(todo), 0, stream=open(os.devnull, "w")))
+                out = run_campaign(store, todo, metrics, client, EngineConfig(workers=w), progress_to=None)
                 wall = time.perf_counter() - t1
                 assert out.flown == flights and store.read().num_rows == flights
         runs.append({"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall,

@@ -27,7 +27,7 @@ def _sigterm(signum, frame):  # noqa: ANN001, ANN202 - stop as Ctrl-C does: writ
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from tools.campaign_run import EngineConfig, Progress, client_for, run_campaign
+    from tools.campaign_run import EngineConfig, client_for, run_campaign
     from tools.campaign_spec import load_campaign
     from tools.campaign_store import CampaignDir, CampaignMeta
 
@@ -54,7 +54,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored (a shell's &)
     try:
         with client_for(cfg) as client:
-            out = run_campaign(store, flights, camp.metrics, client, cfg, Progress(len(flights), 0))
+            out = run_campaign(store, flights, camp.metrics, client, cfg)
     except KeyboardInterrupt:
         done = len(store.done_ids() & {f.id for f in flights})
         print(f"\n{PROG}: interrupted: {done}/{len(flights)} flights are in {store.results}; run the same "

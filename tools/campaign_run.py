@@ -167,16 +167,17 @@ class Progress:
 
 
 def run_campaign(store: CampaignDir, flights: tuple[Flight, ...], metrics: tuple[str, ...], client,  # noqa: ANN001
-                 cfg: EngineConfig = EngineConfig(), progress: Progress | None = None) -> RunOutcome:
+                 cfg: EngineConfig = EngineConfig(), progress_to: TextIO | None = sys.stderr) -> RunOutcome:
     """Fly the flights of ``flights`` not yet in ``store`` on ``client``'s cluster, writing rows as they
-    finish. Interrupted (KeyboardInterrupt), it writes what has finished before it re-raises."""
+    finish, with a :class:`Progress` line on ``progress_to`` (None: none). Interrupted
+    (KeyboardInterrupt), it writes what has finished before it re-raises."""
     from distributed import as_completed
 
     done = store.done_ids()
     todo = [f for f in flights if f.id not in done]
     out = RunOutcome(planned=len(flights), skipped=len(flights) - len(todo),
                      workers=len(client.scheduler_info()["workers"]))
-    progress = progress or Progress(len(flights), out.skipped)
+    progress = Progress(len(flights), out.skipped, progress_to or open(os.devnull, "w"))
     t0 = time.perf_counter()
     pending: list[dict] = []
     last_write = time.monotonic()
