@@ -108,7 +108,7 @@ def _factor_figure(camp: Campaign, factor: str, rows: list[dict], learners: list
                 text.append(_pct(k, len(mine)))
             cells[(c, g)] = text
             a1.plot(x, rate, ls, color=colours[c], marker="o" if g == "position" else "^", label=f"{c} {g}")
-            mine = [r for r in rows if r["controller"] == c and r[f"{g}_P_error"] is not None]
+            mine = [r for r in rows if r["controller"] == c and r[f"{g}_status"] == "learned"]
             points += len(mine)
             if factor in camp.grid:
                 xs = [labels.index(str(r[factor])) + (0.08 if g == "attitude" else -0.08) for r in mine]
@@ -126,14 +126,14 @@ def _factor_figure(camp: Campaign, factor: str, rows: list[dict], learners: list
     a1.legend(fontsize=7)
     if factor in camp.grid:
         a2.set_xticks(x, labels, rotation=20)
-    a2.set_ylabel("P error vs GARE of the plant flown")
+    a2.set_ylabel("learned P: error vs GARE of the plant flown")
     a2.set_xlabel(factor)
     a2.grid(alpha=0.3)
     if points:
         a2.set_yscale("log")
         a2.legend(fontsize=7)
     else:
-        a2.text(0.5, 0.5, "no learner iterated", ha="center", va="center", transform=a2.transAxes)
+        a2.text(0.5, 0.5, "no game learned", ha="center", va="center", transform=a2.transAxes)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -170,10 +170,11 @@ def write_report(store: CampaignDir, out: Path, worst: int = 10, campaign_dir: s
     # ------------------------------------------------------------ per controller
     lines += ["## Per controller", "",
               "Median [interquartile range]; learned: the game's learned policy validated and in use at the end; "
-              "P error: the learner's last iteration against the GARE of the plant flown (median over the flights "
-              "that iterated).", ""]
+              "P error (median over the flights in which the game learned): the learned P against the GARE of the "
+              "plant flown / against the GARE of the nominal model the controller believes; the last column is how "
+              "far the nominal GARE itself is from the flown one (median over the flights).", ""]
     head = ["controller", "flights", *(LABELS.get(m, m) for m in shown), "position learned", "attitude learned",
-            "position P error", "attitude P error"]
+            "position P error, flown / nominal", "attitude P error, flown / nominal", "nominal vs flown P, pos / att"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for c in controllers:
         mine = [r for r in ok if r["controller"] == c]
@@ -181,8 +182,11 @@ def write_report(store: CampaignDir, out: Path, worst: int = 10, campaign_dir: s
         for g in GAMES:
             cells.append(_pct(sum(r[f"{g}_status"] == "learned" for r in mine), len(mine)) if _learning(c) else "-")
         for g in GAMES:
-            errs = [r[f"{g}_P_error"] for r in mine if r[f"{g}_P_error"] is not None]
-            cells.append(f"{np.median(errs):.2%}" if errs else "-")
+            done = [r for r in mine if r[f"{g}_status"] == "learned"]
+            cells.append(f"{np.median([r[f'{g}_P_error'] for r in done]):.2%} / "
+                         f"{np.median([r[f'{g}_P_error_vs_nominal'] for r in done]):.3%}" if done else "-")
+        model = [[r[f"{g}_nominal_vs_flown_P"] for r in mine if r[f"{g}_nominal_vs_flown_P"] is not None] for g in GAMES]
+        cells.append(" / ".join(f"{np.median(x):.1%}" for x in model) if all(model) else "-")
         lines.append("| " + " | ".join(cells) + " |")
     _box_figure(ok, controllers, shown, out / "distributions.png")
     lines += ["", "![distributions per controller](distributions.png)", ""]

@@ -15,10 +15,12 @@ A campaign file has two tables::
     sensors = ["none", "ekf-good", "ekf-typical"]
     seed = {first = 0, count = 20}                   # or a list of whole numbers
 
-The plan is the full grid of the listed values times the seeds; a distribution is drawn once per
-flight from a generator keyed by the flight's grid values, its seed, the factor and ``sample_seed``, so
-the plan is a deterministic function of the file (and adding a seed leaves every other flight as it
-was). A flight's id is a short hash of the canonical JSON of everything it is flown with.
+The plan is the full grid of the listed values times the seeds. A distribution is drawn from a
+generator keyed by the seed, the factor and ``sample_seed`` only: every flight with the same seed
+flies the same drawn plant, whatever its controller, sensors or scenario (common random numbers: the
+controllers are compared on the same plants). So the plan is a deterministic function of the file,
+and adding a seed leaves every other flight as it was. A flight's id is a short hash of the canonical
+JSON of everything it is flown with.
 """
 
 from __future__ import annotations
@@ -116,7 +118,7 @@ class Campaign:
             cell = dict(zip(names, values))
             seed = cell.pop("seed")
             for factor, dist in sorted(self.drawn.items()):
-                key = _canonical({"cell": cell, "seed": seed, "factor": factor, "sample_seed": self.sample_seed})
+                key = _canonical({"seed": seed, "factor": factor, "sample_seed": self.sample_seed})
                 rng = np.random.default_rng(int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little"))
                 value = dist.draw(rng)
                 if not value > 0:

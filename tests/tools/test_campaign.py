@@ -140,8 +140,11 @@ def test_the_plan_is_a_function_of_the_file_and_flight_ids_are_stable(tiny):
     text = TINY.read_text().replace("count = 2", "count = 3").replace("flights = 24", "flights = 36")
     more = {f.id: f.case for f in _parse(text).plan()}
     assert len(more) == 36 and all(more[f.id] == f.case for f in plan)
-    # a draw is a function of the flight, not of the plan's order or size
-    assert len({f.case.mass_scale for f in plan}) == 24 and all(0.8 <= f.case.mass_scale <= 1.2 for f in plan)
+    # a draw is a function of the seed (the same plant for every controller, sensor preset, plant model)
+    for s in (0, 1):
+        assert len({(f.case.mass_scale, f.case.inertia_scale) for f in plan if f.case.seed == s}) == 1
+    draws = {f.case.seed: (f.case.mass_scale, f.case.inertia_scale) for f in plan}
+    assert draws[0] != draws[1] and all(0.8 <= x <= 1.2 for d in draws.values() for x in d) and len(set(draws[0])) == 2
     # anything that changes the flight changes its id
     longer = _parse(TINY.read_text().replace("duration = 3.0", "duration = 4.0")).plan()
     assert not {f.id for f in longer} & {f.id for f in plan}
