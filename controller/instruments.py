@@ -126,35 +126,60 @@ class InstrumentRecord:
     """What the instruments are built from, kept per tick interval of a learner's regular samples: the
     interval's start [s], the reference at its Gauss nodes (G, 3, d), the measured [ξ, u] there
     (G, n + m) and each tone's amplitude multiple over it; and, per accepted window, the interval it
-    begins at. ``moments(n, mom)`` gives the instruments of the first n windows (cached)."""
+    begins at. ``moments(n, mom)`` gives the instruments of the first n windows (cached); ``job(n, mom)``
+    the same as a function of nothing that may run on another thread while intervals are added.
+
+    Intervals are rows of buffers that grow by doubling and are only ever appended to, so the rows a
+    job reads (a view of the first S) are never written again."""
 
     def __init__(self, freqs: list[np.ndarray], dt: float, window: WeakWindow, terms: np.ndarray) -> None:
         self.freqs = np.concatenate(freqs)
         self._group = np.concatenate([np.full(len(f), i) for i, f in enumerate(freqs)])
         self.dt, self.window, self.terms = float(dt), window, terms
-        self._t: list[float] = []
-        self._ref: list[np.ndarray] = []
-        self._y: list[np.ndarray] = []
-        self._amp: list[np.ndarray] = []
+        self._n = 0
+        self._buf: dict[str, np.ndarray] | None = None  # t (S,), ref (S, G, 3, d), y (S, G, n + m), amp (S, tones)
         self.first: list[int] = []  # per accepted window: the interval it begins at
         self._cache: tuple[int, MFMoments] | None = None
 
     @property
     def intervals(self) -> int:
-        return len(self._t)
+        return self._n
 
     def add(self, t0: float, ref_nodes: np.ndarray, y_nodes: np.ndarray, scale: np.ndarray) -> None:
         """One interval of dt from t0 [s]; ``scale``: each probe's amplitude multiple over it."""
-        self._t.append(float(t0))
-        self._ref.append(np.array(ref_nodes, dtype=float))
-        self._y.append(np.array(y_nodes, dtype=float))
-        self._amp.append(np.asarray(scale, dtype=float)[self._group])
+        row = {"t": float(t0), "ref": ref_nodes, "y": y_nodes, "amp": np.asarray(scale, dtype=float)[self._group]}
+        if self._buf is None or self._n == len(self._buf["t"]):
+            cap = max(1024, 2 * self._n)
+            new = {k: np.empty((cap,) + np.shape(v)) for k, v in row.items()}
+            if self._buf is not None:  # a new buffer: views of the old one stay as they were
+                for k in new:
+                    new[k][: self._n] = self._buf[k][: self._n]
+            self._buf = new
+        for k, v in row.items():
+            self._buf[k][self._n] = v
+        self._n += 1
+
+    def job(self, n: int, mom: MFMoments):  # noqa: ANN201 - () -> MFMoments
+        """The instruments of the first n accepted windows as a function to call later, on any thread:
+        it reads the intervals recorded so far (views; later intervals are not its business)."""
+        if self._buf is None:
+            raise ValueError("no intervals recorded yet")
+        b = {k: v[: self._n] for k, v in self._buf.items()}
+        first, t0, t1 = np.array(self.first[:n]), mom.t0[:n].copy(), mom.t1[:n].copy()
+        freqs, dt, window, terms = self.freqs, self.dt, self.window, self.terms
+
+        def run() -> MFMoments:
+            node_t = b["t"][:, None] + dt * GAUSS_NODES[None, :]
+            return instrument_moments(node_t, b["ref"], b["y"], first, freqs, window, terms, t0, t1, b["amp"])
+
+        return run
+
+    def keep(self, n: int, inst: MFMoments) -> None:
+        """The instruments of the first n windows, computed by :meth:`job`, for :meth:`moments` to give."""
+        self._cache = (int(n), inst)
 
     def moments(self, n: int, mom: MFMoments) -> MFMoments:
         """The instruments' moments of the first n accepted windows (``mom``: their measured moments)."""
         if self._cache is None or self._cache[0] != n:
-            node_t = np.array(self._t)[:, None] + self.dt * GAUSS_NODES[None, :]
-            inst = instrument_moments(node_t, np.array(self._ref), np.array(self._y), np.array(self.first[:n]),
-                                      self.freqs, self.window, self.terms, mom.t0[:n], mom.t1[:n], np.array(self._amp))
-            self._cache = (n, inst)
+            self._cache = (n, self.job(n, mom)())
         return self._cache[1]

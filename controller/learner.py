@@ -64,6 +64,10 @@ class ModelFreeSettings:
     explore_boost: float = 1.0  # and multiply the game's exploration by this at each retry (1: off; see docs/model-free.md)
     max_explore_scale: float = 4.0  # up to this multiple of the configured exploration
     bridge_lost: bool = False  # one lost sample: integrate over the double interval instead of dropping the windows
+    #: [s] of samples between asking for an attempt's instruments and starting it ("iv"): they are computed on a
+    #: thread meanwhile (seconds on a long flight), and the attempt starts on that tick whatever the machine,
+    #: waiting there if they are not done yet (0: computed at once, on the control thread)
+    instrument_lead_s: float = 5.0
     estimator: str = "ls"  # "ls": least squares on the rows; "iv": instrumental variables from the probe
     #   and the reference (removes the bias of slow sensor noise; see controller/instruments.py);
     #   "iv-position": the controller's, IV for the position game and least squares for the attitude game

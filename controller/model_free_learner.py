@@ -12,6 +12,8 @@ vehicle file or the simulator.
 
 from __future__ import annotations
 
+import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -218,6 +220,13 @@ class ModelFreeLearner(PolicyIterationLearner):
             self._act_first = np.zeros(cap, dtype=np.int64)  # the first interval of each open window
         self._plain: tuple[np.ndarray, np.ndarray] | None = None  # IV: the last rows, unprojected
         self._frozen: int | None = None  # IV: the windows this attempt's iterations use
+        if not mf.instrument_lead_s >= 0:
+            raise ValueError(f"instrument_lead_s must be >= 0 s, got {mf.instrument_lead_s}")
+        self._samples = 0  # samples ingested (the clock the instruments' due tick is counted on)
+        self._inst_job: tuple | None = None  # IV: (windows, due sample, future) of the coming attempt's instruments
+        self._worker: ThreadPoolExecutor | None = None
+        self._offline = False  # run_to_completion: no samples come, so nothing is computed ahead
+        self.instrument_jobs: list[tuple[int, float]] = []  # IV: (windows, wall seconds) of each computation
 
     @property
     def stamped(self) -> bool:
@@ -267,8 +276,61 @@ class ModelFreeLearner(PolicyIterationLearner):
         Z = self.layout.rows(self.instruments(n), K, L, self.costs, None)[0]
         return project(Z, Xi, C)
 
+    def _work(self) -> Iteration | None:
+        if (self.iv and self._solver is None and self._attempt_iterations == 0
+                and self.windows >= max(self.min_windows, self._next_try) and not self._instruments_ready()):
+            return None
+        return super()._work()
+
+    def _instruments_ready(self) -> bool:
+        """IV: the coming attempt's instruments, of the windows held now, are computed on a worker thread;
+        the attempt starts ``instrument_lead_s`` of samples later (waiting there if they are not done),
+        so the control loop goes on meanwhile and a lockstep flight stays deterministic."""
+        if self._inst_job is None:
+            n = self.windows
+            job = self._timed(n, self.record.job(n, self.moments()))
+            lead = 0 if self._offline else int(round(self.cfg.model_free.instrument_lead_s / self.dt))
+            if lead == 0:
+                self.record.keep(n, job())
+                self._frozen = n
+                return True
+            if self._worker is None:
+                self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"instruments-{self.name}")
+            self._inst_job = (n, self._samples + lead, self._worker.submit(job))
+            self.waiting = f"computing the instruments of {n} windows"
+            return False
+        n, due, future = self._inst_job
+        if self._samples < due and not self._offline:
+            return False
+        self.record.keep(n, future.result())
+        self._inst_job = None
+        self._frozen = n
+        return True
+
+    def _timed(self, n: int, job):  # noqa: ANN001, ANN202
+        def run() -> MFMoments:
+            t0 = time.perf_counter()
+            out = job()
+            self.instrument_jobs.append((n, time.perf_counter() - t0))
+            return out
+
+        return run
+
+    def run_to_completion(self) -> None:
+        self._offline = True
+        try:
+            super().run_to_completion()
+        finally:
+            self._offline = False
+
+    def close(self) -> None:
+        """Stop the instruments' worker thread (it ends with the process anyway)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=False, cancel_futures=True)
+            self._worker = None
+
     def _start_iteration(self) -> None:
-        if self.iv and (self._attempt_iterations == 0 or self._frozen is None):
+        if self.iv and self._frozen is None:
             self._frozen = self.windows
         super()._start_iteration()
         if self.iv:
@@ -347,6 +409,7 @@ class ModelFreeLearner(PolicyIterationLearner):
     def ingest(self, t: float, y: np.ndarray, yd: np.ndarray, u_nodes: np.ndarray | None, ref: np.ndarray,
                ref_nodes: np.ndarray) -> None:
         """One tick (see the class docstring)."""
+        self._samples += 1
         y = np.asarray(y, dtype=float)
         yd = np.asarray(yd, dtype=float)
         ref = np.asarray(ref, dtype=float)

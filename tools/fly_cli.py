@@ -35,9 +35,10 @@ def main(argv: list[str] | None = None) -> int:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", default=True, help="lockstep (default)")
     mode.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
-    p.add_argument("--lockstep-timeout", type=positive, default=0.5, metavar="S",
-                   help="the vehicle free-runs after S s of wall time without a setpoint (default 0.5; more keeps a "
-                        "flight on a loaded machine deterministic)")
+    p.add_argument("--lockstep-timeout", type=positive, default=5.0, metavar="S",
+                   help="the vehicle free-runs after S s of wall time without a setpoint (default 5: our companion "
+                        "may wait there for its learner, e.g. for the instruments of a long flight, and a lockstep "
+                        "flight stays deterministic; uav-fly stops the vehicle when the companion ends)")
     p.add_argument("--duration", type=positive, default=150.0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto")
     p.add_argument("--reference", default="paper", help="paper, hover, circle, step or a CSV file (see uav-ctl)")

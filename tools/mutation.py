@@ -225,6 +225,13 @@ MUTATIONS: tuple[Mutation, ...] = (
              "                pass",
              ("tests/controller/test_model_free.py::"
               "test_a_critic_that_is_not_positive_definite_is_tried_again_on_more_data_from_the_behaviour_gain",)),
+    Mutation("instruments-when-done", "an IV attempt starts when its instruments are done, not on its fixed tick "
+             "(learning would depend on the machine's speed)",
+             "controller/model_free_learner.py",
+             "        if self._samples < due and not self._offline:",
+             "        if self._samples < due and not self._offline and not future.done():",
+             ("tests/controller/test_model_free.py::"
+              "test_the_instruments_are_computed_off_the_control_thread_and_the_attempt_starts_on_a_fixed_tick",)),
     Mutation("clock-by-interval", "samples are judged by the interval from the previous stamp, not by the sampling clock",
              "controller/sample_clock.py",
              "        if k is not None and last[1] is not None:\n            return k - last[1]",

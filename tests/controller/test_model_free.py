@@ -325,6 +325,77 @@ def test_a_critic_that_is_not_positive_definite_is_tried_again_on_more_data_from
     assert once.status is LearnerStatus.REJECTED and once.validations[-1].reason == mfl.NOT_POSITIVE_DEFINITE
 
 
+def test_the_instruments_are_computed_off_the_control_thread_and_the_attempt_starts_on_a_fixed_tick(clean, monkeypatch):
+    """IV's instruments of a long flight take seconds (0.3-1.3 s each on a 600-s flight here; on the
+    control thread they held single ticks for up to 6 s). They are computed on a worker thread while
+    the samples keep coming, and the attempt starts ``instrument_lead_s`` of samples after they were
+    asked for, however long they took: held back here until 5 samples before that tick, the learning is
+    the same to the last bit as with instruments that took no time."""
+    import threading
+
+    from controller.instruments import InstrumentRecord
+    from controller.irl import GAUSS_NODES
+
+    real_job = InstrumentRecord.job
+    held: list[tuple[int, threading.Event, threading.Event]] = []  # (sample asked at, release, finished)
+
+    def held_job(self, n, mom):  # noqa: ANN001, ANN202
+        run, go, finished = real_job(self, n, mom), threading.Event(), threading.Event()
+        held.append((learner._samples, go, finished))
+
+        def wait_then_run():  # noqa: ANN202
+            assert go.wait(60), "never released"
+            out = run()
+            finished.set()
+            return out
+
+        return wait_then_run
+
+    def make():  # noqa: ANN202
+        cfg = LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(estimator="iv", instrument_lead_s=1.0))
+        return ModelFreeLearner("axes", Costs.paper(), KB, cfg, 0.01, probe_freqs=clean["probe_freqs"])
+
+    G, lead, seen = len(GAUSS_NODES), 100, 0
+
+    def feed(lr) -> tuple[list[int], list[int]]:  # noqa: ANN001
+        """The samples at which each attempt started iterating, and at which each iteration finished."""
+        nonlocal seen
+        started_at, done_at, before = [], [], lr.status
+        for k in range(len(clean["t"])):
+            u_nodes = None if k == 0 else np.repeat(clean["u"][k - 1][None], G, axis=0)
+            lr.ingest(clean["t"][k], clean["y"][k], clean["yd"][k], u_nodes, clean["ref"][k], clean["ref_nodes"][k])
+            if k % 2 == 0 and lr.work() is not None:
+                done_at.append(lr._samples)
+            if lr.status is LearnerStatus.ITERATING and before is not LearnerStatus.ITERATING:
+                started_at.append(lr._samples)
+            before = lr.status
+            for asked, go, finished in held:
+                if not go.is_set() and lr._samples >= asked + lead - 5:
+                    # samples and work went on while the computation was held: no attempt was started
+                    assert lr.status is not LearnerStatus.ITERATING and lr.waiting.startswith("computing")
+                    go.set()
+                    assert finished.wait(60)  # done 5 samples early: the attempt still waits for its tick
+                    seen += 1
+        return started_at, done_at
+
+    fast = make()
+    fast_at = feed(fast)
+    monkeypatch.setattr(InstrumentRecord, "job", held_job)
+    learner = make()
+    learner_at = feed(learner)
+    assert seen == len(held) >= 1
+    assert fast.status is LearnerStatus.LEARNED and learner.status is LearnerStatus.LEARNED
+    assert learner_at == fast_at  # the same ticks
+    # each attempt began at the first work() (every other sample) on or after its due sample
+    assert [s - asked for s, (asked, _, _) in zip(learner_at[0], held)] in ([lead] * len(held), [lead + 1] * len(held))
+    assert [it.windows for it in learner.history] == [it.windows for it in fast.history]
+    for a, b in zip(learner.history, fast.history):
+        assert np.array_equal(a.Wc, b.Wc) and np.array_equal(a.Wa, b.Wa) and np.array_equal(a.Wd, b.Wd)
+    assert relative_error(learner.history[-1].P(_Bases), solve_gare(TRUE).P) < 1e-3
+    learner.close()
+    fast.close()
+
+
 def test_jittered_stamps_are_judged_against_the_sampling_clock(clean):
     """Samples every 10 ms whose stamps are up to 4 ms off (ekf-poor's 3-ms jitter, whole ms, as our SITL
     stamps them): judged by the interval from the previous stamp, 23 % of the intervals would look like a
