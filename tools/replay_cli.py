@@ -147,6 +147,10 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
                 records.append((parts[2], parts[3], json.loads(message.data)))
         cfg = LearnerConfig.from_dict(json.loads(flight["learner_config"]))
         K0 = [np.array(k) for k in json.loads(flight["behaviour_gains"])]
+    if cfg.v_estimate == "model-free" and cfg.model_free.estimator != "ls":
+        raise ValueError(f"{path}: this flight learned with instrumental variables (model_free.estimator = "
+                         f"{cfg.model_free.estimator!r}); relearn rebuilds least-squares learners only (the log does not "
+                         "keep the exploration's frequencies and multiples the instruments are made of)")
     if solver:
         cfg = dataclasses.replace(cfg, solver=solver)
     if vehicle_file is not None:
