@@ -310,11 +310,14 @@ def main(argv: list[str] | None = None) -> int:
         jobs = [(Case(args.plant, "model-free", s, "calm", args.duration, args.preset, x, args.velocity_bandwidth, mf),)
                 for x in scales for s in range(args.seeds)]
     rows = []
+    tty = sys.stderr.isatty()  # a log file gets a line per flight, not carriage returns
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         for k, row in enumerate(pool.map(fn, *zip(*jobs)), 1):
             rows.append(row)
-            print(f"\ruav-study: {k}/{len(jobs)} flights", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+            print(f"{chr(13) if tty else ''}uav-study: {k}/{len(jobs)} flights", end="" if tty else "\n",
+                  file=sys.stderr, flush=True)
+    if tty:
+        print(file=sys.stderr)
     if args.cmd == "plants":
         print(plants_table(rows))
     elif args.cmd == "estimators":
