@@ -387,6 +387,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         self.cfg = cfg
         self.iv = mf.estimator == "iv"
         self._frozen = None
+        self._inst_job = None  # a flight's computation still under way is not this attempt's
         self._init_iteration(self._K_start)
         self.max_retries = mf.max_retries
 
