@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip --disable-pip-version-check -q
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench docs clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,10 @@ bench: $(VENV)/.installed
 	$(VENV)/bin/uav-bench learner --json out/bench_learner.json
 	$(VENV)/bin/uav-bench loop --json out/bench_loop.json
 	$(VENV)/bin/uav-bench telemetry --json out/bench_telemetry.json
+
+# the CLI reference from the programs' own --help (tests/docs checks it is today's)
+docs: $(VENV)/.installed
+	$(PY) -m tools.cli_reference docs/cli.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info

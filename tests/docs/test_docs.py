@@ -5,12 +5,13 @@ a guide behind). The oracles are the files on disk and the programs' own --help.
 from __future__ import annotations
 
 import re
-import subprocess
 import sys
 from functools import lru_cache
 from pathlib import Path
 
 import pytest
+
+from tools.cli_reference import help_text, programs, render
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -61,9 +62,11 @@ def test_every_relative_link_and_anchor_resolves(page):
 
 @lru_cache(maxsize=None)
 def _help(program: str, sub: str | None = None) -> str:
-    cmd = [str(BIN / program), *([sub] if sub else []), "--help"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    return res.stdout if res.returncode == 0 else ""
+    """The program's --help as the CLI reference is made of it ("" if it fails)."""
+    try:
+        return help_text(program, sub)
+    except RuntimeError:
+        return ""
 
 
 def _subcommands(program: str) -> set[str]:
@@ -101,6 +104,16 @@ def test_every_option_a_page_shows_is_in_the_programs_help(page):
         elif not re.search(rf"(?<![\w-]){re.escape(opt)}(?![\w-])", helps):
             bad.append(f"{opt} is not an option of {prog}{' ' + sub if sub else ''} (in: {line[:100]})")
     assert not bad, f"{page.relative_to(ROOT)}: " + "; ".join(sorted(set(bad)))
+
+
+def test_the_cli_reference_is_the_programs_help_today():
+    """docs/cli.md equals what the programs print now (regenerate it with `make docs`)."""
+    want = render(lambda p, s: _help(p, s) or help_text(p, s))
+    have = (ROOT / "docs" / "cli.md").read_text()
+    if have != want:
+        diff = [f"{a!r} != {b!r}" for a, b in zip(have.splitlines(), want.splitlines()) if a != b][:3]
+        pytest.fail(f"docs/cli.md is not the programs' --help today (run `make docs`); first differences: {diff}")
+    assert set(programs()) == set(PROGRAMS) and len(PROGRAMS) >= 15  # every installed uav-* program is on it
 
 
 def test_the_checks_can_fail(tmp_path):
