@@ -354,30 +354,18 @@ def bench_telemetry(duration: float) -> dict:
             "machine": {"python": platform.python_version(), "cpus": os.cpu_count()}}
 
 
-def bench_campaign(flights: int, duration: float, workers: tuple[int, ...]) -> dict:
-    """uav-campaign's engine: the same ``flights`` flights (r3f2-irl-ff, ``duration`` s, mass and inertia
-    drawn ±20 %) flown directly in this process, then on a LocalCluster of each number of ``workers``
-    (the real engine: tasks, Parquet part files). Each worker flies one other flight first (imports and
-    compiled kernels loaded); the cluster's start-up is reported apart."""
+def _campaign_round(todo, warm, metrics: tuple[str, ...], workers: tuple[int, ...]) -> dict:  # noqa: ANN001
+    """One round of ``bench_campaign``: the flights direct in process, then on each cluster size."""
     from tools.campaign_flight import fly_flight
     from tools.campaign_run import EngineConfig, client_for, run_campaign
-    from tools.campaign_spec import parse_campaign
     from tools.campaign_store import CampaignDir
 
-    def plan(first: int, n: int):  # noqa: ANN202
-        return parse_campaign({"campaign": {"name": "bench", "duration": duration},
-                               "factors": {"controller": "r3f2-irl-ff", "mass_scale": {"uniform": [0.8, 1.2]},
-                                           "inertia_scale": {"uniform": [0.8, 1.2]},
-                                           "seed": {"first": first, "count": n}}}, "bench").plan()
-
-    todo, warm = plan(0, flights), plan(10_000, 1)[0]
-    metrics = ("J1", "J2")
-    load = os.getloadavg()
+    n = len(todo)
     fly_flight(warm, metrics)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     direct = [fly_flight(f, metrics)["wall_s"] for f in todo]
-    direct_s = time.perf_counter() - t0
-    print(f"  direct, in process: {flights} flights in {direct_s:.1f} s", file=sys.stderr, flush=True)
+    direct_s, direct_cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"  direct, in process: {n} flights in {direct_s:.1f} s", file=sys.stderr, flush=True)
     runs = []
     for w in workers:
         with tempfile.TemporaryDirectory() as tmp:
@@ -387,26 +375,68 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...]) -> d
                 client.gather([client.submit(fly_flight, warm, metrics, workers=[a], pure=False)  # imports, kernels
                                for a in client.scheduler_info()["workers"]])
                 store = CampaignDir(tmp)
-                t1 = time.perf_counter()
+                cpu0 = sum(client.run(time.process_time).values())
+                t1, c1 = time.perf_counter(), time.process_time()
                 out = run_campaign(store, todo, metrics, client, EngineConfig(workers=w), progress_to=None)
-                wall = time.perf_counter() - t1
-                assert out.flown == flights and store.read().num_rows == flights
-        runs.append({"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall,
-                     "wall_per_flight_s": wall / flights, "flights_per_min": flights / wall * 60.0})
-        print(f"  {w} worker(s): {flights} flights in {wall:.1f} s ({runs[-1]['flights_per_min']:.1f} flights/min), "
+                wall, client_cpu = time.perf_counter() - t1, time.process_time() - c1
+                workers_cpu = sum(client.run(time.process_time).values()) - cpu0
+                assert out.flown == n and store.read().num_rows == n
+        runs.append({"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall, "wall_per_flight_s": wall / n,
+                     "flights_per_min": n / wall * 60.0, "cpu_s_workers": workers_cpu, "cpu_s_client": client_cpu})
+        print(f"  {w} worker(s): {n} flights in {wall:.1f} s ({runs[-1]['flights_per_min']:.1f} flights/min), "
               f"cluster start-up {start_s:.1f} s", file=sys.stderr, flush=True)
     by = {r["workers"]: r for r in runs}
-    ratio = by[2]["flights_per_min"] / by[1]["flights_per_min"] if 1 in by and 2 in by else None
-    overhead = by[1]["campaign_wall_s"] / direct_s - 1.0 if 1 in by else None
+    return {"load_average_1_min_before": os.getloadavg()[0],
+            "direct_in_process": {"wall_s": direct_s, "cpu_s": direct_cpu, "flights_per_min": n / direct_s * 60.0,
+                                  "flight_wall_s_all": direct},
+            "local_cluster": runs,
+            "throughput_ratio_2_vs_1_workers": (by[2]["flights_per_min"] / by[1]["flights_per_min"]
+                                                if 1 in by and 2 in by else None),
+            "engine_overhead_1_worker_vs_direct": by[1]["campaign_wall_s"] / direct_s - 1.0 if 1 in by else None,
+            # the workers' and the client's CPU time against the direct flights': what the engine costs a core
+            "engine_cpu_overhead_1_worker_vs_direct": ((by[1]["cpu_s_workers"] + by[1]["cpu_s_client"]) / direct_cpu - 1.0
+                                                       if 1 in by else None)}
+
+
+def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repeat: int) -> dict:
+    """uav-campaign's engine: the same ``flights`` flights (r3f2-irl-ff, ``duration`` s, mass and inertia
+    drawn ±20 %) flown directly in this process, then on a LocalCluster of each number of ``workers``
+    (the real engine: tasks, Parquet part files), ``repeat`` rounds; each figure is the median of the
+    rounds' (a round's ratio and overhead compare runs of the same round). Each worker flies one other
+    flight first (imports and compiled kernels loaded); the cluster's start-up is reported apart."""
+    from tools.campaign_spec import parse_campaign
+
+    def plan(first: int, n: int):  # noqa: ANN202
+        return parse_campaign({"campaign": {"name": "bench", "duration": duration},
+                               "factors": {"controller": "r3f2-irl-ff", "mass_scale": {"uniform": [0.8, 1.2]},
+                                           "inertia_scale": {"uniform": [0.8, 1.2]},
+                                           "seed": {"first": first, "count": n}}}, "bench").plan()
+
+    todo, warm = plan(0, flights), plan(10_000, 1)[0]
+    load = os.getloadavg()
+    rounds = []
+    for k in range(repeat):
+        print(f"round {k + 1}/{repeat} ...", file=sys.stderr, flush=True)
+        rounds.append(_campaign_round(todo, warm, ("J1", "J2"), workers))
+
+    def median(key: str) -> float | None:
+        xs = [r[key] for r in rounds if r[key] is not None]
+        return float(np.median(xs)) if xs else None
+
+    ratio, overhead = median("throughput_ratio_2_vs_1_workers"), median("engine_overhead_1_worker_vs_direct")
     return {
         "benchmark": "campaign", "flights": flights, "flight_duration_s": duration, "controller": "r3f2-irl-ff",
+        "repeat": repeat, "statistic": "median of the rounds",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
-                    "load_average_1_5_15_min_before": list(load)},
-        "direct_in_process": {"wall_s": direct_s, "wall_per_flight_s": direct_s / flights,
-                              "flights_per_min": flights / direct_s * 60.0, "flight_wall_s_all": direct},
-        "local_cluster": runs,
+                    "load_average_1_5_15_min_before": list(load), "load_average_1_5_15_min_after": list(os.getloadavg())},
         "throughput_ratio_2_vs_1_workers": ratio,
         "engine_overhead_1_worker_vs_direct": overhead,
+        "engine_cpu_overhead_1_worker_vs_direct": median("engine_cpu_overhead_1_worker_vs_direct"),
+        "flights_per_min": {"direct": float(np.median([r["direct_in_process"]["flights_per_min"] for r in rounds])),
+                            **{f"{w}_workers": float(np.median([x["flights_per_min"] for r in rounds
+                                                               for x in r["local_cluster"] if x["workers"] == w]))
+                               for w in workers}},
+        "rounds": rounds,
         "targets": {"throughput_ratio_2_vs_1_min": 1.8, "engine_overhead_max": 0.05,
                     "met": (ratio is None or ratio >= 1.8) and (overhead is None or overhead <= 0.05)},
     }
@@ -435,6 +465,7 @@ def main(argv: list[str] | None = None) -> int:
     ca.add_argument("--duration", type=positive, default=30.0, help="simulated seconds per flight (default 30)")
     ca.add_argument("--workers", default="1,2", metavar="N[,N]",
                     help="local cluster sizes to fly them on (default 1,2: the ratio and the overhead need 1 and 2)")
+    ca.add_argument("--repeat", type=count, default=3, help="rounds; the median is reported (default 3)")
     ca.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
     if args.what == "campaign":
@@ -450,7 +481,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             return fail("uav-bench", exc)
     if args.what == "campaign":
-        result = bench_campaign(args.flights, args.duration, sizes)
+        result = bench_campaign(args.flights, args.duration, sizes, args.repeat)
     elif args.what == "telemetry":
         result = bench_telemetry(args.duration)
     elif args.what == "loop":

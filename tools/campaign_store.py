@@ -140,6 +140,7 @@ class CampaignDir:
         if not rows:
             return None
         self._seq += 1
+        self.results.mkdir(parents=True, exist_ok=True)
         name = f"part-{time.time_ns():020d}-{os.getpid()}-{self._seq:05d}.parquet"
         tmp, final = self.results / f".{name}.tmp", self.results / name
         table = pa.Table.from_pylist(rows, schema=schema(metrics))
