@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -204,11 +205,18 @@ def _recover(src: Path, dst: Path, n: int) -> dict:
     return meta
 
 
-def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(tmp_path):
-    log = tmp_path / "learn.mcap"
+@pytest.fixture(scope="module")
+def learned_log(tmp_path_factory) -> Path:
+    """A 25-s paper flight's log: both games have iterated (from 20 s)."""
+    log = tmp_path_factory.mktemp("learn") / "learn.mcap"
     res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--duration", "25", "--log", str(log)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
+    return log
+
+
+def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(learned_log, tmp_path):
+    log = learned_log
     out = tmp_path / "relearn.json"
     res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(out)], capture_output=True,
                          text=True, timeout=120)
@@ -369,3 +377,48 @@ def test_the_sitl_logs_its_ground_truth_and_the_companion_sees_the_same_vehicle(
         assert tk["euler"] == pytest.approx(st["euler"], abs=1e-5), tk["time_boot_ms"]
         in_window += st["d_force"] != [0.0, 0.0, 0.0]
     assert in_window >= 300  # ... and the comparison covers the disturbed steps
+
+
+LAYOUT = Path(__file__).resolve().parents[2] / "docs" / "foxglove" / "flight-layout.json"
+SCHEMAS_3D = {"foxglove.FrameTransform", "foxglove.PoseInFrame"}
+
+
+def _field(message: dict, path: str):  # noqa: ANN202 - what a Foxglove message path's field part names
+    """``a.b[0][1]`` in a decoded JSON message; KeyError/IndexError/TypeError if it names nothing."""
+    value = message
+    for name, index in re.findall(r"\.?([A-Za-z_]\w*)|\[(\d+)\]", path):
+        value = value[name] if name else value[int(index)]
+    return value
+
+
+def test_the_foxglove_layout_names_only_what_a_fresh_flight_log_has(learned_log):
+    """docs/foxglove/flight-layout.json: every panel of the mosaic is configured (and once); every topic it
+    shows is a channel of a fresh flight's log, the 3-D panel's with a Foxglove schema; every plotted path
+    is a number in that channel's messages."""
+    layout = json.loads(LAYOUT.read_text())
+    panels = layout["configById"]
+
+    def leaves(node):  # noqa: ANN001, ANN202
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(panels)
+    paths = [p["value"] for cfg in panels.values() for p in cfg.get("paths", [])]
+    topics_3d = [t for pid, cfg in panels.items() if pid.startswith("3D!") for t in cfg["topics"]]
+    raw = [cfg["topicPath"] for pid, cfg in panels.items() if pid.startswith("RawMessages!")]
+    assert paths and topics_3d and raw
+    first: dict[str, tuple[str, dict]] = {}
+    with open(learned_log, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic not in first and channel.message_encoding == "json":
+                first[channel.topic] = (schema.name if schema else "", json.loads(message.data))
+    for topic in topics_3d:
+        assert topic in first and first[topic][0] in SCHEMAS_3D, (topic, first.get(topic, ("absent",))[0])
+    for topic in raw:
+        assert topic in first, topic
+    for path in paths:
+        topic, _, fields = path.partition(".")
+        assert topic in first, f"{path}: no channel {topic} in a fresh flight's log"
+        value = _field(first[topic][1], fields)
+        assert isinstance(value, (int, float)) and math.isfinite(value), (path, value)
+    with pytest.raises((KeyError, IndexError, TypeError)):  # the check can fail: a field the log does not have
+        _field(first["/controller/tick"][1], "xi3[0]")
