@@ -36,9 +36,14 @@ bench: $(VENV)/.installed
 	$(VENV)/bin/uav-bench loop --json out/bench_loop.json
 	$(VENV)/bin/uav-bench telemetry --json out/bench_telemetry.json
 
-# the CLI reference from the programs' own --help (tests/docs checks it is today's)
+# what docs/ shows, made again from fresh runs (a few minutes): the CLI reference from the programs'
+# own --help (tests/docs checks it is today's), README's figure eight from a fresh paper flight's log,
+# and docs/model-free.md's error-against-noise figure from its study
 docs: $(VENV)/.installed
 	$(PY) -m tools.cli_reference docs/cli.md
+	$(VENV)/bin/uav-fly --scenario paper --no-zenoh --quiet --log out/docs/demo.mcap --plots out/docs/plots
+	cp out/docs/plots/xy.png docs/figures/figure_eight.png
+	$(VENV)/bin/uav-study noise --preset ekf-typical --png docs/figures/error_vs_noise.png --json out/docs/error_vs_noise.json
 
 clean:
 	rm -rf $(VENV) build *.egg-info
