@@ -7,6 +7,7 @@ import json
 import math
 import os
 import re
+import shlex
 import signal
 import socket
 import subprocess
@@ -205,23 +206,33 @@ def _recover(src: Path, dst: Path, n: int) -> dict:
     return meta
 
 
+GUIDE = Path(__file__).resolve().parents[2] / "docs" / "logs.md"
+
+
+def guide_commands(page: Path = GUIDE) -> list[list[str]]:
+    """The quick start of docs/logs.md: the lines of the code block after its marker, comments cut."""
+    text = page.read_text()
+    block = text[text.index("<!-- quick start:"):].split("```", 2)[1]
+    return [shlex.split(line.split("#", 1)[0]) for line in block.splitlines()[1:] if line.split("#", 1)[0].strip()]
+
+
 @pytest.fixture(scope="module")
-def learned_log(tmp_path_factory) -> Path:
-    """A 25-s paper flight's log: both games have iterated (from 20 s)."""
-    log = tmp_path_factory.mktemp("learn") / "learn.mcap"
-    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--duration", "25", "--log", str(log)],
-                         capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stderr
-    return log
+def learned_log(tmp_path_factory) -> tuple[Path, Path]:
+    """docs/logs.md's quick start, run as written in an empty directory: a 25-s paper flight's log (both
+    games have iterated, from 20 s) and its relearn JSON."""
+    cwd = tmp_path_factory.mktemp("guide")
+    commands = guide_commands()
+    assert [c[:2] for c in commands] == [["uav-fly", "--duration"], ["uav-replay", "info"], ["uav-replay", "relearn"]]
+    for cmd in commands:
+        res = subprocess.run([str(BIN / cmd[0]), *cmd[1:]], cwd=cwd, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, (cmd, res.stderr[-2000:])
+    return cwd / "out" / "logs" / "first.mcap", cwd / "out" / "logs" / "relearn.json"
 
 
 def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(learned_log, tmp_path):
-    log = learned_log
+    log, relearned = learned_log
     out = tmp_path / "relearn.json"
-    res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(out)], capture_output=True,
-                         text=True, timeout=120)
-    assert res.returncode == 0, res.stderr
-    d = json.loads(out.read_text())
+    d = json.loads(relearned.read_text())
     flown = logged_iterations(log)
     v = load_vehicle()  # the vehicle file flown (the default), the plant and the companion's belief alike
     for game in ("position", "attitude"):
@@ -252,7 +263,7 @@ def test_relearning_from_the_log_gives_the_flights_weights_bit_for_bit(learned_l
     res = subprocess.run([str(BIN / "uav-plot"), str(log), "--out", str(tmp_path / "plots")], capture_output=True,
                          text=True, timeout=120)
     assert res.returncode == 0, res.stderr
-    for name in ("xy.png", "path3d.png", "errors.png", "states_learn.png", "convergence_learn.png"):
+    for name in ("xy.png", "path3d.png", "errors.png", f"states_{log.stem}.png", f"convergence_{log.stem}.png"):
         assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
 
 
@@ -392,6 +403,7 @@ def _field(message: dict, path: str):  # noqa: ANN202 - what a Foxglove message 
 
 
 def test_the_foxglove_layout_names_only_what_a_fresh_flight_log_has(learned_log):
+    learned_log = learned_log[0]
     """docs/foxglove/flight-layout.json: every panel of the mosaic is configured (and once); every topic it
     shows is a channel of a fresh flight's log, the 3-D panel's with a Foxglove schema; every plotted path
     is a number in that channel's messages."""
