@@ -24,6 +24,9 @@ from tools.campaign_store import CampaignDir
 
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 HOST = "127.0.0.1"  # nothing of ours listens or sends beyond the loopback
+# the worker's statistical profiler samples the flight's thread every 10 ms (taking the GIL): a flight is
+# one long pure-Python task, so it is off (remote workers: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False)
+LOCAL_CONFIG = {"distributed.worker.profile.enabled": False}
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,7 @@ def _probe() -> dict:
 @contextmanager
 def client_for(cfg: EngineConfig) -> Iterator[object]:
     """A connected ``distributed.Client`` (and the LocalCluster it owns, if any), closed on exit."""
+    import dask
     from distributed import Client, LocalCluster
 
     cluster = None
@@ -77,8 +81,9 @@ def client_for(cfg: EngineConfig) -> Iterator[object]:
                           f"leave out --scheduler to fly on a local cluster") from None
     else:
         n = cfg.workers or os.cpu_count() or 1
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host=HOST, dashboard_address=None,
-                               env=dict(BLAS_ENV), silence_logs=40)
+        with dask.config.set(LOCAL_CONFIG):  # the nannies hand this configuration to their workers
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host=HOST,
+                                   dashboard_address=None, env=dict(BLAS_ENV), silence_logs=40)
         client = Client(cluster)
     pids: list[int] = []
     try:
