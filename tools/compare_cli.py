@@ -24,12 +24,12 @@ PAPER_TABLE2 = {"gd-rl": {"J1": 10.20, "J2": 0.0576}, "r3f2-irl": {"J1": 7.6775,
 
 
 def run_one(name: str, duration: float, seed: int, mass_scale: float = 1.0, inertia_scale: float = 1.0,
-            vehicle_file: str | None = None, sensors: str = "none") -> dict:
+            vehicle_file: str | None = None, sensors: str = "none", scenario: str = "paper") -> dict:
     """Fly one controller; returns its row (runs in a worker process). P and K errors are against the
     GARE of the plant flown (tools.ground_truth, evaluation only) and against the nominal model's
     (the flight is :func:`tools.flight_case.fly_case`, as uav-campaign's)."""
     case = FlightCase(name, duration, seed, mass_scale=mass_scale, inertia_scale=inertia_scale,
-                      sensors=sensors, vehicle_file=vehicle_file)
+                      sensors=sensors, vehicle_file=vehicle_file, scenario=scenario)
     return fly_case(case).row
 
 
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         jobs += [(n, s, s) for n in ("r3f2-irl-ff", "r3f2-irl-ff" + MF, "gare-hinf") for s in (0.7, 1.3)]
     rows: list[dict] = []
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futs = {pool.submit(run_one, n, args.duration, args.seed, ms, js, args.vehicle, args.sensors): (n, ms)
+        futs = {pool.submit(run_one, n, args.duration, args.seed, ms, js, args.vehicle, args.sensors, args.scenario): (n, ms)
                 for n, ms, js in jobs}
         for k, fut in enumerate(as_completed(futs), 1):
             n, ms = futs[fut]

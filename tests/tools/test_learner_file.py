@@ -76,3 +76,4 @@ def test_uav_learn_flies_with_the_settings_of_the_file(tmp_path):
     for game in ("position", "attitude"):
         assert out["file"][game]["status_text"].endswith("(0/77 windows)")
         assert out["preset"][game]["status_text"].endswith("(0/200 windows)")
+
