@@ -147,17 +147,20 @@ class InstrumentRecord:
 
     def add(self, t0: float, ref_nodes: np.ndarray, y_nodes: np.ndarray, scale: np.ndarray) -> None:
         """One interval of dt from t0 [s]; ``scale``: each probe's amplitude multiple over it."""
-        row = {"t": float(t0), "ref": ref_nodes, "y": y_nodes, "amp": np.asarray(scale, dtype=float)[self._group]}
+        amp = np.asarray(scale, dtype=float)[self._group]
         if self._buf is None or self._n == len(self._buf["t"]):
-            cap = max(1024, 2 * self._n)
-            new = {k: np.empty((cap,) + np.shape(v)) for k, v in row.items()}
-            if self._buf is not None:  # a new buffer: views of the old one stay as they were
-                for k in new:
-                    new[k][: self._n] = self._buf[k][: self._n]
-            self._buf = new
-        for k, v in row.items():
-            self._buf[k][self._n] = v
+            self._grow({"t": (), "ref": np.shape(ref_nodes), "y": np.shape(y_nodes), "amp": amp.shape})
+        b, i = self._buf, self._n
+        b["t"][i], b["ref"][i], b["y"][i], b["amp"][i] = t0, ref_nodes, y_nodes, amp
         self._n += 1
+
+    def _grow(self, shapes: dict[str, tuple[int, ...]]) -> None:
+        """Buffers of twice the rows: a new array each, so views of the old ones stay as they were."""
+        new = {k: np.empty((max(1024, 2 * self._n),) + s) for k, s in shapes.items()}
+        if self._buf is not None:
+            for k in new:
+                new[k][: self._n] = self._buf[k][: self._n]
+        self._buf = new
 
     def job(self, n: int, mom: MFMoments):  # noqa: ANN201 - () -> MFMoments
         """The instruments of the first n accepted windows as a function to call later, on any thread:

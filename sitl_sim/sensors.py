@@ -31,7 +31,6 @@ in docs/sensors.md. ``none`` is the truth (the paper scenario's default).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
@@ -39,6 +38,7 @@ import numpy as np
 
 from controller import frames
 from sitl_sim.plant import VehicleState
+from sitl_sim.preset_file import preset_or_toml
 
 D2R = math.pi / 180.0
 
@@ -113,17 +113,10 @@ def load_sensors(spec: str | None) -> SensorModel:
     """A preset name or a TOML file with :class:`SensorModel` keys (``uav-sitl --print-sensors NAME``)."""
     if spec is None or spec == "none":
         return PRESETS["none"]
-    if spec in PRESETS:
-        return PRESETS[spec]
+    data = preset_or_toml(spec, PRESETS, "sensor", SensorFileError)
+    if isinstance(data, SensorModel):
+        return data
     path = Path(spec)
-    if not path.suffix and not path.exists():
-        raise SensorFileError(f"unknown sensor preset {spec!r}; choose one of {', '.join(PRESETS)} or give a TOML file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise SensorFileError(f"cannot read sensor file {spec}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SensorFileError(f"sensor file {spec} is not valid TOML: {exc}") from None
     known = {f.name for f in fields(SensorModel)} | {"base"}
     unknown = sorted(set(data) - known)
     if unknown:

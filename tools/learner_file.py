@@ -14,10 +14,9 @@ The settings are logged with the flight (``learner_config``), so ``uav-replay re
 from __future__ import annotations
 
 import dataclasses
-import tomllib
-from pathlib import Path
 
 from controller.learner import LearnerConfig, ModelFreeSettings
+from sitl_sim.preset_file import preset_or_toml
 
 #: the settings of docs/model-free.md's recipe for an estimator's output (``ekf-typical``): instruments for
 #: the position game, windows bridged over a lost sample, exploration doubled while the halves of the data
@@ -42,17 +41,9 @@ def load_learner(spec: str | None) -> LearnerConfig:
     """The learning settings named by ``spec``: a preset, a TOML file, or None (the paper's)."""
     if spec is None:
         return PRESETS["paper"]
-    if spec in PRESETS:
-        return PRESETS[spec]
-    path = Path(spec)
-    if not path.suffix and not path.exists():
-        raise LearnerFileError(f"unknown learner preset {spec!r}; choose one of {', '.join(PRESETS)} or give a TOML file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise LearnerFileError(f"cannot read learner file {spec}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise LearnerFileError(f"learner file {spec} is not valid TOML: {exc}") from None
+    data = preset_or_toml(spec, PRESETS, "learner", LearnerFileError)
+    if isinstance(data, LearnerConfig):
+        return data
     base_name = str(data.pop("base", "paper"))
     if base_name not in PRESETS:
         raise LearnerFileError(f"learner file {spec}: base {base_name!r} is not a preset; choose one of {', '.join(PRESETS)}")
@@ -90,8 +81,9 @@ def _check_keys(spec: str, data: dict, cls: type, prefix: str, exclude: tuple[st
     if unknown:
         raise LearnerFileError(f"learner file {spec}: unknown key(s) {[prefix + k for k in unknown]}; "
                                f"known keys: {sorted(prefix + k for k in known)}")
+    defaults = cls()
     for key, value in data.items():
-        default = getattr(cls(), key)
+        default = getattr(defaults, key)
         numeric = isinstance(default, (int, float)) and not isinstance(default, bool)
         if isinstance(default, bool) and not isinstance(value, bool) or \
                 numeric and (isinstance(value, bool) or not isinstance(value, (int, float))) or \
