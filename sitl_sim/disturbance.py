@@ -43,10 +43,12 @@ def paper_windows(t_sim: float = 150.0) -> tuple[tuple[float, float], ...]:
 
 @dataclass(frozen=True)
 class PaperDisturbance:
-    """SPEC §3: d_ζ = d_ϑ = a(t) = [0.2 sin(0.1 t), 0.2 cos(0.1 t), 0.1] for t in Γ, else 0."""
+    """SPEC §3: d_ζ = d_ϑ = a(t) = [0.2 sin(0.1 t), 0.2 cos(0.1 t), 0.1] for t in Γ, else 0; times
+    ``amplitude`` (dimensionless, 1: the paper's; a campaign's disturbance_scale)."""
 
     t_sim: float = 150.0
     windows: tuple[tuple[float, float], ...] = field(default=())
+    amplitude: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.windows:
@@ -67,6 +69,8 @@ class PaperDisturbance:
         on = self.active(t)
         a = np.stack([0.2 * np.sin(0.1 * t), 0.2 * np.cos(0.1 * t), np.full(t.shape, 0.1)], axis=-1)
         a *= on[:, None]
+        if self.amplitude != 1.0:
+            a *= self.amplitude
         return np.concatenate([a, a], axis=1)
 
 
@@ -114,7 +118,8 @@ class ProfileDisturbance:
 def describe(d: Disturbance) -> str:
     """One line for logs and STATUSTEXT."""
     if isinstance(d, PaperDisturbance):
-        return "paper a(t) in " + ", ".join(f"[{a:g},{b:g}]" for a, b in d.windows) + " s"
+        scale = "" if d.amplitude == 1.0 else f"{d.amplitude:g} x "
+        return scale + "paper a(t) in " + ", ".join(f"[{a:g},{b:g}]" for a, b in d.windows) + " s"
     if isinstance(d, ProfileDisturbance):
         return f"profile {d.source} ({d.t[0]:g}..{d.t[-1]:g} s)"
     return "none" if isinstance(d, NoDisturbance) else type(d).__name__

@@ -13,6 +13,7 @@ in OFFBOARD.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,13 +39,20 @@ class Scenario:
 SCENARIOS = ("paper", "calm", "hover")
 
 
-def make_scenario(name: str, vehicle: VehicleParams, disturbance_file: str | Path | None = None) -> Scenario:
-    """Build scenario ``name``; ``disturbance_file`` (CSV) replaces its disturbance."""
+def make_scenario(name: str, vehicle: VehicleParams, disturbance_file: str | Path | None = None,
+                  disturbance_scale: float = 1.0) -> Scenario:
+    """Build scenario ``name``; ``disturbance_file`` (CSV) replaces its disturbance; ``disturbance_scale``
+    multiplies the paper scenario's a(t) (dimensionless, >= 0)."""
+    if not (math.isfinite(disturbance_scale) and disturbance_scale >= 0):
+        raise ValueError(f"disturbance scale {disturbance_scale!r}: give a finite number >= 0 (1: the paper's a(t))")
+    if disturbance_scale != 1.0 and (name != "paper" or disturbance_file is not None):
+        raise ValueError(f"a disturbance scale applies to the paper scenario's a(t) only, not to "
+                         f"{'a disturbance file' if disturbance_file is not None else f'scenario {name!r}'}")
     if name in ("paper", "calm"):
         scn = Scenario(
             name=name,
             initial=InitialState(position=(2.5, 2.5, 0.0), euler=(1.0, 1.0, 1.0)),
-            disturbance=PaperDisturbance(PAPER_T_SIM) if name == "paper" else NoDisturbance(),
+            disturbance=PaperDisturbance(PAPER_T_SIM, amplitude=disturbance_scale) if name == "paper" else NoDisturbance(),
             ground=False,
             frozen_until_start=True,
             t_sim=PAPER_T_SIM,

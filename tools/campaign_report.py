@@ -83,6 +83,44 @@ def _levels(camp: Campaign, factor: str, rows: list[dict]) -> tuple[list[str], l
     return [f"{lo:.2f}–{hi:.2f}" for lo, hi in zip(edges[:-1], edges[1:])], groups
 
 
+def _tracking_figure(camp: Campaign, factor: str, rows: list[dict], controllers: list[str], metric: str,
+                     path: Path) -> list[str]:
+    """Every controller's ``metric`` (median and interquartile range) against ``factor``; returns the
+    Markdown table lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels, groups = _levels(camp, factor, rows)
+    x = np.arange(len(labels))
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    table = [f"| {factor} | " + " | ".join(controllers) + " |", "|---|" + "---|" * len(controllers)]
+    cells = []
+    for i, c in enumerate(controllers):
+        q = []
+        col = []
+        for grp in groups:
+            xs = [r[metric] for r in grp if r["controller"] == c and r[metric] is not None and math.isfinite(r[metric])]
+            q.append(np.percentile(xs, [25, 50, 75]) if xs else np.full(3, np.nan))
+            col.append(_median_iqr(xs, ".3g"))
+        q = np.array(q)
+        cells.append(col)
+        ax.plot(x, q[:, 1], "-o", color=f"C{i}", label=c)
+        ax.fill_between(x, q[:, 0], q[:, 2], color=f"C{i}", alpha=0.2)
+    for j, lab in enumerate(labels):
+        table.append(f"| {lab} | " + " | ".join(col[j] for col in cells) + " |")
+    ax.set_xticks(x, labels, rotation=20)
+    ax.set_xlabel(factor)
+    ax.set_ylabel(LABELS.get(metric, metric) + "\nmedian, IQR shaded")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return table
+
+
 def _factor_figure(camp: Campaign, factor: str, rows: list[dict], learners: list[str], path: Path) -> list[str]:
     """Success rate and P error against ``factor``; returns the Markdown table lines of the success rates."""
     import matplotlib
@@ -191,6 +229,13 @@ def write_report(store: CampaignDir, out: Path, worst: int = 10, campaign_dir: s
     _box_figure(ok, controllers, shown, out / "distributions.png")
     lines += ["", "![distributions per controller](distributions.png)", ""]
     # ------------------------------------------------------------ against each factor
+    if track and varying:
+        lines += [f"## Tracking against each factor ({LABELS.get(track, track)})", "",
+                  "Median [interquartile range] over the flights at each level (a drawn factor: equally full bins).", ""]
+        for f in varying:
+            png = f"tracking_{f}.png"
+            table = _tracking_figure(camp, f, ok, controllers, track, out / png)
+            lines += [f"### {f}", "", *table, "", f"![{LABELS.get(track, track)} against {f}]({png})", ""]
     if learners and varying:
         lines += ["## The learners against each factor", ""]
         for f in varying:

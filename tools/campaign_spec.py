@@ -13,6 +13,7 @@ A campaign file has two tables::
     controller = ["r3f2-irl", "r3f2-irl-ff", "pid"]   # a list: a grid; one value: fixed
     mass_scale = {uniform = [0.6, 1.4]}              # a table: drawn for each flight
     sensors = ["none", "ekf-good", "ekf-typical"]
+    disturbance_scale = [0.0, 1.0, 2.0]              # the paper scenario's a(t) times this
     seed = {first = 0, count = 20}                   # or a list of whole numbers
 
 The plan is the full grid of the listed values times the seeds. A distribution is drawn from a
@@ -43,16 +44,19 @@ METRICS = tuple(f.name for f in fields(FlightMetrics))
 MODELS = ("paper", "rigid")
 SCENARIOS = ("paper", "calm")  # the harness's scenarios with the figure eight: with and without disturbance
 CONTROLLER_NAMES = CONTROLLERS + tuple(n + MF for n in LEARNING)
-SCALES = ("mass_scale", "inertia_scale", "drag_rot_scale")
+SCALES = ("mass_scale", "inertia_scale", "drag_rot_scale", "disturbance_scale")
+ZERO_SCALES = ("disturbance_scale",)  # scales that may be 0 (no disturbance); the plant's must be > 0
 FACTORS = ("controller", "model", "scenario", "sensors", *SCALES, "seed")  # the order of the grid
 DEFAULTS = {"model": "paper", "scenario": "paper", "sensors": "none", "mass_scale": 1.0, "inertia_scale": 1.0,
-            "drag_rot_scale": 1.0, "seed": [0]}
+            "drag_rot_scale": 1.0, "disturbance_scale": 1.0, "seed": [0]}
+# added after campaigns were run: left out of a flight's id at their default, so those flights keep their ids
+LATER_FIELDS = {"disturbance_scale": 1.0}
 ID_LENGTH = 12  # hex digits of the flight id (48 bits: a collision among 10⁵ flights has odds ~2e-5)
 # factors people reach for that the in-process flight does not have, and what to use instead
 NOT_FACTORS = {
-    "disturbance_scale": "the in-process harness has no disturbance amplitude; use scenario = [\"paper\", \"calm\"] "
-                         "to fly with and without the paper's disturbance windows",
-    "disturbance": "use scenario = [\"paper\", \"calm\"] (with and without the paper's disturbance windows)",
+    "disturbance": "use disturbance_scale = [0.0, 1.0, 2.0] (the paper's a(t) times each) or scenario = "
+                   "[\"paper\", \"calm\"]; a disturbance file is not a campaign factor",
+    "disturbance_amplitude": "it is called disturbance_scale (the paper's a(t) times it)",
 }
 CAMPAIGN_KEYS = ("name", "duration", "flights", "metrics", "sample_seed")
 
@@ -93,7 +97,7 @@ class Flight:
         c = self.case
         return {"controller": c.controller, "model": c.model, "scenario": c.scenario, "sensors": c.sensors,
                 "mass_scale": c.mass_scale, "inertia_scale": c.inertia_scale, "drag_rot_scale": c.drag_rot_scale,
-                "seed": c.seed}
+                "disturbance_scale": c.disturbance_scale, "seed": c.seed}
 
 
 @dataclass(frozen=True)
@@ -121,10 +125,10 @@ class Campaign:
                 key = _canonical({"seed": seed, "factor": factor, "sample_seed": self.sample_seed})
                 rng = np.random.default_rng(int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little"))
                 value = dist.draw(rng)
-                if not value > 0:
+                if not (value >= 0 if factor in ZERO_SCALES else value > 0):
                     raise CampaignFileError(
-                        f"{self.source}: [factors] {factor} drew {value:g} for seed {seed}, a scale must be > 0; "
-                        f"narrow the distribution")
+                        f"{self.source}: [factors] {factor} drew {value:g} for seed {seed}, a scale must be "
+                        f"{'>= 0' if factor in ZERO_SCALES else '> 0'}; narrow the distribution")
                 cell[factor] = value
             case = FlightCase(duration=self.duration, seed=int(seed), **cell)
             out.append(Flight(flight_id(case), case))
@@ -139,8 +143,10 @@ def _canonical(obj: object) -> str:
 
 
 def flight_id(case: FlightCase) -> str:
-    """A short hash of the canonical JSON of everything ``case`` is flown with."""
-    return hashlib.sha256(_canonical(asdict(case)).encode()).hexdigest()[:ID_LENGTH]
+    """A short hash of the canonical JSON of everything ``case`` is flown with (the
+    :data:`LATER_FIELDS` left out at their default)."""
+    d = {k: v for k, v in asdict(case).items() if not (k in LATER_FIELDS and v == LATER_FIELDS[k])}
+    return hashlib.sha256(_canonical(d).encode()).hexdigest()[:ID_LENGTH]
 
 
 def _fail(source: str, what: str) -> CampaignFileError:
@@ -148,8 +154,11 @@ def _fail(source: str, what: str) -> CampaignFileError:
 
 
 def _scale(source: str, name: str, v: object) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        raise _fail(source, f"[factors] {name} = {v!r}: a scale must be a finite number > 0 (1.0: nominal)")
+    low = 0 if name in ZERO_SCALES else None
+    if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+            or (v < 0 if low == 0 else v <= 0)):
+        raise _fail(source, f"[factors] {name} = {v!r}: a scale must be a finite number "
+                            f"{'>= 0' if low == 0 else '> 0'} (1.0: nominal)")
     return float(v)
 
 
@@ -189,8 +198,9 @@ def _factor(source: str, name: str, spec: object) -> tuple | Distribution:
                 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in ab)):
             raise _fail(source, f"[factors] {name}: {kind} takes two finite numbers, got {ab!r}")
         a, b = float(ab[0]), float(ab[1])
-        if kind == "uniform" and not 0 < a < b:
-            raise _fail(source, f"[factors] {name}: uniform = [LOW, HIGH] needs 0 < LOW < HIGH, got {ab!r}")
+        if kind == "uniform" and not (0 <= a < b if name in ZERO_SCALES else 0 < a < b):
+            raise _fail(source, f"[factors] {name}: uniform = [LOW, HIGH] needs "
+                                f"{'0 <= LOW' if name in ZERO_SCALES else '0 < LOW'} < HIGH, got {ab!r}")
         if kind == "normal" and not (a > 0 and b > 0):
             raise _fail(source, f"[factors] {name}: normal = [MEAN, SD] needs MEAN > 0 and SD > 0, got {ab!r}")
         return Distribution(kind, a, b)
@@ -244,6 +254,10 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> Campaign:
     for f in FACTORS:
         parsed = _factor(source, f, factors.get(f, DEFAULTS.get(f)))
         (drawn if isinstance(parsed, Distribution) else grid)[f] = parsed
+    dist = grid.get("disturbance_scale", (None,))
+    if "calm" in grid["scenario"] and ("disturbance_scale" in drawn or dist != (1.0,)):
+        raise _fail(source, "[factors] disturbance_scale scales the paper scenario's a(t), and scenario \"calm\" has "
+                            "none; fly scenario = \"paper\" with disturbance_scale = 0.0 for a calm day")
     camp = Campaign(name.strip(), float(duration), tuple(metrics), grid, drawn, sample_seed, flights, source)
     n = math.prod(len(v) for v in grid.values())
     if flights is not None and flights != n:

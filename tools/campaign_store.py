@@ -23,7 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from tools.campaign_flight import FACTOR_COLUMNS, GAME_COLUMNS, TIMING_COLUMNS
-from tools.campaign_spec import Campaign, Flight
+from tools.campaign_spec import LATER_FIELDS, Campaign, Flight
 from tools.flight_case import GAMES
 
 META = "campaign.json"
@@ -156,8 +156,21 @@ class CampaignDir:
         parts = self.parts()
         if not parts:
             return schema(self.meta().metrics).empty_table()
-        table = pa.concat_tables([pq.read_table(p) for p in parts])
+        metrics = self.meta().metrics
+        table = pa.concat_tables([upgrade(pq.read_table(p), metrics) for p in parts])
         return dedupe(table)
+
+
+def upgrade(table: pa.Table, metrics: tuple[str, ...]) -> pa.Table:
+    """A part written before a factor was added (:data:`tools.campaign_spec.LATER_FIELDS`) with that
+    column at its default, in today's column order; any other difference is left for the reader to refuse."""
+    want = schema(metrics)
+    missing = [f for f in want if f.name not in table.column_names]
+    if not missing or any(f.name not in LATER_FIELDS for f in missing):
+        return table
+    for f in missing:
+        table = table.append_column(f, pa.array([LATER_FIELDS[f.name]] * table.num_rows, type=f.type))
+    return table.select(want.names)
 
 
 def _same(a: object, b: object) -> bool:

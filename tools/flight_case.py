@@ -27,7 +27,8 @@ class FlightCase:
     ``duration`` [s] simulated; ``seed``: exploration and sensor noise; ``mass_scale``,
     ``inertia_scale``, ``drag_rot_scale``: the plant's body mass, inertia and rotational drag over the
     nominal file's (dimensionless); ``model``: plant ``paper`` or ``rigid``; ``scenario``: ``paper`` or
-    ``calm`` (no disturbance windows); ``sensors``: a preset or sensor file; ``vehicle_file``: the nominal
+    ``calm`` (no disturbance windows); ``disturbance_scale``: the paper scenario's a(t) times this
+    (dimensionless); ``sensors``: a preset or sensor file; ``vehicle_file``: the nominal
     vehicle file (None: the paper's)."""
 
     controller: str
@@ -39,6 +40,7 @@ class FlightCase:
     model: str = "paper"
     scenario: str = "paper"
     sensors: str = "none"
+    disturbance_scale: float = 1.0
     vehicle_file: str | None = None
 
 
@@ -80,7 +82,7 @@ def fly_case(case: FlightCase) -> FlownCase:
     vehicle = dataclasses.replace(nominal, body=body)
     ctrl = build(case.controller, vehicle, nominal, case.seed)
     log = fly(ctrl, model=case.model, scenario=case.scenario, duration=case.duration, vehicle=vehicle,
-              sensors=load_sensors(case.sensors), sensor_seed=case.seed)
+              sensors=load_sensors(case.sensors), sensor_seed=case.seed, disturbance_scale=case.disturbance_scale)
     row = {"name": case.controller, **log.metrics.as_dict(), "mass_scale": case.mass_scale,
            "inertia_scale": case.inertia_scale, "sensors": case.sensors,
            "compute_per_tick_us": 1e6 * log.controller_s / len(log.t), "wall_s": log.wall_s}

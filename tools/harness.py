@@ -94,18 +94,19 @@ def fly(
     sensors: SensorModel | None = None,
     sensor_seed: int = 0,
     velocity_bandwidth: float | None = None,
+    disturbance_scale: float = 1.0,
 ) -> FlightLog:
     """Fly ``duration`` seconds of ``scenario`` on plant ``model`` with ``controller`` (``disturbance_file``:
     a CSV profile replacing the scenario's disturbance, as ``uav-sitl --disturbance``; ``sensors``: what the
     estimator reports instead of the truth, as ``uav-sitl --sensors``, seeded by ``sensor_seed``;
     ``velocity_bandwidth``: fly on a velocity made consistent with the position, as ``uav-ctl
-    --velocity-bandwidth``). A lost
+    --velocity-bandwidth``; ``disturbance_scale``: the paper scenario's a(t) times this). A lost
     sample is a tick the controller never sees: the last command is held, and the tick's record repeats
     the previous one."""
     vehicle = vehicle or load_vehicle()
     meter = Sensors(sensors or PRESETS["none"], dt, sensor_seed)
     consistent = ConsistentVelocity(omega=velocity_bandwidth) if velocity_bandwidth else None
-    scn = make_scenario(scenario, vehicle, disturbance_file)
+    scn = make_scenario(scenario, vehicle, disturbance_file, disturbance_scale)
     plant = make_plant(model, vehicle, ground=scn.ground)
     plant.reset(scn.initial)
     fmax, tmax, g = vehicle.thrust_max, vehicle.torque_max, vehicle.body.gravity

@@ -150,12 +150,49 @@ def test_the_plan_is_a_function_of_the_file_and_flight_ids_are_stable(tiny):
     assert not {f.id for f in longer} & {f.id for f in plan}
 
 
+def test_the_disturbance_scale_multiplies_the_paper_disturbance_and_keeps_the_old_ids(tmp_path, tiny):
+    import numpy as np
+    import pyarrow as pa
+
+    from tools.campaign_spec import flight_id
+    from tools.campaign_store import CampaignMeta, schema
+    from tools.flight_case import FlightCase, fly_case
+
+    # ids planned before the factor existed are unchanged when it is left at 1 (the hash of the old fields)
+    assert {f.id for f in tiny.plan()} == {f.id for f in load_campaign(TINY).plan()}
+    assert flight_id(FlightCase("pid", 3.0)) == flight_id(FlightCase("pid", 3.0, disturbance_scale=1.0))
+    assert flight_id(FlightCase("pid", 3.0)) != flight_id(FlightCase("pid", 3.0, disturbance_scale=2.0))
+    # the flights: 0 x the paper's a(t) is the calm scenario to the bit; 2 x it is not the 1 x flight
+    cases = {k: fly_case(FlightCase("pid", 20.0, scenario=sc, disturbance_scale=a)).log
+             for k, (sc, a) in {"calm": ("calm", 1.0), "zero": ("paper", 0.0), "one": ("paper", 1.0),
+                                "two": ("paper", 2.0)}.items()}
+    assert np.array_equal(cases["calm"].position, cases["zero"].position)
+    t = cases["one"].t
+    on = (t >= 18.75) & (t <= 20.0)  # the first window (SPEC §3: T/8 to T/6)
+    off = [np.linalg.norm(cases[k].position[on] - cases["calm"].position[on], axis=1).max() for k in ("one", "two")]
+    assert 0 < off[0] < off[1], off
+    assert np.array_equal(cases["one"].position[~on], cases["two"].position[~on])
+    # a part file written before the factor existed is read with the factor at its default
+    store = CampaignDir(tmp_path)
+    store.claim(CampaignMeta.of(tiny, str(TINY), tiny.plan()))
+    f = tiny.plan()[0]
+    row = fly_flight(f, tiny.metrics)
+    old = pa.Table.from_pylist([row], schema=schema(tiny.metrics)).drop_columns(["disturbance_scale"])
+    pq.write_table(old, store.results / "part-0-old.parquet")
+    assert store.read().to_pylist() == [row]
+    store.release()
+
+
 GOOD = '[campaign]\nname = "c"\nduration = 2\n[factors]\ncontroller = "pid"\n'
 
 
 @pytest.mark.parametrize("text, needles", [
     (GOOD + "mas_scale = [1.0]\n", ["unknown factor 'mas_scale'", "the factors are", "mass_scale"]),
-    (GOOD + "disturbance_scale = [0, 1, 2]\n", ["disturbance_scale is not a factor", 'scenario = ["paper", "calm"]']),
+    (GOOD + "disturbance = [0, 1, 2]\n", ["disturbance is not a factor", "disturbance_scale = [0.0, 1.0, 2.0]"]),
+    (GOOD + "disturbance_scale = [1, -0.5]\n", ["disturbance_scale = -0.5", "finite number >= 0"]),
+    (GOOD + "disturbance_scale = {uniform = [-1, 2]}\n", ["0 <= LOW < HIGH"]),
+    (GOOD + 'scenario = ["paper", "calm"]\ndisturbance_scale = [0.5, 1]\n', ['scenario "calm" has none',
+                                                                          "disturbance_scale = 0.0"]),
     (GOOD.replace('"pid"', '["pid", "r3f2"]'), ["controller = 'r3f2' is not one of", "r3f2-irl-ff", "r3f2-irl/mf"]),
     (GOOD + "mass_scale = [1.0, -0.2]\n", ["mass_scale = -0.2", "finite number > 0"]),
     (GOOD + 'sensors = ["ekf-bad"]\n', ["sensors = 'ekf-bad' is not one of", "ekf-typical"]),
