@@ -27,8 +27,10 @@ $(VENV)/.installed-test: pyproject.toml | $(PY)
 demo: $(VENV)/.installed
 	$(VENV)/bin/uav-fly --scenario paper --plots out/plots
 
+# one pytest worker per core (at most 4), whole files per worker: a module's flights (its fixtures) are
+# flown once; on CI's 2 cores the suite takes about half the time of one process
 test: $(VENV)/.installed-test
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile
 
 bench: $(VENV)/.installed
 	$(VENV)/bin/uav-bench sitl --json out/bench_sitl.json
