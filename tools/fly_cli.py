@@ -88,7 +88,10 @@ def main(argv: list[str] | None = None) -> int:
                                    *(["--vehicle", args.vehicle] if args.vehicle else [])]
         if not args.realtime:
             sitl += ["--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}"]
+        # --heartbeat-timeout: uav-fly started the vehicle and watches it (it says so if it dies), so the
+        # companion waits as long as a first start takes (numba compiles the kernels on a fresh install)
         ctl = program("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
+                                 "--heartbeat-timeout", "120",
                                  "--controller", args.controller, "--attitude-loop", args.attitude_loop,
                                  "--reference", args.reference, *(["--log", log_path] if log_path else []),
                                  *(["--v-estimate", args.v_estimate] if args.v_estimate else []),
