@@ -14,12 +14,13 @@ from __future__ import annotations
 import json
 import math
 import select
-
-import numpy as np
 import signal
+import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -155,6 +156,11 @@ class SitlServer:
         self._step_ready = False
         self._free_running = False
         self._stop_reason: str | None = None
+        # stop() writes a byte here, so a wait in select() ends at once: Python resumes select() after a
+        # signal handler runs (PEP 475), which would hold SIGTERM up to a whole --lockstep-timeout
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
         self._last_hb_sim = -math.inf
         self._last_hb_wall = -math.inf
         self._state = self.plant.state()
@@ -195,11 +201,18 @@ class SitlServer:
         return self._state
 
     def stop(self, reason: str = "stopped") -> None:
+        """End the loop at once (from a signal handler or another thread too)."""
         self._stop_reason = reason
+        try:
+            self._wake_w.send(b"x")
+        except OSError:  # full (already woken) or closed
+            pass
 
     def close(self) -> None:
         for link in self.links:
             link.close()
+        self._wake_r.close()
+        self._wake_w.close()
         if self.truth_log is not None:
             self.truth_log.close(self.summary().__dict__)
             self.truth_log = None
@@ -283,7 +296,7 @@ class SitlServer:
             if now < spin_until:  # lockstep: the answer is usually a few 100 µs away; a sleep costs a wake-up
                 continue
             try:  # (a TCP link's client may have been accepted by the poll above)
-                select.select([s for link in self.links for s in link.selectables()], [], [], remaining)
+                select.select([self._wake_r, *(s for link in self.links for s in link.selectables())], [], [], remaining)
             except InterruptedError:
                 pass
 

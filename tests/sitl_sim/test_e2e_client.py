@@ -10,6 +10,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -194,3 +195,19 @@ def test_print_vehicle_gives_a_file_the_sitl_accepts(tmp_path):
         capture_output=True, text=True, timeout=30,
     )
     assert bad_port.returncode == 2 and "no.csv" in bad_port.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_lockstep_vehicle_waiting_for_a_setpoint_stops_at_once_on_a_signal(sitl, sig):
+    # the vehicle streams, then waits up to --lockstep-timeout (here 60 s) for the setpoint of its step;
+    # a signal must end that wait, not be held until the time-out (Python resumes select() after a
+    # signal handler: without the vehicle's wake-up socket this took the whole 60 s)
+    proc, c, summary_path = sitl("--lockstep", "--lockstep-timeout", "60", "--scenario", "hover")
+    try:
+        c.wait_for("ATTITUDE", timeout=30.0)
+        time.sleep(0.5)  # nothing answers: it is waiting for the step's setpoint
+        proc.send_signal(sig)
+        assert proc.wait(timeout=10) == 0  # well inside the 60 s it would otherwise wait
+    finally:
+        c.close()
+    assert json.loads(summary_path.read_text())["steps"] >= 0
