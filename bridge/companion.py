@@ -132,6 +132,7 @@ class Companion:
         self._safe = False
         self.exit_reason = ""
         self.wall_start = time.monotonic()
+        self.flight_start: float | None = None  # [s] monotonic, the armed tick (the scenario clock's start)
         self.hb = None
         self._logged_iterations = [0, 0]
         self._att_wall = self._pos_wall = 0.0
@@ -623,6 +624,7 @@ class Companion:
             self._fly_tick(stamp, self._att, self._pos, time.monotonic())
             return
         self._t0_ms = stamp
+        self.flight_start = time.monotonic()
         self.phase = Phase.FLY
         self.say("armed in offboard: scenario clock started, the controller flies")
         if bw is not None:
@@ -755,6 +757,8 @@ class Companion:
                      "telemetry_timeouts": self.telemetry_timeouts, "wall_s": wall,
                      "scenario_s": r.t[-1] if r.t else 0.0,
                      "realtime_factor": (r.t[-1] / wall) if r.t and wall > 0 else 0.0,
+                     # [s] wall from the armed tick to now: the flight alone, without finding the vehicle
+                     "flight_wall_s": time.monotonic() - self.flight_start if self.flight_start else 0.0,
                      "dialect": self.dialect.name if self.dialect else None, "torque_path": self.torque_path,
                      "link": self.link.stats.as_dict(), "exit_reason": self.exit_reason, "hold": self.hold_result,
                      "resumed": self.resumed, "unsafe_outputs": self.unsafe_outputs,

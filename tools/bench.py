@@ -2,7 +2,8 @@
 
 ``uav-bench sitl``: physics in process for both plants (compiled RK4 at 1 kHz, and a plain numpy
 RK4 of the paper model as the reference), and lockstep control periods per second over UDP between
-a ``uav-sitl`` process and a minimal pymavlink client, with where the time goes.
+a ``uav-sitl`` process and a minimal pymavlink client, with where the time goes, each run beside the
+bare pymavlink ping-pong measured just before and after it (``tools/mavlink_ceiling.py``).
 """
 
 from __future__ import annotations
@@ -161,6 +162,18 @@ def _median_of(runs: list[dict], key: str) -> dict:
     return out
 
 
+def _beside_the_ceiling(model: str, steps: int) -> dict:
+    """One lockstep run flanked by the bare pymavlink ping-pong (tools/mavlink_ceiling.py) just before
+    and after it; its control periods per second as a fraction of their mean."""
+    from tools.mavlink_ceiling import ping_pong
+
+    before = ping_pong()["round_trips_per_s"]
+    r = _lockstep(model, steps)
+    after = ping_pong()["round_trips_per_s"]
+    return dict(r, ceiling_round_trips_per_s=[before, after],
+                fraction_of_ceiling=r["control_periods_per_s"] / ((before + after) / 2))
+
+
 def bench_sitl(seconds: float, steps: int, repeat: int) -> dict:
     out: dict = {"benchmark": "sitl", "repeat": repeat, "statistic": "median of the repeats",
                  "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()}}
@@ -172,9 +185,9 @@ def bench_sitl(seconds: float, steps: int, repeat: int) -> dict:
     ]
     out["physics"] = phys
     out["ratio_compiled_vs_numpy_paper"] = phys[0]["realtime_factor"] / phys[2]["realtime_factor"]
-    print(f"lockstep over UDP ({repeat} runs each) ...", file=sys.stderr, flush=True)
+    print(f"lockstep over UDP ({repeat} runs each), each beside the pymavlink ping-pong ceiling ...", file=sys.stderr, flush=True)
     out["lockstep_udp"] = [
-        _median_of([_lockstep(model, steps) for _ in range(repeat)], "realtime_factor") for model in ("paper", "rigid")
+        _median_of([_beside_the_ceiling(model, steps) for _ in range(repeat)], "realtime_factor") for model in ("paper", "rigid")
     ]
     out["targets"] = {
         "paper_physics_realtime_factor_min": 100.0,
@@ -250,18 +263,25 @@ def bench_learner(repeat: int) -> dict:
 
 def bench_loop(duration: float, repeat: int) -> dict:
     """uav-fly (two processes, lockstep): wall from launch to summary, and the companion's
-    telemetry-to-setpoint latency over loopback — without logs and Zenoh, and with both (the default)."""
+    telemetry-to-setpoint latency over loopback — without logs and Zenoh, and with both (the default).
+    Each flight is flanked by the bare pymavlink ping-pong (``tools/mavlink_ceiling.py``) measured just
+    before and just after it, and reported as a fraction of their mean: the machine's speed drifts
+    within minutes, a ratio of neighbours does not."""
     out = {}
     for variant, extra in (("bare", ["--no-log", "--no-zenoh"]), ("mcap+zenoh", [])):
         out[variant] = _loop_runs(duration, repeat, extra)
     med = out["bare"]
     return {"benchmark": "loop", "duration_s": duration, "repeat": repeat, "lockstep": med, "variants": out,
-            "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
-            "targets": {"latency_p99_ms_max": 2.0, "wall_s_max_150s_flight": 15.0,
-                        "met": med["latency_p99_ms"] <= 2.0 and (duration != 150.0 or med["wall_s_launch_to_summary"] <= 15.0)}}
+            "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+            "targets": {"latency_p99_ms_max": 1.0, "wall_s_max_150s_flight": 15.0, "fraction_of_ceiling_bare_min": 0.6,
+                        "fraction_of_ceiling_logged_min": 0.5,
+                        "met": med["latency_p99_ms"] <= 1.0 and (duration != 150.0 or med["wall_s_launch_to_summary"] <= 15.0)
+                        and med["fraction_of_ceiling"] >= 0.6 and out["mcap+zenoh"]["fraction_of_ceiling"] >= 0.5}}
 
 
 def _loop_runs(duration: float, repeat: int, extra: list[str]) -> dict:
+    from tools.mavlink_ceiling import ping_pong
+
     runs = []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
@@ -271,18 +291,27 @@ def _loop_runs(duration: float, repeat: int, extra: list[str]) -> dict:
                 "--quiet", "--duration", f"{duration:g}", "--json", str(out), *extra]
             if not extra:
                 cmd += ["--log", str(Path(tmp) / "flight.mcap")]
+            before = ping_pong()["round_trips_per_s"]
             t0 = time.perf_counter()
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
             wall = time.perf_counter() - t0
+            after = ping_pong()["round_trips_per_s"]
             d = json.loads(out.read_text())
+        ticks_per_s = d["ticks"] / d["flight_wall_s"]  # from the armed tick to the summary
+        ceiling = (before + after) / 2
         runs.append({"wall_s_launch_to_summary": wall, "realtime_factor_user_view": duration / wall,
                      "controller_realtime_factor": d["realtime_factor"], "ticks": d["ticks"],
+                     "ticks_per_s": ticks_per_s, "ceiling_round_trips_per_s": [before, after],
+                     "fraction_of_ceiling": ticks_per_s / ceiling,
                      "latency_median_ms": d["tick_latency_ms"]["median"], "latency_p99_ms": d["tick_latency_ms"]["p99"],
                      "J1": d["J1"], "J2": d["J2"]})
-        print(f"  {duration:g}-s flight {' '.join(extra) or '(log + zenoh)'}: {wall:.1f} s wall, latency median "
-              f"{runs[-1]['latency_median_ms']:.3f} ms, p99 {runs[-1]['latency_p99_ms']:.3f} ms", file=sys.stderr)
+        print(f"  {duration:g}-s flight {' '.join(extra) or '(log + zenoh)'}: {wall:.1f} s wall, {ticks_per_s:.0f} ticks/s "
+              f"= {runs[-1]['fraction_of_ceiling']:.2f} of the ceiling ({before:.0f} / {after:.0f} round trips/s before / "
+              f"after), latency median {runs[-1]['latency_median_ms']:.3f} ms, p99 {runs[-1]['latency_p99_ms']:.3f} ms",
+              file=sys.stderr)
     runs.sort(key=lambda r: r["wall_s_launch_to_summary"])
-    return dict(runs[len(runs) // 2], all_runs_wall_s=[r["wall_s_launch_to_summary"] for r in runs])
+    return dict(runs[len(runs) // 2], all_runs_wall_s=[r["wall_s_launch_to_summary"] for r in runs],
+                all_runs_fraction_of_ceiling=[r["fraction_of_ceiling"] for r in runs])
 
 
 def bench_telemetry(duration: float) -> dict:
