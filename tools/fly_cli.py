@@ -87,7 +87,9 @@ def main(argv: list[str] | None = None) -> int:
                                    "--sensors", args.sensors, "--sensor-seed", str(args.seed),
                                    *(["--vehicle", args.vehicle] if args.vehicle else [])]
         if not args.realtime:
-            sitl += ["--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}"]
+            sitl += ["--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}",
+                     # with a log, its writer process needs the spare core the vehicle's busy-poll would take
+                     *(["--lockstep-spin", "0"] if log_path else [])]
         # --heartbeat-timeout: uav-fly started the vehicle and watches it (it says so if it dies), so the
         # companion waits as long as a first start takes (numba compiles the kernels on a fresh install)
         ctl = program("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
