@@ -126,6 +126,10 @@ class Companion:
         self.refusals_contradicted = 0  # refusals of a pending command followed by its acceptance (not ours)
         self._deferred = None  # telemetry tick waiting for the arm ACK
         self._arm_stamp: int | None = None  # [ms] the tick the (last) arm command went out at
+        # [ms] the tick of an arm command that got no answer, and [s] when its wait ran out: the vehicle
+        # may have armed on it (its ACK lost), so the scenario clock starts there, not at the retry,
+        # unless a heartbeat since says disarmed
+        self._arm_unanswered: tuple[int, float] | None = None
         self._last_rx = time.monotonic()
         self._last_tel = time.monotonic()
         self._last_hb_sent = 0.0
@@ -291,11 +295,14 @@ class Companion:
             return
         armed = bool(hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         if self.phase is Phase.ARM:
+            if not armed and self._arm_unanswered is not None and time.monotonic() > self._arm_unanswered[1]:
+                self._arm_unanswered = None  # disarmed after that command's wait: it was not obeyed
             if armed and self.dialect.in_offboard(hb) and self._arm_stamp is not None:
                 self._pending, self._deferred, self._refused = None, None, None
                 resuming = self._t0_ms is not None
                 if not resuming:
-                    self._t0_ms = self._arm_stamp
+                    self._t0_ms = self._arm_unanswered[0] if self._arm_unanswered is not None else self._arm_stamp
+                self._arm_unanswered = None
                 self.phase = Phase.FLY
                 self.say("offboard control resumed (the vehicle's heartbeat says armed in offboard)" if resuming else
                          f"the vehicle's heartbeat says armed in offboard (its ACK was lost): scenario clock "
@@ -306,6 +313,16 @@ class Companion:
             return
         if not armed or not self.dialect.in_offboard(hb):
             self._left_offboard = True
+
+    def _expire_pending(self, now: float) -> None:
+        """A command unanswered for 1 s counts as FAILED. An arm that got no answer may have been obeyed
+        (its ACK lost): its tick is kept for the scenario clock until a heartbeat says disarmed."""
+        if not self._pending or now <= self._pending[1]:
+            return
+        if (self._pending[0] == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and self.phase is Phase.ARM
+                and self._arm_unanswered is None and self._arm_stamp is not None):
+            self._arm_unanswered = (self._arm_stamp, now)
+        self._on_ack(self._pending[0], mavlink2.MAV_RESULT_FAILED)
 
     def _on_ack(self, command: int, result: int) -> None:
         self._pending, self._refused = None, None
@@ -400,8 +417,7 @@ class Companion:
                 self._heartbeat()
                 self._maybe_tick(now)
                 self._settle_refusal(now)
-                if self._pending and now > self._pending[1]:
-                    self._on_ack(self._pending[0], mavlink2.MAV_RESULT_FAILED)
+                self._expire_pending(now)
         except KeyboardInterrupt:
             self.exit_reason = "interrupted"
             raise
@@ -619,11 +635,18 @@ class Companion:
         # (again after a resume: the filter starts from the position it is given, nothing from before the gap)
         self._velocity = ConsistentVelocity(omega=bw) if bw is not None else None
         if self._t0_ms is not None:  # resuming after a failsafe: the scenario clock keeps running
+            self._arm_unanswered = None
             self.phase = Phase.FLY
             self.say("offboard control resumed")
             self._fly_tick(stamp, self._att, self._pos, time.monotonic())
             return
-        self._t0_ms = stamp
+        if self._arm_unanswered is not None:  # an earlier arm's ACK was lost: the vehicle armed then
+            self._t0_ms = self._arm_unanswered[0]
+            self.say(f"an earlier arm command got no answer and no heartbeat since says disarmed: scenario clock "
+                     f"started at it, {(stamp - self._t0_ms) / 1000.0:.2f} s ago")
+        else:
+            self._t0_ms = stamp
+        self._arm_unanswered = None
         self.flight_start = time.monotonic()
         self.phase = Phase.FLY
         self.say("armed in offboard: scenario clock started, the controller flies")

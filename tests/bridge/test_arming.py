@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import common as m2
 
 from bridge.companion import CompanionError, Phase
-from tests.bridge.test_fuzz_companion import PARAMS, Rig, wire
+from tests.bridge.test_fuzz_companion import PARAMS, Rig, vehicle_heartbeat, wire
 
 PREARM = m2.MAV_SYS_STATUS_PREARM_CHECK
 GPS = m2.MAV_SYS_STATUS_SENSOR_GPS
@@ -122,3 +122,26 @@ def test_px4_says_not_ready_by_leaving_the_prearm_bit_out_of_health():
     assert rig.comp.prearm_state() == "SYS_STATUS: pre-arm checks failing (unhealthy: gps)"
     rig.comp._handle(wire(m2.MAVLink_sys_status_message(GPS, GPS, GPS | PREARM, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)))
     assert rig.comp.prearm_state() == ""
+
+
+@pytest.mark.parametrize("disarmed_heartbeat", [False, True], ids=["ack-lost", "command-lost"])
+def test_an_unanswered_arm_starts_the_clock_where_the_vehicle_armed(disarmed_heartbeat):
+    # the arm command goes out at tick S1 and nothing answers within 1 s; the retry at S2 is accepted.
+    # ACK lost: the vehicle armed at S1 (its scenario clock started then), so the companion's clock starts
+    # at S1, not 1 s or more late at S2 (test_link_faults saw that: 0.16-1.4 m instead of 0.085 m). Command
+    # lost: a heartbeat after the wait says disarmed, so the vehicle armed on the retry: S2
+    rig = _waiting_for_the_arm_ack(ack_grace=0.0)
+    rig.comp.cfg.arm_retry = 0.0
+    s1 = rig.comp._arm_stamp
+    rig.comp._pending = (rig.pending(), time.monotonic() - 0.01)  # its 1-s wait has run out
+    rig.comp._expire_pending(time.monotonic())
+    assert rig.comp.phase is Phase.ARM and rig.comp.arm_refusals == 1 and rig.pending() is None
+    if disarmed_heartbeat:
+        time.sleep(0.01)
+        rig.comp._handle(vehicle_heartbeat(armed=False, main_mode=6, sub=0))
+    while rig.pending() != m2.MAV_CMD_COMPONENT_ARM_DISARM:
+        rig.clean_tick()
+    s2 = rig.comp._arm_stamp
+    assert s2 > s1
+    rig.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert rig.comp.phase is Phase.FLY and rig.comp._t0_ms == (s2 if disarmed_heartbeat else s1)

@@ -59,7 +59,8 @@ def test_lossy_delayed_flooded_link_flight_completes_close_to_the_clean_one(tmp_
     # transient. It also fails when the ARM ACK is lost (3 of 22 faulty 12- and 20-s flights: uav-ctl says
     # "arming refused (result 4); retrying" and starts its clock 1 s or more after the vehicle was armed,
     # which has flown neutral setpoints, tilted, since: 0.16-1.4 m, J1 400-4000), as the old J1 check did;
-    # that is for bridge/companion.py to mend, not for this bound to allow
+    # mended in bridge/companion.py (an unanswered arm keeps its tick: tests/bridge/test_arming.py), not
+    # allowed by this bound
     assert faulty["rms_pos_after_10s"] <= 1.25 * clean["rms_pos_after_10s"], (
         faulty["rms_pos_after_10s"], clean["rms_pos_after_10s"], faulty["J1"], clean["J1"])
     assert faulty["link"]["garbage_bytes"] > 0 or faulty["link"]["bad_frames"] > 0  # the flood arrived, was skipped
