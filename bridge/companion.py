@@ -300,9 +300,9 @@ class Companion:
             if armed and self.dialect.in_offboard(hb) and self._arm_stamp is not None:
                 self._pending, self._deferred, self._refused = None, None, None
                 resuming = self._t0_ms is not None
-                if not resuming:
-                    self._t0_ms = self._arm_unanswered[0] if self._arm_unanswered is not None else self._arm_stamp
-                self._arm_unanswered = None
+                armed_at = self._armed_at(self._arm_stamp)
+                if not resuming:  # (resuming, the scenario clock runs on)
+                    self._t0_ms = armed_at
                 self.phase = Phase.FLY
                 self.say("offboard control resumed (the vehicle's heartbeat says armed in offboard)" if resuming else
                          f"the vehicle's heartbeat says armed in offboard (its ACK was lost): scenario clock "
@@ -313,6 +313,12 @@ class Companion:
             return
         if not armed or not self.dialect.in_offboard(hb):
             self._left_offboard = True
+
+    def _armed_at(self, stamp: int) -> int:
+        """[ms] the tick the vehicle armed at, ``stamp`` unless an earlier arm went unanswered (its ACK
+        lost); that earlier one is used up."""
+        earlier, self._arm_unanswered = self._arm_unanswered, None
+        return earlier[0] if earlier is not None else stamp
 
     def _expire_pending(self, now: float) -> None:
         """A command unanswered for 1 s counts as FAILED. An arm that got no answer may have been obeyed
@@ -640,13 +646,10 @@ class Companion:
             self.say("offboard control resumed")
             self._fly_tick(stamp, self._att, self._pos, time.monotonic())
             return
-        if self._arm_unanswered is not None:  # an earlier arm's ACK was lost: the vehicle armed then
-            self._t0_ms = self._arm_unanswered[0]
-            self.say(f"an earlier arm command got no answer and no heartbeat since says disarmed: scenario clock "
-                     f"started at it, {(stamp - self._t0_ms) / 1000.0:.2f} s ago")
-        else:
-            self._t0_ms = stamp
-        self._arm_unanswered = None
+        if self._arm_unanswered is not None:
+            self.say("an earlier arm command got no answer and no heartbeat since says disarmed: scenario clock "
+                     f"started at it, {(stamp - self._arm_unanswered[0]) / 1000.0:.2f} s ago")
+        self._t0_ms = self._armed_at(stamp)
         self.flight_start = time.monotonic()
         self.phase = Phase.FLY
         self.say("armed in offboard: scenario clock started, the controller flies")

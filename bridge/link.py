@@ -103,7 +103,7 @@ class UdpLink(MavLink):
     """udpin / udpout over one UDP socket, each datagram parsed on its own."""
 
     def __init__(self, bind: tuple[str, int], remote: tuple[str, int] | None, sysid: int, compid: int,
-                 signing_key: bytes | None = None, want_sysid: int | None = None) -> None:
+                 signing_key: bytes | None = None, want_sysid: int | None = None, spin: float = 0.0003) -> None:
         super().__init__(sysid, compid, signing_key, want_sysid)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -114,7 +114,7 @@ class UdpLink(MavLink):
                             "companion (uav-ctl, MAVSDK, MAVProxy) using it? choose another --connect port") from None
         self.sock.setblocking(False)
         self.remote = remote
-        self.spin = 0.0003  # [s] busy-poll before sleeping (see recv)
+        self.spin = spin  # [s] busy-poll before sleeping (see recv)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -211,8 +211,9 @@ class MavutilLink(MavLink):
 
 
 def open_link(conn: str, sysid: int = 245, compid: int = ONBOARD_COMPID, signing_key: bytes | None = None,
-              want_sysid: int | None = None) -> MavLink:
-    """Open a pymavlink-style connection string (udpin:, udpout:, udp:, tcp:, or a serial device)."""
+              want_sysid: int | None = None, spin: float = 0.0003) -> MavLink:
+    """Open a pymavlink-style connection string (udpin:, udpout:, udp:, tcp:, or a serial device);
+    ``spin`` [s]: how long a UDP link busy-polls before it sleeps (0: never; stream links do not)."""
     kind, _, rest = conn.partition(":")
     if kind in ("udpin", "udp", "udpout"):
         host, _, port = rest.rpartition(":")
@@ -222,8 +223,8 @@ def open_link(conn: str, sysid: int = 245, compid: int = ONBOARD_COMPID, signing
             raise LinkError(f"--connect {conn!r}: expected {kind}:HOST:PORT") from None
         if kind == "udpout":
             return UdpLink(("0.0.0.0" if addr[0] not in ("127.0.0.1", "localhost") else "127.0.0.1", 0), addr,
-                           sysid, compid, signing_key, want_sysid)
-        return UdpLink(addr, None, sysid, compid, signing_key, want_sysid)
+                           sysid, compid, signing_key, want_sysid, spin)
+        return UdpLink(addr, None, sysid, compid, signing_key, want_sysid, spin)
     if kind in ("tcp", "tcpin") or conn.startswith("/dev/") or conn.upper().startswith("COM"):
         device, _, baud = conn.partition(",")
         return MavutilLink(device, sysid, compid, signing_key, want_sysid, int(baud) if baud else 57600)

@@ -68,9 +68,7 @@ class PaperDisturbance:
             return np.zeros((len(t), 6))
         on = self.active(t)
         a = np.stack([0.2 * np.sin(0.1 * t), 0.2 * np.cos(0.1 * t), np.full(t.shape, 0.1)], axis=-1)
-        a *= on[:, None]
-        if self.amplitude != 1.0:
-            a *= self.amplitude
+        a *= on[:, None] * self.amplitude  # (x 1.0 is exact: the paper's a(t) to the last bit)
         return np.concatenate([a, a], axis=1)
 
 

@@ -162,16 +162,21 @@ def _median_of(runs: list[dict], key: str) -> dict:
     return out
 
 
-def _beside_the_ceiling(model: str, steps: int) -> dict:
-    """One lockstep run flanked by the bare pymavlink ping-pong (tools/mavlink_ceiling.py) just before
-    and after it; its control periods per second as a fraction of their mean."""
+def _flanked(run):  # noqa: ANN001, ANN202 - run() -> its result
+    """``run()`` between two bare pymavlink ping-pongs (tools/mavlink_ceiling.py): its result and the
+    round trips per second just before and just after it."""
     from tools.mavlink_ceiling import ping_pong
 
     before = ping_pong()["round_trips_per_s"]
-    r = _lockstep(model, steps)
-    after = ping_pong()["round_trips_per_s"]
-    return dict(r, ceiling_round_trips_per_s=[before, after],
-                fraction_of_ceiling=r["control_periods_per_s"] / ((before + after) / 2))
+    result = run()
+    return result, [before, ping_pong()["round_trips_per_s"]]
+
+
+def _beside_the_ceiling(model: str, steps: int) -> dict:
+    """One lockstep run beside the ceiling; its control periods per second as a fraction of the mean of
+    the two ping-pongs around it."""
+    r, ceiling = _flanked(lambda: _lockstep(model, steps))
+    return dict(r, ceiling_round_trips_per_s=ceiling, fraction_of_ceiling=r["control_periods_per_s"] / np.mean(ceiling))
 
 
 def bench_sitl(seconds: float, steps: int, repeat: int) -> dict:
@@ -279,9 +284,14 @@ def bench_loop(duration: float, repeat: int) -> dict:
                         and med["fraction_of_ceiling"] >= 0.6 and out["mcap+zenoh"]["fraction_of_ceiling"] >= 0.5}}
 
 
-def _loop_runs(duration: float, repeat: int, extra: list[str]) -> dict:
-    from tools.mavlink_ceiling import ping_pong
+def _timed_run(cmd: list[str]) -> float:
+    """Run ``cmd`` (quiet, must succeed); its wall time [s]."""
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
+    return time.perf_counter() - t0
 
+
+def _loop_runs(duration: float, repeat: int, extra: list[str]) -> dict:
     runs = []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
@@ -291,11 +301,7 @@ def _loop_runs(duration: float, repeat: int, extra: list[str]) -> dict:
                 "--quiet", "--duration", f"{duration:g}", "--json", str(out), *extra]
             if not extra:
                 cmd += ["--log", str(Path(tmp) / "flight.mcap")]
-            before = ping_pong()["round_trips_per_s"]
-            t0 = time.perf_counter()
-            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
-            wall = time.perf_counter() - t0
-            after = ping_pong()["round_trips_per_s"]
+            wall, (before, after) = _flanked(lambda: _timed_run(cmd))
             d = json.loads(out.read_text())
         ticks_per_s = d["ticks"] / d["flight_wall_s"]  # from the armed tick to the summary
         ceiling = (before + after) / 2

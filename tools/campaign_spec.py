@@ -125,10 +125,10 @@ class Campaign:
                 key = _canonical({"seed": seed, "factor": factor, "sample_seed": self.sample_seed})
                 rng = np.random.default_rng(int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little"))
                 value = dist.draw(rng)
-                if not (value >= 0 if factor in ZERO_SCALES else value > 0):
+                if not _in_range(factor, value):
                     raise CampaignFileError(
                         f"{self.source}: [factors] {factor} drew {value:g} for seed {seed}, a scale must be "
-                        f"{'>= 0' if factor in ZERO_SCALES else '> 0'}; narrow the distribution")
+                        f"{_range_text(factor)}; narrow the distribution")
                 cell[factor] = value
             case = FlightCase(duration=self.duration, seed=int(seed), **cell)
             out.append(Flight(flight_id(case), case))
@@ -153,12 +153,18 @@ def _fail(source: str, what: str) -> CampaignFileError:
     return CampaignFileError(f"{source}: {what}")
 
 
+def _in_range(name: str, v: float) -> bool:
+    """A scale's allowed values: > 0, or >= 0 for those of :data:`ZERO_SCALES`."""
+    return v >= 0 if name in ZERO_SCALES else v > 0
+
+
+def _range_text(name: str) -> str:
+    return ">= 0" if name in ZERO_SCALES else "> 0"
+
+
 def _scale(source: str, name: str, v: object) -> float:
-    low = 0 if name in ZERO_SCALES else None
-    if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-            or (v < 0 if low == 0 else v <= 0)):
-        raise _fail(source, f"[factors] {name} = {v!r}: a scale must be a finite number "
-                            f"{'>= 0' if low == 0 else '> 0'} (1.0: nominal)")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not _in_range(name, v):
+        raise _fail(source, f"[factors] {name} = {v!r}: a scale must be a finite number {_range_text(name)} (1.0: nominal)")
     return float(v)
 
 
@@ -198,9 +204,9 @@ def _factor(source: str, name: str, spec: object) -> tuple | Distribution:
                 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in ab)):
             raise _fail(source, f"[factors] {name}: {kind} takes two finite numbers, got {ab!r}")
         a, b = float(ab[0]), float(ab[1])
-        if kind == "uniform" and not (0 <= a < b if name in ZERO_SCALES else 0 < a < b):
-            raise _fail(source, f"[factors] {name}: uniform = [LOW, HIGH] needs "
-                                f"{'0 <= LOW' if name in ZERO_SCALES else '0 < LOW'} < HIGH, got {ab!r}")
+        if kind == "uniform" and not (_in_range(name, a) and a < b):
+            raise _fail(source, f"[factors] {name}: uniform = [LOW, HIGH] needs 0 {'<=' if name in ZERO_SCALES else '<'} LOW < HIGH, "
+                                f"got {ab!r}")
         if kind == "normal" and not (a > 0 and b > 0):
             raise _fail(source, f"[factors] {name}: normal = [MEAN, SD] needs MEAN > 0 and SD > 0, got {ab!r}")
         return Distribution(kind, a, b)

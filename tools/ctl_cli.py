@@ -92,11 +92,10 @@ def main(argv: list[str] | None = None) -> int:
                 check_writable(path, option, make_dirs=option == "--log")
         if args.zenoh_config and not args.no_zenoh:
             check_readable(args.zenoh_config, "--zenoh-config file")
-        link = open_link(args.connect, sysid=args.sysid, signing_key=key, want_sysid=args.target_sysid)
-        if args.log and hasattr(link, "spin"):
-            # the log's writer process needs the spare core: a busy-poll would take it (150-s lockstep
-            # flight with the log, 2 cores: 15-17 s wall without the spin, 18-20 s with it)
-            link.spin = 0.0
+        # with a log, its writer process needs the spare core a busy-poll would take (150-s lockstep flight
+        # with the log, 2 cores: 15-17 s wall without the spin, 18-20 s with it)
+        link = open_link(args.connect, sysid=args.sysid, signing_key=key, want_sysid=args.target_sysid,
+                         spin=0.0 if args.log else 0.0003)
     except INPUT_ERRORS as exc:
         return fail("uav-ctl", exc)
     model = NominalModel.from_vehicle(vehicle)
