@@ -256,6 +256,10 @@ class FlightLog:
             "t": t, "y": _list(y), "yd": _list(yd), "u": [] if u is None else _list(u), "ref": _list(ref),
             "ref_nodes": _list(ref_nodes), "wrap": list(wrap), "work": worked}, now)
 
+    def learner_restart(self, game: str, t: float, why: str) -> None:
+        """A learner started its data afresh before this tick's input (``uav-replay relearn`` does the same)."""
+        self.record(f"/learner/{game}/restart", "uav.learner.Restart", {"t": t, "why": why})
+
     def record(self, topic: str, schema_title: str, fields: dict[str, np.ndarray | float], t_ns: int | None = None) -> None:
         """Any JSON record (e.g. the SITL's ground truth); arrays are converted in the writer thread."""
         if not self.closed:
@@ -354,6 +358,8 @@ def _write_item(log: FlightLog, parser, games, prev, item: tuple):  # noqa: ANN0
         log._record("/controller/status", "uav.controller.Status", item[1], item[2])
     elif kind == "cost":
         log._record("/controller/cost", "uav.controller.Cost", item[1], item[2])
+    elif kind == "record":  # (kind, topic, schema title, fields, t_ns)
+        log._record(*item[1:])
     elif kind == "input_packed":
         v = np.frombuffer(item[2], dtype=np.float64)
         wrap = tuple(int(i) for i in np.flatnonzero(v[43:46]))
@@ -433,6 +439,9 @@ class ProcessFlightLog:
 
     def cost(self, fields: dict) -> None:
         self._put(("cost", fields, time.time_ns()))
+
+    def learner_restart(self, game: str, t: float, why: str) -> None:
+        self._put(("record", f"/learner/{game}/restart", "uav.learner.Restart", {"t": t, "why": why}, time.time_ns()))
 
     def learner_input(self, game: str, args: tuple, worked: bool) -> None:
         t, y, yd, u, ref, ref_nodes, wrap = args

@@ -145,6 +145,11 @@ class InstrumentRecord:
     def intervals(self) -> int:
         return self._n
 
+    def fresh(self) -> "InstrumentRecord":
+        """An empty record of the same probes, period, window and critic terms."""
+        groups = [self.freqs[self._group == g] for g in range(int(self._group.max()) + 1)]
+        return InstrumentRecord(groups, self.dt, self.window, self.terms)
+
     def add(self, t0: float, ref_nodes: np.ndarray, y_nodes: np.ndarray, scale: np.ndarray) -> None:
         """One interval of dt from t0 [s]; ``scale``: each probe's amplitude multiple over it."""
         amp = np.asarray(scale, dtype=float)[self._group]

@@ -68,6 +68,9 @@ class ModelFreeSettings:
     #: thread meanwhile (seconds on a long flight), and the attempt starts on that tick whatever the machine,
     #: waiting there if they are not done yet (0: computed at once, on the control thread)
     instrument_lead_s: float = 5.0
+    #: find the actuator's first-order lag from the data (controller/input_lag.py) and feed the learner the
+    #: command filtered by it; the data so far are dropped once a lag > 0 is found (False: the command as is)
+    input_lag: bool = True
     estimator: str = "ls"  # "ls": least squares on the rows; "iv": instrumental variables from the probe
     #   and the reference (removes the bias of slow sensor noise; see controller/instruments.py);
     #   "iv-position": the controller's, IV for the position game and least squares for the attitude game

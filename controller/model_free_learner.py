@@ -198,6 +198,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         self.rejected_samples = 0  # ticks refused because an input was not finite
         self.gated_windows = 0  # complete windows the calm-phase gate refused
         self.bridged_samples = 0  # lost samples integrated over instead of dropping every open window
+        self.restarts: list[str] = []  # why the data were started afresh (discard_data)
         self._init_iteration(K0)
         self.max_retries = mf.max_retries
         if mf.estimator not in ("ls", "iv"):
@@ -390,6 +391,26 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._inst_job = None  # a flight's computation still under way is not this attempt's
         self._init_iteration(self._K_start)
         self.max_retries = mf.max_retries
+
+    def discard_data(self, why: str) -> None:
+        """Start the data afresh (e.g. its input is now seen through the actuator's lag): every window,
+        open, pending or accepted, the noise statistics and the instruments' record are dropped, and policy
+        iteration starts again from the behaviour gain; the calm gate and the sample clock go on."""
+        self.dropped_windows += int(np.count_nonzero(self._act.used)) + len(self._pending) + len(self._parts)
+        self._parts, self._pending, self._scales = [], [], []
+        self._moments, self._n_stacked = None, 0
+        self._act.used[:] = False
+        self._prev = None
+        self._run_tick = 0
+        self.noise = SampleNoise(2 * self.layout.m, self.layout.m, wrap=self.wrap)
+        if self.iv:
+            self.record = self.record.fresh()
+            self._inst_job = None
+        self._frozen = None
+        retries = self.max_retries
+        self._init_iteration(self._K_start)
+        self.max_retries = retries
+        self.restarts.append(why)
 
     # ------------------------------------------------------------------ data
     def moments(self) -> MFMoments:

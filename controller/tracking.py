@@ -35,6 +35,7 @@ from controller.disturbance_estimate import DisturbanceObserver, coupling_term
 from controller.exploration import Exploration
 from controller.gain_monitor import GainMonitor, MonitorConfig, stage_cost
 from controller.games import Game, NominalModel, attitude_game, position_game
+from controller.input_lag import InputLag, interval_integral
 from controller.irl import GAUSS_NODES, Bases
 from controller.learner import LearnerConfig, LearnerStatus, OnlineLearner
 from controller.model_free_learner import ModelFreeLearner
@@ -189,7 +190,10 @@ class GameTheoreticController:
         self._Kz = np.array(model.drag_translational) / model.mass
         self._Kt = np.array(model.drag_rotational)
         self._J = np.array(model.inertia)
-        self._last: tuple | None = None  # the model-free learners' view of the last tick: (t, |a|, ϑ, ϑ̇, u₂)
+        self._last: tuple | None = None  # the model-free learners' view of the last tick: (t, |a|, ϑ, ϑ̇, u₂, ζ̇)
+        #: the actuators' lag as the data show it (model-free): position's thrust magnitude, attitude's torque
+        self.lags = (InputLag(1, 3), InputLag(3, 3)) if self.model_free and lc.model_free.input_lag else None
+        self.learner_restarts: list[tuple[int, str]] = []  # this tick's (game, why) data restarts, for logs and replay
 
     def set_sample_times(self, stamped: bool) -> None:
         """Whether the telemetry's stamps are the instants the samples were taken (a real autopilot's
@@ -253,6 +257,7 @@ class GameTheoreticController:
                 self.events.append(lr.describe())
         # ---- learning (integrals inside each tick: the reference is ours and known exactly there)
         self.learner_inputs = []  # this tick's (game, ingest_tick arguments, worked): for logs and replay
+        self.learner_restarts = []
         if c.learn and not all(lr.done for lr in self.learners):
             offsets = c.dt * GAUSS_NODES
             nodes = [self.trajectory.sample(tel.t + o) for o in offsets]
@@ -266,7 +271,7 @@ class GameTheoreticController:
                     ref_t = np.stack([ref.pos, ref.vel])
                     ref_n = np.array([[r.pos, r.vel, r.acc] for r in nodes])
                     if self.model_free:  # the input the plant got over the last tick, everything included
-                        args = (tel.t, tel.position, tel.velocity, self._realised_u1(tel, euler_rates), ref_t, ref_n, ())
+                        args = (tel.t, tel.position, tel.velocity, self._realised_u1(tel, euler_rates, i), ref_t, ref_n, ())
                     else:  # feedforward and compensation are booked on v
                         args = (tel.t, tel.position, tel.velocity, vc.u1_applied - extra1, ref_t, ref_n, ())
                 else:
@@ -275,9 +280,7 @@ class GameTheoreticController:
                     ref_n = np.concatenate([inside, yaw_n[:, :, None]], axis=2)
                     ref_t = np.stack([att_ref, att_rate_ref])
                     if self.model_free:
-                        last = self._last
-                        u_nodes = None if last is None else np.repeat(last[4][None], len(GAUSS_NODES), axis=0)
-                        args = (tel.t, tel.euler, euler_rates, u_nodes, ref_t, ref_n, (2,))
+                        args = (tel.t, tel.euler, euler_rates, self._realised_u2(tel, euler_rates, i), ref_t, ref_n, (2,))
                     else:
                         args = (tel.t, tel.euler, euler_rates, u2 - extra2, ref_t, ref_n, (2,))
                 if self.model_free:
@@ -304,7 +307,8 @@ class GameTheoreticController:
         self._ticks += 1
         if self.model_free:
             a = vc.u1_applied + np.array([0.0, 0.0, m.gravity])
-            self._last = (tel.t, float(np.linalg.norm(a)), tel.euler.copy(), euler_rates.copy(), np.array(u2, dtype=float))
+            self._last = (tel.t, float(np.linalg.norm(a)), tel.euler.copy(), euler_rates.copy(), np.array(u2, dtype=float),
+                          np.array(tel.velocity, dtype=float))
         return ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
                              vc.u1_applied, u2, ref, self.learned)
 
@@ -330,11 +334,12 @@ class GameTheoreticController:
             return False
         return not (self.model_free and self.cfg.learn and not self.learners[i].done)
 
-    def _realised_u1(self, tel: Telemetry, euler_rates: np.ndarray) -> np.ndarray | None:
+    def _realised_u1(self, tel: Telemetry, euler_rates: np.ndarray, i: int) -> np.ndarray | None:
         """u₁ = ‖a‖ R(ϑ(τ)) b_z - g b_z at the Gauss nodes of the last tick [m/s², ENU]: the specific
-        force the controller commanded (‖a‖ = F/m, held) along the thrust axis the vehicle *measured*
-        (ϑ between the two samples as :func:`controller.irl_kernels.interpolate` does: rates linear,
-        angles their trapezoid), so the attitude loop's lag is in the input, not in an unknown v."""
+        force the controller commanded (‖a‖ = F/m, held; seen through the thrust's lag where one was
+        found) along the thrust axis the vehicle *measured* (ϑ between the two samples as
+        :func:`controller.irl_kernels.interpolate` does: rates linear, angles their trapezoid), so the
+        attitude loop's lag is in the input, not in an unknown v."""
         last = self._last
         if last is None or not tel.t > last[0]:
             return None
@@ -342,7 +347,37 @@ class GameTheoreticController:
         s = GAUSS_NODES[:, None]
         e0, r0, r1 = last[2], last[3], euler_rates
         eul = e0[None] + 0.5 * s * h * ((2.0 - s) * r0[None] + s * r1[None])
-        return last[1] * frames.thrust_axis(eul) - np.array([0.0, 0.0, self.model.gravity])
+        axis, g = frames.thrust_axis(eul), np.array([0.0, 0.0, self.model.gravity])
+        if self.lags is None:
+            return last[1] * axis - g
+        cmd = np.array([last[1]])
+        every = self.lags[i].nodes(h, cmd)[:, :, :1] * axis[None] - g  # (candidates, G, 3)
+        return self._through_lag(i, h, last[5], tel.velocity, every, cmd)
+
+    def _realised_u2(self, tel: Telemetry, euler_rates: np.ndarray, i: int) -> np.ndarray | None:
+        """u₂ at the Gauss nodes of the last tick [N m]: the torque commanded (held), seen through the
+        actuators' lag where one was found."""
+        last = self._last
+        if last is None or not tel.t > last[0]:
+            return None
+        if self.lags is None:
+            return np.repeat(last[4][None], len(GAUSS_NODES), axis=0)
+        h = tel.t - last[0]
+        return self._through_lag(i, h, last[3], euler_rates, self.lags[i].nodes(h, last[4]), last[4])
+
+    def _through_lag(self, i: int, h: float, yd0: np.ndarray, yd1: np.ndarray, every: np.ndarray,
+                     cmd: np.ndarray) -> np.ndarray:
+        """Game i's input over the last interval of h [s] as its learner sees it: ``every`` candidate
+        lag's (c, G, m) fitted against the rates yd0 -> yd1; the command ``cmd`` held moves the filters
+        on. When the choice falls on a lag > 0, the learner starts its data afresh."""
+        lag = self.lags[i]
+        if lag.observe(self._last[0], h, yd0, yd1, interval_integral(every, h)):
+            self.events.append(f"{self.learners[i].name}: {lag.reason}")
+            if lag.tau > 0:
+                self.learners[i].discard_data(lag.reason)
+                self.learner_restarts.append((i, lag.reason))
+        lag.advance(h, cmd)
+        return lag.chosen(every)
 
     def _observe(self, tel, ref, att_ref, att_rate_ref, xi1, xi2, vc, u2) -> None:  # noqa: ANN001
         """Feed the disturbance observers, removing what the controller knows over the last period."""

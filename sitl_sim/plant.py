@@ -70,6 +70,7 @@ class VehicleState:
     on_ground: bool
     thrust: float  # collective thrust applied [N]
     rotor_speeds: np.ndarray | None = None
+    torque: np.ndarray | None = None  # body torque the rotors make now, FLU [N m] (rigid body; None: as commanded)
 
     def specific_force(self, gravity: float) -> np.ndarray:
         """What an accelerometer reads, body FLU [m/s²]: Rᵀ (a + g e_z) (on the ground: Rᵀ g e_z)."""
@@ -252,7 +253,15 @@ class RigidBodyPlant(_KernelPlant):
             on_ground=bool(self.aux[3] > 0.5),
             thrust=float(self.aux[5]),
             rotor_speeds=x[13:17].copy(),
+            torque=self.rotor_torque(x[13:17]),
         )
+
+    def rotor_torque(self, omega: np.ndarray) -> np.ndarray:
+        """Body torque FLU [N m] of rotor speeds ω (4,) [rad/s] through the '+' layout (as the kernel)."""
+        r = self.vehicle.rotors
+        f = r.thrust_coefficient * np.asarray(omega, dtype=float) ** 2
+        return np.array([r.arm_length * (f[1] - f[3]), r.arm_length * (f[2] - f[0]),
+                         r.yaw_coefficient * (f[0] - f[1] + f[2] - f[3])])
 
 
 PLANTS: dict[str, type[_KernelPlant]] = {"paper": PaperPlant, "rigid": RigidBodyPlant}

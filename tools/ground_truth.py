@@ -78,7 +78,8 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
                    thrust: np.ndarray, torque: np.ndarray, d_force: np.ndarray, d_torque: np.ndarray,
                    nominal_mass: float, gravity: float, thrust_scale: float = 1.0,
                    torque_scale: np.ndarray | float = 1.0, mask: np.ndarray | None = None,
-                   costs: tuple[Costs, Costs] | None = None) -> tuple[Identified, Identified]:
+                   costs: tuple[Costs, Costs] | None = None,
+                   realised: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Identified, Identified]:
     """Identify both games from per-tick truth (ENU/FLU, SI): t (N,); velocity, euler, euler_rates (N, 3);
     thrust [N] and torque (N, 3) [N m] *as the companion commanded them*, held from each tick; the
     disturbance force [N] and torque [N m] the simulator applied at each tick; ``mask`` (N-1,) picks
@@ -88,13 +89,24 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
     The position input is the companion's u₁ = (F/m_n) R(ϑ) b_z - g b_z along the *true* thrust axis
     (trapezoid over the tick) plus the external force in the same units (d/(m_n s_F), so that B
     multiplies both alike); the attitude input is u₂ + d_ϑ/s_τ.
+
+    ``realised``: the thrust (N,) [N] and torque (N, 3) [N m] the actuators *made* at each tick (the rigid
+    body's rotors lag their command), integrated by the trapezoid in place of the commands: the game of
+    the body, without the actuators' lag (which a learner finds from the data; controller/input_lag.py).
     """
     costs = costs or (Costs.paper(), Costs.paper())
     h = np.diff(t)[:, None]
     axis = frames.thrust_axis(euler)  # (N, 3)
-    u1 = (thrust[:-1, None] / nominal_mass) * 0.5 * (axis[:-1] + axis[1:]) - np.array([0.0, 0.0, gravity])
+    if realised is None:  # the commands, held over each tick
+        u1 = (thrust[:-1, None] / nominal_mass) * 0.5 * (axis[:-1] + axis[1:]) - np.array([0.0, 0.0, gravity])
+        tq = torque[:-1]
+    else:
+        f = np.asarray(realised[0], dtype=float)[:, None] * axis / (nominal_mass * thrust_scale)
+        u1 = 0.5 * (f[:-1] + f[1:]) - np.array([0.0, 0.0, gravity])
+        tau = np.asarray(realised[1], dtype=float) / np.broadcast_to(torque_scale, 3)
+        tq = 0.5 * (tau[:-1] + tau[1:])
     u1 = (u1 + 0.5 * (d_force[:-1] + d_force[1:]) / (nominal_mass * thrust_scale)) * h
-    u2 = (torque[:-1] + 0.5 * (d_torque[:-1] + d_torque[1:]) / np.broadcast_to(torque_scale, 3)) * h
+    u2 = (tq + 0.5 * (d_torque[:-1] + d_torque[1:]) / np.broadcast_to(torque_scale, 3)) * h
     k = np.ones(len(h), dtype=bool) if mask is None else np.asarray(mask, dtype=bool).copy()
     # an interval in which the disturbance switches on or off is not integrated by its two end samples
     d = np.hstack([d_force, d_torque])

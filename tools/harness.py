@@ -48,7 +48,7 @@ class FlightLog:
     tick_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # controller time of each tick [s]
     extra: dict = field(default_factory=dict)
     truth: dict = field(default_factory=dict)  # the plant's state at each tick (evaluation only): position,
-    #                                            velocity, euler, euler_rates (N, 3), and torque (N, 3) applied [N m]
+    #   velocity, euler, euler_rates (N, 3); the rigid body's thrust (N,) [N] and body torque (N, 3) [N m] its rotors made
 
     def identified_games(self, vehicle: VehicleParams, nominal: VehicleParams, t_from: float = 10.0,
                          calm_margin: float | None = 6.0):
@@ -73,7 +73,7 @@ class FlightLog:
                              "identify the plant's games from")
         return identify_games(self.t, tr["velocity"], tr["euler"], tr["euler_rates"], self.thrust, self.u2,
                               self.truth_disturbance[:, :3], self.truth_disturbance[:, 3:], nominal.body.mass,
-                              vehicle.body.gravity, mask=mask)
+                              vehicle.body.gravity, mask=mask, realised=(tr["thrust"], tr["torque"]) if "thrust" in tr else None)
 
 
 class Controller:
@@ -114,7 +114,7 @@ def fly(
     fmax32, tmax32 = float(np.float32(fmax)), np.asarray(tmax, dtype=np.float32).astype(float)
     n = int(round(duration / dt))
     rec = {k: [] for k in ("pos", "ref", "eul", "refeul", "xi1", "xi2", "u1", "u2", "F", "learned",
-                           "t_pos", "t_vel", "t_eul", "t_eulr")}
+                           "t_pos", "t_vel", "t_eul", "t_eulr", "t_F", "t_tau")}
     f = np.empty(19)
     wall0 = time.perf_counter()
     ctrl_s = 0.0
@@ -154,6 +154,9 @@ def fly(
         rec["t_vel"].append(st.velocity)
         rec["t_eul"].append(st.euler)
         rec["t_eulr"].append(st.euler_rates)
+        if st.torque is not None:  # what the actuators make at this instant (they lag the command)
+            rec["t_F"].append(st.thrust)
+            rec["t_tau"].append(st.torque)
         if progress is not None and k % 500 == 0:
             progress(k / n)
     wall = time.perf_counter() - wall0
@@ -162,5 +165,7 @@ def fly(
     arr["d"] = scn.disturbance.sample(ts)
     metrics = flight_metrics(ts, arr["xi1"], arr["u1"], arr["xi2"], arr["u2"], arr["xi2"][:, 2], dt)
     truth = {"position": arr["t_pos"], "velocity": arr["t_vel"], "euler": arr["t_eul"], "euler_rates": arr["t_eulr"]}
+    if len(rec["t_F"]):
+        truth.update(thrust=arr["t_F"], torque=arr["t_tau"])
     return FlightLog(ts, arr["pos"], arr["ref"], arr["eul"], arr["refeul"], arr["xi1"], arr["xi2"], arr["u1"],
                      arr["u2"], arr["F"], arr["learned"], arr["d"], metrics, wall, ctrl_s, tick_s, truth=truth)

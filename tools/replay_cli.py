@@ -142,7 +142,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
             if sample_times is None and channel.topic == "/controller/status":  # its status records say it
                 sample_times = json.loads(message.data).get("sample_times")
             parts = channel.topic.split("/")
-            if len(parts) == 4 and parts[1] == "learner" and parts[3] in ("input", "iteration") and \
+            if len(parts) == 4 and parts[1] == "learner" and parts[3] in ("input", "iteration", "restart") and \
                     parts[2] in ("position", "attitude"):
                 records.append((parts[2], parts[3], json.loads(message.data)))
         cfg = LearnerConfig.from_dict(json.loads(flight["learner_config"]))
@@ -190,6 +190,9 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
             flown[game].append(d)
             continue
         lr = learners[index[game]]
+        if kind == "restart":  # the flight's learner started its data afresh here (e.g. an input lag found)
+            lr.discard_data(d["why"])
+            continue
         if lr.done:
             continue
         if gate is not None:
