@@ -107,6 +107,7 @@ def fly_case(case: Case) -> dict:
             "K_error": relative_error(it.K, sol.K) if it else None,
             "nominal_P_error": relative_error(nom.P, sol.P),
             "switched_at_s": float(log.t[log.learned[:, i].argmax()]) if log.learned[:, i].any() else None,
+            "input_lag_s": ctrl.lags[i].tau if getattr(ctrl, "lags", None) else None,  # the actuator lag it found
         }
     return row
 
