@@ -63,15 +63,16 @@ class InputLag:
     ``tau`` [s] is 0 until :meth:`observe` has seen ``end``; then the chosen candidate's, for good.
     """
 
-    def __init__(self, k: int, d: int, settings: LagSettings | None = None) -> None:
+    def __init__(self, k: int, d: int, settings: LagSettings | None = None, extra: int = 0) -> None:
         self.settings = settings or LagSettings()
         self.taus = self.settings.taus
         c = len(self.taus)
         self.state: np.ndarray | None = None  # (c, k): each candidate's actuator output now
-        self._A = np.zeros((c, d, 3, 3))  # per candidate and axis: XᵀX of the chunked fit
-        self._b = np.zeros((c, d, 3))
+        p = 3 + int(extra)  # regressors per axis: ∫ẏ, ∫u, h and the caller's known signals (shared by the axes)
+        self._A = np.zeros((c, d, p, p))  # per candidate and axis: XᵀX of the chunked fit
+        self._b = np.zeros((c, d, p))
         self._yy = np.zeros(d)
-        self._run = np.zeros((c, d, 4))  # the chunk being summed: Σ∫ẏ, Σ∫u, Σh, ΣΔẏ (Δẏ, h in every candidate)
+        self._run = np.zeros((c, d, p + 1))  # the chunk being summed: the regressors, then ΣΔẏ
         self._n = 0
         self.chunks = 0
         self.index: int | None = None  # the chosen candidate, once decided
@@ -117,10 +118,13 @@ class InputLag:
         e[pos] = np.exp(-h / self.taus[pos])
         self.state = a[None] + (self.state - a[None]) * e[:, None]
 
-    def observe(self, t0: float, h: float, yd0: np.ndarray, yd1: np.ndarray, u_int: np.ndarray) -> bool:
-        """One interval [t0, t0 + h] [s]: rates ẏ at its ends (d,), each candidate's ∫u (c, d). Returns
-        True on the interval at which the choice is made (the learner then starts its data afresh if
-        τ > 0)."""
+    def observe(self, t0: float, h: float, yd0: np.ndarray, yd1: np.ndarray, u_int: np.ndarray,
+                extra: np.ndarray | None = None) -> bool:
+        """One interval [t0, t0 + h] [s]: rates ẏ at its ends (d,), each candidate's ∫u (c, d) and, if
+        the bank was built with ``extra`` > 0, each candidate's integrals of known signals with unknown
+        coefficients (c, extra) (controller/known_terms.py: a nonlinear plant's products, which would
+        otherwise pull the fit's residual and so the choice). Returns True on the interval at which the
+        choice is made (the learner then starts its data afresh if τ > 0)."""
         if self.decided:
             return False
         s = self.settings
@@ -136,13 +140,15 @@ class InputLag:
         r[:, :, 0] += 0.5 * (yd0 + yd1) * h
         r[:, :, 1] += u_int
         r[:, :, 2] += h
-        r[:, :, 3] += yd1 - yd0
+        if extra is not None:
+            r[:, :, 3:-1] += np.asarray(extra, dtype=float)[:, None, :]
+        r[:, :, -1] += yd1 - yd0
         self._n += 1
         if self._n == s.chunk:
-            X = r[:, :, :3]
+            X = r[:, :, :-1]
             self._A += X[:, :, :, None] * X[:, :, None, :]
-            self._b += X * r[:, :, 3:4]
-            self._yy += r[0, :, 3] ** 2
+            self._b += X * r[:, :, -1:]
+            self._yy += r[0, :, -1] ** 2
             self.chunks += 1
             self._n = 0
             r[:] = 0.0
@@ -154,7 +160,8 @@ class InputLag:
             self.index = 0
             self.reason = f"input lag not estimated ({self.chunks} runs of {s.chunk} intervals): taken as 0"
             return
-        th = np.linalg.solve(self._A + 1e-15 * np.eye(3) * np.trace(self._A, axis1=2, axis2=3)[..., None, None],
+        p = self._A.shape[-1]
+        th = np.linalg.solve(self._A + 1e-12 * np.eye(p) * np.trace(self._A, axis1=2, axis2=3)[..., None, None] / p,
                              self._b[..., None])[..., 0]
         rss = self._yy[None] - np.einsum("cdi,cdi->cd", th, self._b)
         rel = np.sum(np.maximum(rss, 0.0) / self._yy[None], axis=1)  # (c,): every axis weighs alike

@@ -39,13 +39,15 @@ class Stacked:
     """Per-window arrays of a dataclass, stacked along axis 0: index or slice them all, or concatenate."""
 
     def __getitem__(self, idx):  # noqa: ANN001, ANN204 - slice, mask or index array
-        return type(self)(*(getattr(self, f.name)[idx] for f in fields(self)))
+        return type(self)(*(None if getattr(self, f.name) is None else getattr(self, f.name)[idx] for f in fields(self)))
 
     @classmethod
     def concat(cls, parts: list):  # noqa: ANN206
+        """One of all parts' windows; an optional field (None in the first part) stays None."""
         if not parts:
             raise ValueError("no windows to concatenate")
-        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+        return cls(*(None if getattr(parts[0], f.name) is None else np.concatenate([getattr(p, f.name) for p in parts])
+                     for f in fields(cls)))
 
 
 @dataclass

@@ -82,7 +82,8 @@ class MFMoments(Stacked):
     """Weak-form integrals of N windows (stacked along axis 0), ξ (n,), u (m,), reference (d,).
 
     critic (N, nc): -∫k'φ_c(ξ); Sxx (N, n, n): ∫kξξᵀ; Sux (N, m, n): ∫kuξᵀ; Sx (N, n): ∫kξ;
-    Sxa (N, n, d): ∫kξÿ_rᵀ; Sxv (N, n, d): ∫kξẏ_rᵀ; t0, t1 (N,) [s].
+    Sxa (N, n, d): ∫kξÿ_rᵀ; Sxv (N, n, d): ∫kξẏ_rᵀ; t0, t1 (N,) [s]; Sxs (N, n, q): ∫kξsᵀ of the
+    known signals s (controller/known_terms.py), or None without them.
     """
 
     critic: np.ndarray
@@ -93,6 +94,7 @@ class MFMoments(Stacked):
     Sxv: np.ndarray
     t0: np.ndarray
     t1: np.ndarray
+    Sxs: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t0)
@@ -227,13 +229,17 @@ class AxesLayout:
     K, L diagonal per axis. Each window then gives one equation *per axis*, with its own cost, in 9
     unknowns per axis [W_c (3), M_i (2), N_i (2), b_i (2)]: three times the equations for 27 unknowns
     instead of one for 63, and no cross-axis weight for the data to be weak in.
+
+    ``q`` known signals (controller/known_terms.py) add 2q nuisance unknowns per axis, Λ_a = P_a,l Γ_a:
+    their coefficients in the axis' acceleration, seen through its critic.
     """
 
     m: int = 3
+    q: int = 0
 
     @property
     def per_axis(self) -> int:
-        return 9
+        return 9 + 2 * self.q
 
     @property
     def size(self) -> int:
@@ -268,6 +274,8 @@ class AxesLayout:
             Xi[:, a, o + 3:o + 5] = -2.0 * G
             Xi[:, a, o + 5:o + 7] = -2.0 * mom.Sxv[:, ix, a]
             Xi[:, a, o + 7:o + 9] = -2.0 * mom.Sx[:, ix]
+            if self.q:
+                Xi[:, a, o + 9:o + 9 + 2 * self.q] = -2.0 * mom.Sxs[:, ix, :].reshape(N, 2 * self.q)
             Qa = costs.Q[np.ix_(ix, ix)] + costs.R[a, a] * np.outer(k2, k2) - costs.eta2 * np.outer(l2, l2)
             C[:, a] = -np.einsum("ij,nij->n", Qa, S2)
         return Xi.reshape(N * m, self.size), C.reshape(N * m)
@@ -279,7 +287,7 @@ class AxesLayout:
         M = np.zeros((m, 2 * m))
         for a in range(m):
             o = a * self.per_axis
-            w = theta[o:o + 9]
+            w = theta[o:o + 5]
             ix = [a, m + a]
             P[np.ix_(ix, ix)] = [[w[0], 0.5 * w[1]], [0.5 * w[1], w[2]]]
             M[a, ix] = w[3:5]
@@ -287,8 +295,11 @@ class AxesLayout:
 
     def nuisance(self, theta: np.ndarray) -> dict[str, np.ndarray]:
         k = self.per_axis
-        return {"N": np.array([theta[a * k + 5:a * k + 7] for a in range(self.m)]),
-                "b": np.array([theta[a * k + 7:a * k + 9] for a in range(self.m)])}
+        out = {"N": np.array([theta[a * k + 5:a * k + 7] for a in range(self.m)]),
+               "b": np.array([theta[a * k + 7:a * k + 9] for a in range(self.m)])}
+        if self.q:
+            out["Lambda"] = np.array([theta[a * k + 9:a * k + k] for a in range(self.m)])
+        return out
 
     def pack(self, P: np.ndarray, M: np.ndarray, N: np.ndarray, b: np.ndarray) -> np.ndarray:
         """θ from a P (2m, 2m), M (m, 2m), N (2m, m) and b (2m,) (their per-axis parts only)."""
@@ -296,6 +307,7 @@ class AxesLayout:
         out = []
         for a in range(m):
             out += [P[a, a], 2.0 * P[a, m + a], P[m + a, m + a], M[a, a], M[a, m + a], N[a, a], N[m + a, a], b[a], b[m + a]]
+            out += [0.0] * (2 * self.q)  # a linear game's known-signal coefficients are zero
         return np.array(out)
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller import known_terms
 from controller.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, quadratic_basis
 from controller.calm_gate import CalmGate
 from controller.frames import wrap_pi
@@ -46,16 +47,17 @@ class _Active:
     Sxv: np.ndarray
     wrapped: np.ndarray
     used: np.ndarray
+    Sxs: np.ndarray  # (cap, n, q): the known signals' moments (q = 0: none)
 
     @staticmethod
-    def empty(cap: int, nc: int, n: int, m: int, d: int) -> "_Active":
+    def empty(cap: int, nc: int, n: int, m: int, d: int, q: int = 0) -> "_Active":
         z = np.zeros
         return _Active(z(cap, dtype=np.int64), z(cap), z((cap, nc)), z((cap, n, n)), z((cap, m, n)), z((cap, n)),
-                       z((cap, n, d)), z((cap, n, d)), z(cap, dtype=bool), z(cap, dtype=bool))
+                       z((cap, n, d)), z((cap, n, d)), z(cap, dtype=bool), z(cap, dtype=bool), z((cap, n, q)))
 
     def open(self, slot: int, start: int, t0: float) -> None:
         self.start[slot], self.t0[slot], self.wrapped[slot], self.used[slot] = start, t0, False, True
-        for a in (self.crit, self.Sxx, self.Sux, self.Sx, self.Sxa, self.Sxv):
+        for a in (self.crit, self.Sxx, self.Sux, self.Sx, self.Sxa, self.Sxv, self.Sxs):
             a[slot] = 0.0
 
 
@@ -142,14 +144,15 @@ class ModelFreeLearner(PolicyIterationLearner):
     is this game's slot) or None to use every window. ``probe_freqs`` [rad/s]: the frequencies of the
     exploration the game is flown with, and of any other probe the controller injects (needed by ``estimator = "iv"``):
     an array, or a list of arrays, one per probe, whose amplitude multiples the controller then sets in
-    ``probe_scale`` before each ``ingest``.
+    ``probe_scale`` before each ``ingest``. ``terms``: known signals of the plant's nonlinearity whose
+    coefficients are learned as nuisances (controller/known_terms.py; "none" by default).
     """
 
     retry_unsettled = True
 
     def __init__(self, name: str, costs: Costs, K0: np.ndarray, cfg: LearnerConfig | None = None, dt: float = 0.01,
                  wrap: tuple[int, ...] = (), gate: CalmGate | None = None, gate_index: int = 0,
-                 probe_freqs: np.ndarray | None = None) -> None:
+                 probe_freqs: np.ndarray | None = None, terms: str = "none") -> None:
         self.name = name
         self.costs = costs
         self.cfg = cfg or LearnerConfig(v_estimate="model-free")
@@ -160,10 +163,14 @@ class ModelFreeLearner(PolicyIterationLearner):
         if n != 2 * m:
             raise ValueError(f"the model-free learner needs ξ = [y - y_r; ẏ - ẏ_r] (n = 2m), got n = {n}, m = {m}")
         self.basis = quadratic_basis(n)
+        self.terms = terms
+        q = known_terms.count(terms)
         if mf.structure == "full":
+            if q:
+                raise ValueError("known terms need structure = 'axes' (one game per axis)")
             self.layout: Layout | AxesLayout = Layout(self.basis, m)
         elif mf.structure == "axes":
-            self.layout = AxesLayout(m)
+            self.layout = AxesLayout(m, q)
         else:
             raise ValueError(f"model-free structure must be 'axes' or 'full', got {mf.structure!r}")
         self.window = WeakWindow(mf.window_ticks, self.dt)
@@ -174,7 +181,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._wmask = np.zeros(m, dtype=np.int64)
         self._wmask[list(self.wrap)] = 1
         cap = -(-mf.window_ticks // mf.hop_ticks) + 1
-        self._act = _Active.empty(cap, self.basis.size, n, m, m)
+        self._act = _Active.empty(cap, self.basis.size, n, m, m, q)
         self._xi = np.zeros((len(GAUSS_NODES), n))
         self.gate = gate
         self.gate_index = gate_index
@@ -205,6 +212,8 @@ class ModelFreeLearner(PolicyIterationLearner):
             raise ValueError(f"model-free estimator must be 'ls' or 'iv' ('iv-position' is the controller's: IV for "
                              f"the position game only), got {mf.estimator!r}")
         self.iv = mf.estimator == "iv"
+        if self.iv and q:
+            raise ValueError("the 'iv' estimator has no instruments for known terms; use estimator = 'ls' with them")
         self.record: InstrumentRecord | None = None  # IV: what the instruments are built from
         if self.iv:
             groups = [np.asarray(f, dtype=float).ravel() for f in
@@ -268,7 +277,10 @@ class ModelFreeLearner(PolicyIterationLearner):
     def _rows(self, K: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # one noise estimate per iteration, taken when its rows are built: the same rows for every slice
         if not self.iv:
-            return self.layout.rows(self.moments(), K, L, self.costs, self.bias())
+            # with known terms, the windows held when this attempt began (their many nuisance columns make
+            # each iteration's answer move with every new window, and the steps would not settle)
+            mom = self.moments()[:self._frozen] if self.layout_q else self.moments()
+            return self.layout.rows(mom, K, L, self.costs, self.bias())
         # IV: the windows held when this attempt began, for all its iterations (the instruments' first
         # stage is refitted whenever the data change, and its noise would keep the steps from settling)
         n = self._frozen
@@ -333,8 +345,10 @@ class ModelFreeLearner(PolicyIterationLearner):
     def _start_iteration(self) -> None:
         if self.iv and self._frozen is None:
             self._frozen = self.windows
+        elif self.layout_q and not self.iv and (self._frozen is None or self._attempt_iterations == 0):
+            self._frozen = self.windows  # an attempt's iterations share its data
         super()._start_iteration()
-        if self.iv:
+        if self.iv or self.layout_q:
             self._n_used = self._frozen
 
     def instruments(self, n: int | None = None) -> MFMoments:
@@ -519,12 +533,14 @@ class ModelFreeLearner(PolicyIterationLearner):
             local_t = np.arange(len(idx), dtype=np.int64)
             accumulate_weak(self._xi, u_nodes, refn, idx, local_t, Wk, Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
+            self._add_terms(idx, Wk, refn, u_nodes)
             done = idx[tau0 + h >= self.window.T - REGULAR]
         elif ticks > 1:
             # an interval of several periods (a lost sample): the test function at its own nodes
             Wk, Wd = self.window.weights_at(local * self.dt, h)
             accumulate_weak(self._xi, u_nodes, refn, idx, np.arange(len(idx), dtype=np.int64), Wk, Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
+            self._add_terms(idx, Wk, refn, u_nodes)
             # a window that ends inside the interval is dropped: k' does not vanish at T, and Gauss
             # nodes over that kink would mis-integrate it
             over = idx[local + ticks > M]
@@ -540,6 +556,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         else:
             accumulate_weak(self._xi, u_nodes, refn, idx, local, self._Wk, self._Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
+            self._add_terms(idx, self._Wk[local], refn, u_nodes)
             done = idx[local == M - 1]
             if self.iv:  # the interval for the instruments: its reference, and the first stage's samples
                 self.record.add(prev[0], refn, np.concatenate([self._xi, u_nodes], axis=1), self._scale_prev)
@@ -551,8 +568,24 @@ class ModelFreeLearner(PolicyIterationLearner):
                 continue
             w = MFMoments(a.crit[slot][None].copy(), a.Sxx[slot][None].copy(), a.Sux[slot][None].copy(),
                           a.Sx[slot][None].copy(), a.Sxa[slot][None].copy(), a.Sxv[slot][None].copy(),
-                          np.array([a.t0[slot]]), np.array([prev[0] + h]))
+                          np.array([a.t0[slot]]), np.array([prev[0] + h]),
+                          a.Sxs[slot][None].copy() if self.layout_q else None)
             self._pending.append((w, self.gate_scale, int(self._act_first[slot]) if self.iv else 0))
+
+    @property
+    def layout_q(self) -> int:
+        """How many known signals the regression carries (0: none)."""
+        return getattr(self.layout, "q", 0)
+
+    def _add_terms(self, idx: np.ndarray, Wk: np.ndarray, refn: np.ndarray, u_nodes: np.ndarray) -> None:
+        """The known signals' moments ∫k ξ sᵀ of this interval into the open windows idx (weights Wk (nw, G)):
+        s from the measured angles and rates at the nodes (ξ plus the reference there) and the input."""
+        if not self.layout_q:
+            return
+        d = self.layout.m
+        y, yd = self._xi[:, :d] + refn[:, 0, :], self._xi[:, d:] + refn[:, 1, :]
+        sig = known_terms.signals(self.terms, y, yd, u_nodes)  # (G, q)
+        self._act.Sxs[idx] += np.einsum("wg,gn,gq->wnq", Wk, self._xi, sig)
 
     def _decide(self) -> None:
         """Move complete windows the gate has judged: accepted ones into the data, the others counted."""

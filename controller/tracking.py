@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.linalg as sla
 
-from controller import frames
+from controller import frames, known_terms
 from controller.attitude_filter import CommandFilter
 from controller.calm_gate import CalmGate
 from controller.bases import linear_basis, quadratic_basis
@@ -168,7 +168,7 @@ class GameTheoreticController:
             probes = [e.frequencies.ravel() for e in self.exploration]
             self.learners = tuple(
                 ModelFreeLearner(g.name, g.costs, k, game_learner_config(lc, g.name), self.cfg.dt, wrap, self.gate, i,
-                                 probe_freqs=probes)
+                                 probe_freqs=probes, terms=mf.attitude_terms if g.name == "attitude" else "none")
                 for i, (g, k, wrap) in enumerate(zip(self.games, self.K_behaviour, ((), (2,)))))
         else:
             self.gate = None
@@ -192,7 +192,9 @@ class GameTheoreticController:
         self._J = np.array(model.inertia)
         self._last: tuple | None = None  # the model-free learners' view of the last tick: (t, |a|, ϑ, ϑ̇, u₂, ζ̇)
         #: the actuators' lag as the data show it (model-free): position's thrust magnitude, attitude's torque
-        self.lags = (InputLag(1, 3), InputLag(3, 3)) if self.model_free and lc.model_free.input_lag else None
+        terms = lc.model_free.attitude_terms
+        self.lags = (InputLag(1, 3), InputLag(3, 3, extra=known_terms.count(terms))) \
+            if self.model_free and lc.model_free.input_lag else None
         self.learner_restarts: list[tuple[int, str]] = []  # this tick's (game, why) data restarts, for logs and replay
 
     def set_sample_times(self, stamped: bool) -> None:
@@ -363,15 +365,23 @@ class GameTheoreticController:
         if self.lags is None:
             return np.repeat(last[4][None], len(GAUSS_NODES), axis=0)
         h = tel.t - last[0]
-        return self._through_lag(i, h, last[3], euler_rates, self.lags[i].nodes(h, last[4]), last[4])
+        every = self.lags[i].nodes(h, last[4])  # (candidates, G, 3)
+        extra = None
+        if self.learners[i].terms != "none":  # the same known signals in the lag's fit, for each candidate
+            s = GAUSS_NODES[:, None]
+            eul = last[2][None] + 0.5 * s * h * ((2.0 - s) * last[3][None] + s * euler_rates[None])
+            rates = last[3][None] + s * (euler_rates - last[3])[None]
+            extra = np.stack([interval_integral(known_terms.signals(self.learners[i].terms, eul, rates, u), h)
+                              for u in every])
+        return self._through_lag(i, h, last[3], euler_rates, every, last[4], extra)
 
     def _through_lag(self, i: int, h: float, yd0: np.ndarray, yd1: np.ndarray, every: np.ndarray,
-                     cmd: np.ndarray) -> np.ndarray:
+                     cmd: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
         """Game i's input over the last interval of h [s] as its learner sees it: ``every`` candidate
         lag's (c, G, m) fitted against the rates yd0 -> yd1; the command ``cmd`` held moves the filters
         on. When the choice falls on a lag > 0, the learner starts its data afresh."""
         lag = self.lags[i]
-        if lag.observe(self._last[0], h, yd0, yd1, interval_integral(every, h)):
+        if lag.observe(self._last[0], h, yd0, yd1, interval_integral(every, h), extra):
             self.events.append(f"{self.learners[i].name}: {lag.reason}")
             if lag.tau > 0:
                 self.learners[i].discard_data(lag.reason)

@@ -63,10 +63,12 @@ class Identified:
     fits: np.ndarray | None = None  # each axis's relative RMS residual, where identified per axis
 
 
-def _identify(name: str, h: np.ndarray, yd0: np.ndarray, yd1: np.ndarray, u_int: np.ndarray, costs: Costs) -> Identified:
-    """ẏ₁ - ẏ₀ = A₂₂ ∫ẏ + B ∫u + c h for each interval (∫ẏ by the trapezoid; u_int = ∫u); h (K, 1)."""
+def _identify(name: str, h: np.ndarray, yd0: np.ndarray, yd1: np.ndarray, u_int: np.ndarray, costs: Costs,
+              extra: np.ndarray | None = None) -> Identified:
+    """ẏ₁ - ẏ₀ = A₂₂ ∫ẏ + B ∫u + c h (+ Γ ∫s) for each interval (∫ẏ by the trapezoid; u_int = ∫u; h (K, 1);
+    ``extra`` (K, q): ∫ of known nonlinear signals, fitted and left out of the game)."""
     dyd = yd1 - yd0
-    X = np.concatenate([0.5 * (yd0 + yd1) * h, u_int, h], axis=1)
+    X = np.concatenate([0.5 * (yd0 + yd1) * h, u_int, h] + ([] if extra is None else [extra]), axis=1)
     th, *_ = np.linalg.lstsq(X, dyd, rcond=None)
     d = yd0.shape[1]
     A22, B, c = th[:d].T, th[d:2 * d].T, th[2 * d]
@@ -79,7 +81,8 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
                    nominal_mass: float, gravity: float, thrust_scale: float = 1.0,
                    torque_scale: np.ndarray | float = 1.0, mask: np.ndarray | None = None,
                    costs: tuple[Costs, Costs] | None = None,
-                   realised: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Identified, Identified]:
+                   realised: tuple[np.ndarray, np.ndarray] | None = None,
+                   attitude_terms: str = "none") -> tuple[Identified, Identified]:
     """Identify both games from per-tick truth (ENU/FLU, SI): t (N,); velocity, euler, euler_rates (N, 3);
     thrust [N] and torque (N, 3) [N m] *as the companion commanded them*, held from each tick; the
     disturbance force [N] and torque [N m] the simulator applied at each tick; ``mask`` (N-1,) picks
@@ -93,6 +96,8 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
     ``realised``: the thrust (N,) [N] and torque (N, 3) [N m] the actuators *made* at each tick (the rigid
     body's rotors lag their command), integrated by the trapezoid in place of the commands: the game of
     the body, without the actuators' lag (which a learner finds from the data; controller/input_lag.py).
+    ``attitude_terms``: known signals of the rigid body's Euler-angle nonlinearity (controller/known_terms.py)
+    fitted beside the attitude game and left out of it: its *linear part*, the linearisation at hover.
     """
     costs = costs or (Costs.paper(), Costs.paper())
     h = np.diff(t)[:, None]
@@ -113,7 +118,13 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
     scale = max(float(np.max(np.abs(d))), 1e-300)
     k &= ~(np.max(np.abs(np.diff(d, axis=0)), axis=1) > 0.05 * scale)
     pos = _identify("position", h[k], velocity[:-1][k], velocity[1:][k], u1[k], costs[0])
-    att = _identify("attitude", h[k], euler_rates[:-1][k], euler_rates[1:][k], u2[k], costs[1])
+    extra = None
+    if attitude_terms != "none":
+        from controller.known_terms import signals
+
+        mid = lambda x: 0.5 * (x[:-1] + x[1:])  # noqa: E731
+        extra = signals(attitude_terms, mid(euler), mid(euler_rates), tq)[k] * h[k]
+    att = _identify("attitude", h[k], euler_rates[:-1][k], euler_rates[1:][k], u2[k], costs[1], extra)
     return pos, att
 
 

@@ -51,11 +51,12 @@ class FlightLog:
     #   velocity, euler, euler_rates (N, 3); the rigid body's thrust (N,) [N] and body torque (N, 3) [N m] its rotors made
 
     def identified_games(self, vehicle: VehicleParams, nominal: VehicleParams, t_from: float = 10.0,
-                         calm_margin: float | None = 6.0):
+                         calm_margin: float | None = 6.0, attitude_terms: str = "none"):
         """The games of the plant as flown, identified from this flight's truth (tools.ground_truth).
 
         ``calm_margin``: leave out the intervals within this many seconds of an external disturbance
-        (the conditions a model-free learner learns in; None keeps them). Raises ValueError when fewer
+        (the conditions a model-free learner learns in; None keeps them); ``attitude_terms``: the known
+        nonlinear signals fitted beside the attitude game (tools.ground_truth.identify_games). Raises ValueError when fewer
         than 500 ticks are left to identify from (a flight shorter than about ``t_from`` + 5 s)."""
         from tools.ground_truth import identify_games
 
@@ -73,7 +74,8 @@ class FlightLog:
                              "identify the plant's games from")
         return identify_games(self.t, tr["velocity"], tr["euler"], tr["euler_rates"], self.thrust, self.u2,
                               self.truth_disturbance[:, :3], self.truth_disturbance[:, 3:], nominal.body.mass,
-                              vehicle.body.gravity, mask=mask, realised=(tr["thrust"], tr["torque"]) if "thrust" in tr else None)
+                              vehicle.body.gravity, mask=mask, realised=(tr["thrust"], tr["torque"]) if "thrust" in tr else None,
+                              attitude_terms=attitude_terms)
 
 
 class Controller:

@@ -28,6 +28,9 @@ PRESETS: dict[str, LearnerConfig] = {
     "paper": LearnerConfig(),  # the nominal-estimate learner of the paper's tables
     "model-free": LearnerConfig(v_estimate="model-free"),
     "model-free-ekf": LearnerConfig(v_estimate="model-free", model_free=MODEL_FREE_EKF),
+    # a rigid body flown in Euler angles by the companion (our SITL's --model rigid): the attitude game's
+    # known nonlinear signals learned as nuisances (controller/known_terms.py)
+    "model-free-rigid": LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(attitude_terms="euler-rigid")),
 }
 
 _CHOICES = {"estimator": ("ls", "iv", "iv-position"), "structure": ("axes", "full")}

@@ -166,7 +166,8 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
 
         mf = cfg.model_free
         gate = CalmGate(2, mf.calm_block_s, mf.calm_z, mf.calm_margin_s, mf.calm_min_blocks)
-        learners = [ModelFreeLearner(g.name, g.costs, k, cfg, float(flight.get("control_period", 0.01)), w, gate, i)
+        learners = [ModelFreeLearner(g.name, g.costs, k, cfg, float(flight.get("control_period", 0.01)), w, gate, i,
+                                     terms=mf.attitude_terms if g.name == "attitude" else "none")
                     for i, (g, k, w) in enumerate(zip(games, K0, ((), (2,))))]
     else:
         gate = None

@@ -91,19 +91,24 @@ def fly_case(case: Case) -> dict:
     ctrl = GameTheoreticController(NominalModel.from_vehicle(nominal), FigureEight(), cfg)
     log = fly(ctrl, model=model, scenario=case.scenario, duration=case.duration, vehicle=veh, sensors=sm,
               sensor_seed=case.seed, velocity_bandwidth=case.velocity_bandwidth)
-    truth = flown_games(veh, nominal) if model == "paper" else tuple(i.game for i in log.identified_games(veh, nominal))
+    # the rigid body's truth: the linear part of its identified dynamics (the known Euler-angle products
+    # fitted beside the attitude game, whatever the learner does), i.e. its linearisation at hover
+    truth = flown_games(veh, nominal) if model == "paper" else \
+        tuple(i.game for i in log.identified_games(veh, nominal, attitude_terms="euler-rigid"))
     mf = case.model_free
     row = {"plant": case.plant, "model": model, "v_estimate": case.v_estimate, "seed": case.seed,
            "scenario": case.scenario, "sensors": case.sensors, "sensor_scale": case.sensor_scale,
            "explore_boost": mf.explore_boost, "velocity_bandwidth": case.velocity_bandwidth, "estimator": mf.estimator,
            "bridge_lost": mf.bridge_lost, "J1": log.metrics.J1, "J2": log.metrics.J2,
            "rms_pos_after_10s": log.metrics.rms_pos_after_10s}
+    derived = flown_games(veh, nominal)  # the same from the vehicle file (the rigid body: its first order)
     for i, lr in enumerate(ctrl.learners):
         sol, nom = solve_gare(truth[i]), solve_gare(ctrl.games[i])
         it = lr.history[-1] if lr.history else None
         row[lr.name] = {
             "status": lr.status.name.lower(), "reason": lr.describe(),
             "P_error": relative_error(it.P(ctrl.bases), sol.P) if it else None,
+            "P_error_vs_derived": relative_error(it.P(ctrl.bases), solve_gare(derived[i]).P) if it else None,
             "K_error": relative_error(it.K, sol.K) if it else None,
             "nominal_P_error": relative_error(nom.P, sol.P),
             "switched_at_s": float(log.t[log.learned[:, i].argmax()]) if log.learned[:, i].any() else None,
@@ -242,6 +247,9 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--scenario", choices=("paper", "calm"), default="calm")
     a.add_argument("--duration", type=float, default=150.0)
     a.add_argument("--learners", default="model-free,nominal")
+    a.add_argument("--attitude-terms", choices=("none", "euler-rigid"), default="none",
+                   help="known signals of the rigid body's Euler-angle nonlinearity, learned as nuisances by the "
+                        "model-free attitude game (default none)")
     c = sub.add_parser("policies", help="the nominal model's GARE gains vs the flown plant's, flown on off-nominal plants")
     c.add_argument("--scenario", choices=("paper", "calm"), default="paper")
     c.add_argument("--duration", type=float, default=150.0)
@@ -292,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail("uav-study", exc)
     fn = fly_case
     if args.cmd == "plants":
-        mf = ModelFreeSettings(estimator=args.estimator)
+        mf = ModelFreeSettings(estimator=args.estimator, attitude_terms=args.attitude_terms)
         jobs = [(Case(pl, v.strip(), s, args.scenario, args.duration, model_free=mf),)
                 for pl in PLANTS for v in args.learners.split(",") for s in range(args.seeds)]
     elif args.cmd == "estimators":

@@ -99,35 +99,42 @@ def test_the_check_would_see_a_learner_that_reads_the_vehicle_file(tmp_path, fli
     assert r["attitude"]["identical_to_flight"] is False and r["attitude"]["v_estimate"] == "nominal"
 
 
-def test_the_rigid_bodys_rotor_lag_is_found_and_the_log_relearns_bit_for_bit(tmp_path):
+def test_the_rigid_body_over_mavlink_lag_found_both_games_learned_and_relearned_bit_for_bit(flight, tmp_path):
     """The rigid body's rotors lag their command (20 ms in the vehicle file, which only the SITL reads):
-    the position learner finds that from the data, starts its windows afresh, and learns the body's
-    game (derived here from the plant's file: mass x 1.3, so the companion's thrust does 1/1.3 of what
-    it believes); fed the raw command it was 4 % off. The restart is logged, and relearn repeats it."""
+    the learners find that from the data and start their windows afresh; ``--learner model-free-rigid``
+    learns the attitude game's Euler-angle products as nuisances. Both games within 1 % of the body's
+    linearisation at hover (derived here from the plant's file: mass x 1.3, so the companion's thrust does
+    1/1.3 of what it believes); fed the raw command, position was 4.3 % off. The restarts are logged, and
+    relearn repeats them bit for bit, believing the flight's vehicle file or a wildly wrong one."""
     base = load_vehicle()
     plant = base.to_toml().replace("mass = 2.33", "mass = 3.029")
     assert plant != base.to_toml()
     (tmp_path / "plant.toml").write_text(plant)
     log, out = tmp_path / "rigid.mcap", tmp_path / "fly.json"
-    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--scenario", "calm", "--duration", "80",
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--scenario", "calm", "--duration", "110",
                           "--model", "rigid", "--vehicle", str(tmp_path / "plant.toml"), "--nominal", str(NOMINAL),
-                          "--v-estimate", "model-free", "--log", str(log), "--json", str(out)],
-                         capture_output=True, text=True, timeout=240)
+                          "--learner", "model-free-rigid", "--log", str(log), "--json", str(out)],
+                         capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     d = json.loads(out.read_text())
-    assert d["position"]["status"] == "learned", d["position"]["status_text"]
     body = load_vehicle(tmp_path / "plant.toml").body
-    P, K, _ = gare(*matrices(body, "position", beta=base.body.mass / body.mass))
-    err = relative_error(d["position"]["P"], P)
-    assert err < 0.005, err
+    for g in ("position", "attitude"):
+        assert d[g]["status"] == "learned", d[g]["status_text"]
+        P, _, _ = gare(*matrices(body, g, beta=base.body.mass / body.mass))
+        assert relative_error(d[g]["P"], P) < 0.01, (g, relative_error(d[g]["P"], P))
     from bridge.mcap_log import read_log
 
     with read_log(str(log)) as reader:
-        restarts = [json.loads(m.data) for _, c, m in reader.iter_messages() if c.topic == "/learner/position/restart"]
-    assert len(restarts) == 1 and "input lag 20.0 ms" in restarts[0]["why"], restarts
-    rel = tmp_path / "relearn.json"
-    res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(rel)], capture_output=True,
-                         text=True, timeout=240)
-    assert res.returncode == 0, res.stderr
-    again = json.loads(rel.read_text())
-    assert again["position"]["identical_to_flight"] and again["attitude"]["identical_to_flight"], again
+        restarts = {c.topic: json.loads(m.data)["why"] for _, c, m in reader.iter_messages() if c.topic.endswith("/restart")}
+    assert set(restarts) == {"/learner/position/restart", "/learner/attitude/restart"}, restarts
+    assert "input lag 20.0 ms" in restarts["/learner/position/restart"]
+    flown = logged_iterations(log)
+    wrong = flight[0] / "wrong.toml"
+    for extra in ([], ["--vehicle", str(wrong)]):
+        rel = tmp_path / "relearn.json"
+        res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(rel), *extra],
+                             capture_output=True, text=True, timeout=240)
+        assert res.returncode == 0, res.stderr
+        again = json.loads(rel.read_text())
+        for g in ("position", "attitude"):
+            assert again[g]["identical_to_flight"] is True and same_iterations(again[g]["history"], flown[g]), (extra, g)

@@ -116,20 +116,31 @@ def test_a_wildly_wrong_vehicle_file_changes_nothing_the_learner_sees():
 
 @pytest.mark.parametrize("shape", ["inertia", "lag"])
 def test_the_rigid_body_is_learned_to_its_linearisation(shape):
-    """The rigid body (rotor lag, body torques, gyroscopic terms) is not exactly the paper's linear
-    game: its truth is the linearisation identified from the flight (a calm one: the linearisation of
-    a flight through 0.2-rad disturbance tilts is another one); 2 % is the bar."""
+    """The rigid body (rotor lag, body torques, gyroscopic terms) is not exactly the paper's linear game:
+    its truth is its linearisation at hover, derived from its vehicle file (tests/oracles.py) and
+    identified from the flight (the rotors' thrust and torque, the known Euler-angle products fitted
+    beside the attitude game). The learner finds the rotors' lag from the data and, with
+    ``attitude_terms``, learns those products' coefficients as nuisances: both games within 1 % (the
+    issue's bar is 2 %; without the terms the attitude game is 1.5-2.5 % off)."""
+    from controller.learner import ModelFreeSettings
+    from tests.oracles import gare, matrices
+
     if shape == "inertia":
         veh = plant(1.3, 5.0)
     else:  # motor lag 0.05 s instead of 0.02 s
         veh = dataclasses.replace(NOMINAL, rotors=dataclasses.replace(NOMINAL.rotors, time_constant=0.05))
-    ctrl = controller(veh)
+    cfg = ControllerConfig(thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
+                           learner=LearnerConfig(v_estimate="model-free",
+                                                 model_free=ModelFreeSettings(attitude_terms="euler-rigid")))
+    ctrl = GameTheoreticController(NominalModel.from_vehicle(NOMINAL), FigureEight(), cfg)
     log = fly(ctrl, model="rigid", scenario="calm", duration=120.0, vehicle=veh)
-    ident = log.identified_games(veh, NOMINAL)
-    for i, lr in enumerate(ctrl.learners):
+    ident = log.identified_games(veh, NOMINAL, attitude_terms="euler-rigid")
+    assert [lag.tau for lag in ctrl.lags][0] == veh.rotors.time_constant  # found exactly on the grid
+    for i, (lr, game) in enumerate(zip(ctrl.learners, ("position", "attitude"))):
         assert lr.status is LearnerStatus.LEARNED, lr.describe()
-        sol = solve_gare(ident[i].game)
-        assert relative_error(lr.history[-1].P(ctrl.bases), sol.P) < 0.02
+        P = lr.history[-1].P(ctrl.bases)
+        assert relative_error(P, solve_gare(ident[i].game).P) < 0.01, game
+        assert relative_error(P, gare(*matrices(veh.body, game))[0]) < 0.01, game
 
 
 def test_with_the_attitude_learner_disabled_the_position_game_is_still_learned():
