@@ -134,6 +134,14 @@ def exploration_settings(cfg: "ControllerConfig") -> tuple[float, float, tuple, 
     return tuple(g if g is not None else x for g, x in zip(given, d))  # type: ignore[return-value]
 
 
+def angles_between(e0: np.ndarray, r0: np.ndarray, r1: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Euler angles and rates (G, 3) [rad, rad/s] at the Gauss nodes of an interval of h [s] from the
+    angles e0 at its start and the rates r0, r1 at its ends, as :func:`controller.irl_kernels.interpolate`
+    does: rates linear, angles their integral."""
+    s = GAUSS_NODES[:, None]
+    return (e0[None] + 0.5 * s * h * ((2.0 - s) * r0[None] + s * r1[None]), r0[None] + s * (r1 - r0)[None])
+
+
 def behaviour_gain(game: Game) -> np.ndarray:
     """A stabilising LQR gain on the nominal model with Q = I, R = I (not the game's solution)."""
     P = sla.solve_continuous_are(game.F, game.G, np.eye(game.n), np.eye(game.m))
@@ -346,9 +354,7 @@ class GameTheoreticController:
         if last is None or not tel.t > last[0]:
             return None
         h = tel.t - last[0]
-        s = GAUSS_NODES[:, None]
-        e0, r0, r1 = last[2], last[3], euler_rates
-        eul = e0[None] + 0.5 * s * h * ((2.0 - s) * r0[None] + s * r1[None])
+        eul, _ = angles_between(last[2], last[3], euler_rates, h)
         axis, g = frames.thrust_axis(eul), np.array([0.0, 0.0, self.model.gravity])
         if self.lags is None:
             return last[1] * axis - g
@@ -367,10 +373,8 @@ class GameTheoreticController:
         h = tel.t - last[0]
         every = self.lags[i].nodes(h, last[4])  # (candidates, G, 3)
         extra = None
-        if self.learners[i].terms != "none":  # the same known signals in the lag's fit, for each candidate
-            s = GAUSS_NODES[:, None]
-            eul = last[2][None] + 0.5 * s * h * ((2.0 - s) * last[3][None] + s * euler_rates[None])
-            rates = last[3][None] + s * (euler_rates - last[3])[None]
+        if self.learners[i].terms != "none" and not self.lags[i].decided:  # the known signals in the lag's fit
+            eul, rates = angles_between(last[2], last[3], euler_rates, h)
             extra = np.stack([interval_integral(known_terms.signals(self.learners[i].terms, eul, rates, u), h)
                               for u in every])
         return self._through_lag(i, h, last[3], euler_rates, every, last[4], extra)
