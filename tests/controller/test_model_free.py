@@ -48,10 +48,12 @@ def clean():
 
 
 def test_the_learner_is_built_without_a_model():
-    # nothing it is constructed from can carry F, G or a vehicle file: costs, a start gain, settings, and
-    # the frequencies of the tones the controller injects (signals it generates, not a model)
+    # nothing it is constructed from can carry F, G or a vehicle file: costs, a start gain, settings, the
+    # frequencies of the tones the controller injects (signals it generates, not a model) and the *name* of
+    # a set of measured signals whose coefficients it learns (controller/known_terms.py: no number in it)
     params = set(inspect.signature(ModelFreeLearner).parameters)
-    assert params == {"name", "costs", "K0", "cfg", "dt", "wrap", "gate", "gate_index", "probe_freqs"}
+    assert params == {"name", "costs", "K0", "cfg", "dt", "wrap", "gate", "gate_index", "probe_freqs", "terms"}
+    assert inspect.signature(ModelFreeLearner).parameters["terms"].annotation in (str, "str")
 
 
 def test_it_learns_the_true_plants_game_where_the_nominal_one_is_far_away(clean):
