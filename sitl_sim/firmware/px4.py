@@ -1,5 +1,6 @@
 """PX4's personality (``uav-sitl --firmware px4``, the default): flight modes as PX4's custom main and
-sub modes, arming, the offboard rules (setpoints at > 2 Hz for 1 s before OFFBOARD and arming), the
+sub modes, arming, the offboard rules (setpoints at > 2 Hz for 1 s before arming in OFFBOARD and before
+OFFBOARD in flight; disarmed, OFFBOARD is taken without them, as the real PX4 SITL does), the
 offboard-loss failsafe (COM_OF_LOSS_T, then HOLD, then LAND after UAV_FS_HOLD_T), landing and the
 disarm after it, and PX4's HEARTBEAT and SYS_STATUS.
 
@@ -162,7 +163,9 @@ class PX4(Firmware):
         if mode not in SUPPORTED_MODES:
             self.say(f"{mode.label} not available: no RC in this SITL", SEV_WARNING)
             return RESULT_UNSUPPORTED
-        if mode is FlightMode.OFFBOARD and not self.offboard_ready(t):
+        # while disarmed PX4 takes the mode without a stream (measured on its SITL: ACCEPTED, main mode 6);
+        # arming then needs the stream (request_arm), and so does switching to OFFBOARD in flight
+        if mode is FlightMode.OFFBOARD and self.armed and not self.offboard_ready(t):
             self.say("Offboard denied: stream setpoints >2 Hz for 1 s", SEV_WARNING)
             return RESULT_TEMPORARILY_REJECTED
         self.failsafe = None  # a mode the user asks for ends any failsafe

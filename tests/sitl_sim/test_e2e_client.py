@@ -105,7 +105,7 @@ def test_plain_client_hovers_then_sees_failsafe_and_landing(sitl):
                 c.attitude(msg.time_boot_ms, thrust)
                 last_sp = t
                 if t - t0 >= 0.4 and "early" not in sent:
-                    sent.add("early")  # too soon: PX4 wants > 2 Hz for 1 s first
+                    sent.add("early")  # disarmed: taken at once (PX4 wants the stream for arming)
                     c.command(m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
                 if t - t0 >= 1.2 and "mode" not in sent:
                     sent.add("mode")
@@ -125,7 +125,7 @@ def test_plain_client_hovers_then_sees_failsafe_and_landing(sitl):
                 break
         assert phase == "done", f"flight stuck in phase {phase}"
         results = list(acks.values())
-        assert results[:3] == [m2.MAV_RESULT_TEMPORARILY_REJECTED, m2.MAV_RESULT_ACCEPTED, m2.MAV_RESULT_ACCEPTED]
+        assert results[:3] == [m2.MAV_RESULT_ACCEPTED, m2.MAV_RESULT_ACCEPTED, m2.MAV_RESULT_ACCEPTED]
         assert max(abs(z - 2.0) for z in hover_z) < 0.05, "hover at constant altitude for 10 s"
         assert c.last["HEARTBEAT"].custom_mode == OFFBOARD
 

@@ -175,14 +175,22 @@ def test_climb_is_negative_ned_z(rig_factory):
 def test_offboard_needs_a_stream_for_one_second_and_arming_works_both_ways(rig_factory):
     rig = rig_factory(model="paper", scenario="paper")
     c = rig.client
+    # disarmed, PX4 takes OFFBOARD without a stream (its SITL answered ACCEPTED, main mode 6), but will not arm
     c.command(m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
     rig.process()
-    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_ACCEPTED
+    assert rig.server.commander.mode is FlightMode.OFFBOARD
+    c.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    rig.process()
+    assert c.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM) == m2.MAV_RESULT_TEMPORARILY_REJECTED
     rig.tick(60, thrust=0.5)
-    c.command(m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    c.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     rig.process()
-    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_TEMPORARILY_REJECTED  # only 0.6 s so far
-    # arm first (in HOLD): the paper scenario stays frozen until armed *and* OFFBOARD
+    assert c.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM) == m2.MAV_RESULT_TEMPORARILY_REJECTED  # only 0.6 s so far
+    # back to HOLD; arm there: the paper scenario stays frozen until armed *and* OFFBOARD
+    c.command(m2.MAV_CMD_DO_SET_MODE, 1, 4, 3)
+    rig.process()
+    assert c.ack(m2.MAV_CMD_DO_SET_MODE) == m2.MAV_RESULT_ACCEPTED
     c.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     rig.process()
     assert c.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM) == m2.MAV_RESULT_ACCEPTED
@@ -203,6 +211,9 @@ def test_offboard_needs_a_stream_for_one_second_and_arming_works_both_ways(rig_f
 
 def test_arm_then_offboard_order_also_starts_the_clock_and_gap_resets_the_stream(rig_factory):
     rig = rig_factory(model="paper", scenario="paper")
+    rig.client.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # armed in HOLD: OFFBOARD now needs the stream
+    rig.process()
+    assert rig.client.ack(m2.MAV_CMD_COMPONENT_ARM_DISARM) == m2.MAV_RESULT_ACCEPTED
     rig.tick(60, thrust=0.5)
     rig.tick(60)  # 0.6 s without setpoints: the stream starts over
     rig.tick(60, thrust=0.5)

@@ -33,7 +33,8 @@ def test_the_sequence_against_our_sitl_records_px4s_rules(tmp_path):
     st = rec["steps"]
     assert rec["firmware"] == "px4" and "incomplete" not in rec
     assert st["heartbeat"]["autopilot"] == "MAV_AUTOPILOT_PX4" and st["heartbeat"]["armed"] is False
-    assert st["offboard_no_stream"]["ack"] == "TEMPORARILY_REJECTED" and st["offboard_no_stream"]["main_mode"] != 6
+    # disarmed, OFFBOARD without a stream is taken, as the real PX4 SITL took it (docs/conformance/px4-752ecd3d.json)
+    assert st["offboard_no_stream"]["ack"] == "ACCEPTED" and st["offboard_no_stream"]["main_mode"] == 6
     assert st["offboard"]["ack"] == "ACCEPTED" and st["arm"]["ack"] == "ACCEPTED"
     assert st["arm"]["main_mode"] == 6 and st["arm"]["armed"] is True
     assert st["climb_hold"]["climb_m"] > 0.5  # 1.15 x hover thrust climbs
