@@ -67,7 +67,7 @@ class SitlConfig:
     gcs_decimation: int = 10  # telemetry to the GCS link every n-th step
     firmware: str = "px4"  # the autopilot personality (sitl_sim.firmware): px4 or ardupilot
     tcp: tuple[str, int] | None = None  # serve the main link over TCP here (ArduPilot SITL: 5760), not UDP
-    ready_time: float | None = None  # [s] simulated until the estimator is ready (ardupilot; None: its default)
+    ready_time: float | None = None  # [s] simulated until the vehicle may arm (None: the firmware's default)
 
     def validate(self) -> None:
         if self.firmware not in FIRMWARES:

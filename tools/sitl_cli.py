@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
                    help="the autopilot it behaves as on the wire (default px4; docs/sitl.md#firmware-personalities)")
     p.add_argument("--ready-time", type=non_negative, metavar="S",
-                   help="ardupilot: simulated seconds until the estimator is ready to arm (default 2; real SITL ~33)")
+                   help="simulated seconds until the vehicle may arm (its estimator's start): ardupilot default 2 "
+                        "(real SITL ~33), px4 default 0 (its record uses 2)")
     p.add_argument("--sensors", default="none", metavar="PRESET|FILE",
                    help="what the estimator reports instead of the truth: none (default), ekf-good, ekf-typical, "
                         "ekf-poor, or a TOML file of sitl_sim.sensors.SensorModel keys")

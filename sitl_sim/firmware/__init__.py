@@ -16,13 +16,14 @@ FIRMWARES = ("px4", "ardupilot")
 
 
 def make_firmware(name: str, vehicle: VehicleParams, control_period: float, ready_time: float | None = None) -> Firmware:
-    """The personality ``name`` for ``vehicle``; ``ready_time`` [s of simulated time] until the estimator is
-    ready (ArduPilot; None: its default)."""
+    """The personality ``name`` for ``vehicle``; ``ready_time`` [s of simulated time] until it may arm (None:
+    its default: ArduPilot 2 s, PX4 0 s)."""
     if name == "px4":
         from sitl_sim.firmware.px4 import PX4
         from sitl_sim.params import ParamTable
 
-        return PX4(vehicle, ParamTable.for_vehicle(vehicle, control_period), control_period)
+        return PX4(vehicle, ParamTable.for_vehicle(vehicle, control_period), control_period,
+                   **({} if ready_time is None else {"ready_time": ready_time}))
     if name == "ardupilot":
         from sitl_sim.firmware.ardupilot import ArduCopter
 

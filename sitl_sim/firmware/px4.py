@@ -106,11 +106,18 @@ class PX4(Firmware):
     _failsafe_t: float = 0.0
     _landed_since: float | None = None
     failsafe_count: int = 0
+    #: [s] simulated time until the preflight checks pass (the estimator's start): until then PX4 refuses to
+    #: arm (TEMPORARILY_REJECTED), reports MAV_STATE_UNINIT and no pre-arm bit in health. 0: at once, the
+    #: default, so every flight keeps its timing; the conformance record of ours uses 2 s
+    ready_time: float = 0.0
+    _t: float = 0.0
 
     name = "px4"
     autopilot = mavlink2.MAV_AUTOPILOT_PX4
 
     def __post_init__(self) -> None:
+        if not (self.ready_time >= 0 and math.isfinite(self.ready_time)):
+            raise ValueError(f"ready_time must be >= 0 s, got {self.ready_time}")
         self.position_controller = PositionController(self.vehicle)
         self._thrust_max = self.vehicle.thrust_max
         self._torque_max = self.vehicle.torque_max
@@ -151,6 +158,14 @@ class PX4(Firmware):
             if sp.thrust is not None:
                 self._thrust_norm = sp.thrust
 
+    def ready(self, t: float) -> bool:
+        """The preflight checks pass (after ``ready_time`` of simulated time)."""
+        return t >= self.ready_time
+
+    def can_arm(self, t: float) -> bool:
+        """Ready, and the mode's own requirement met (OFFBOARD: the setpoint stream)."""
+        return self.ready(t) and (self.mode is not FlightMode.OFFBOARD or self.offboard_ready(t))
+
     def offboard_ready(self, t: float) -> bool:
         """PX4's rule: setpoints streamed at > 2 Hz (no gap over 0.5 s) for at least 1 s."""
         return t - self._last_sp_time < 0.5 and t - self._stream_start >= 1.0
@@ -177,6 +192,8 @@ class PX4(Firmware):
         if arm:
             if self.armed:
                 return RESULT_ACCEPTED
+            if not self.ready(t) and not force:  # PX4 says why in an EVENT, not a STATUSTEXT (measured: none)
+                return RESULT_TEMPORARILY_REJECTED
             if self.mode is FlightMode.OFFBOARD and not self.offboard_ready(t) and not force:
                 self.say("Arming denied: no offboard setpoints", SEV_WARNING)
                 return RESULT_TEMPORARILY_REJECTED
@@ -226,6 +243,7 @@ class PX4(Firmware):
     # ------------------------------------------------------------------ the tick
     def update(self, t: float, state: VehicleState, dt: float) -> ActuatorCommand:
         """Supervise (failsafe, landing) and return the command for [t, t + dt]."""
+        self._t = t
         self.landed = state.on_ground
         if self.armed and self.mode is FlightMode.OFFBOARD:
             if t - self._last_sp_time > self.params["COM_OF_LOSS_T"]:
@@ -291,16 +309,18 @@ class PX4(Firmware):
             status = mavlink2.MAV_STATE_CRITICAL
         elif self.armed:
             status = mavlink2.MAV_STATE_ACTIVE
-        else:
+        elif self.can_arm(self._t):
             status = mavlink2.MAV_STATE_STANDBY
+        else:  # as PX4 SITL reports it while it may not arm (before its checks pass; OFFBOARD without a stream)
+            status = mavlink2.MAV_STATE_UNINIT
         return mavlink2.MAVLink_heartbeat_message(
             mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base, self.mode.custom_mode, status, 3
         )
 
     def status_messages(self, errors_comm: int, load_permille: int, on_ground: bool) -> list[mavlink2.MAVLink_message]:
-        """SYS_STATUS (the pre-arm bit only in health, once it may arm: at once here, as measured on PX4
-        SITL, docs/conformance/px4-752ecd3d.json) and EXTENDED_SYS_STATE, with every heartbeat."""
-        return [mv.sys_status(errors_comm, load_permille, prearm_present=False, ready=True),
+        """SYS_STATUS (the pre-arm bit only in health, once its checks pass, as measured on PX4 SITL,
+        docs/conformance/px4-752ecd3d.json) and EXTENDED_SYS_STATE, with every heartbeat."""
+        return [mv.sys_status(errors_comm, load_permille, prearm_present=False, ready=self.ready(self._t)),
                 mv.extended_sys_state(on_ground, self.landing)]
 
     def decode_setpoint(self, msg: mavlink2.MAVLink_message) -> OffboardSetpoint | str | None:

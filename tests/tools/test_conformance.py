@@ -20,7 +20,7 @@ BIN = Path(sys.executable).parent
 def test_the_sequence_against_our_sitl_records_px4s_rules(tmp_path):
     vport, cport = free_udp_port(), free_udp_port()
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
-                             "--scenario", "hover", "--quiet"])
+                             "--scenario", "hover", "--ready-time", "2", "--quiet"])
     out = tmp_path / "ours.json"
     try:
         res = subprocess.run([str(BIN / "uav-conformance"), "record", "--target", f"udpin:127.0.0.1:{cport}",
@@ -33,6 +33,10 @@ def test_the_sequence_against_our_sitl_records_px4s_rules(tmp_path):
     st = rec["steps"]
     assert rec["firmware"] == "px4" and "incomplete" not in rec
     assert st["heartbeat"]["autopilot"] == "MAV_AUTOPILOT_PX4" and st["heartbeat"]["armed"] is False
+    # before its checks pass (--ready-time 2), as the real PX4 SITL right after boot: UNINIT, arming refused
+    assert st["heartbeat"]["system_status"] == 0
+    assert st["arm_before_ready"]["ack"] == "TEMPORARILY_REJECTED" and st["arm_before_ready"]["prearm_ok"] is False
+    assert st["offboard_no_stream"]["system_status"] == 0 and st["offboard"]["system_status"] == 3
     # disarmed, OFFBOARD without a stream is taken, as the real PX4 SITL took it (docs/conformance/px4-752ecd3d.json)
     assert st["offboard_no_stream"]["ack"] == "ACCEPTED" and st["offboard_no_stream"]["main_mode"] == 6
     assert st["offboard"]["ack"] == "ACCEPTED" and st["arm"]["ack"] == "ACCEPTED"
@@ -42,7 +46,7 @@ def test_the_sequence_against_our_sitl_records_px4s_rules(tmp_path):
     assert first["main_mode"] == 4 and 0.9 < first["after_s"] < 2.0  # out of OFFBOARD after COM_OF_LOSS_T (1 s)
     assert st["unsupported_command"]["ack"] == "UNSUPPORTED" and st["land"]["ack"] == "ACCEPTED"
     assert st["params"]["MPC_THR_HOVER"]["type"] == "REAL32"
-    # the pre-arm bit as PX4 sets it (in health only, once it may arm; ours may at once)
+    # the pre-arm bit as PX4 sets it (in health only, once its checks pass)
     assert st["readiness"]["prearm_bit_seen"] is True and st["readiness"]["prearm_ok_after_s"] is not None
 
 
