@@ -37,9 +37,19 @@ class ParamTable:
         self._order = [p.name for p in params]
 
     @classmethod
-    def for_vehicle(cls, vehicle: VehicleParams, control_period: float) -> "ParamTable":
-        """PX4's table (and this SITL's airframe as UAV_*)."""
+    def for_vehicle(cls, vehicle: VehicleParams, control_period: float, airframe: bool = True) -> "ParamTable":
+        """PX4's table, and this SITL's airframe as UAV_* (``airframe=False``: without them, as stock PX4
+        shows itself; UAV_FS_HOLD_T, this SITL's failsafe timing, stays)."""
         tmax = vehicle.torque_max
+        own = [
+            Param("UAV_MASS", vehicle.body.mass, False, 0.0, math.inf, "vehicle mass [kg]"),
+            Param("UAV_THR_MAX", vehicle.thrust_max, False, 0.0, math.inf, "thrust at 1.0 [N]"),
+            Param("UAV_TRQ_MAX_R", float(tmax[0]), False, 0.0, math.inf, "roll torque at 1.0 [N m]"),
+            Param("UAV_TRQ_MAX_P", float(tmax[1]), False, 0.0, math.inf, "pitch torque at 1.0 [N m]"),
+            Param("UAV_TRQ_MAX_Y", float(tmax[2]), False, 0.0, math.inf, "yaw torque at 1.0 [N m]"),
+            Param("UAV_GRAVITY", vehicle.body.gravity, False, 0.0, math.inf, "gravity [m/s^2]"),
+            Param("UAV_CTRL_DT", control_period, False, 0.0, math.inf, "control period [s]"),
+        ]
         return cls(
             [
                 Param("MPC_THR_HOVER", vehicle.hover_thrust, False, 0.0, 1.0, "normalised hover thrust"),
@@ -50,14 +60,7 @@ class ParamTable:
                       "this SITL holds, then lands)", INT32, integer=True),
                 Param("NAV_DLL_ACT", 0, True, 0, 6, "data link loss action (0: none)", INT32, integer=True),
                 Param("UAV_FS_HOLD_T", 2.0, True, 0.0, 120.0, "failsafe: hold time before landing [s]"),
-                Param("UAV_MASS", vehicle.body.mass, False, 0.0, math.inf, "vehicle mass [kg]"),
-                Param("UAV_THR_MAX", vehicle.thrust_max, False, 0.0, math.inf, "thrust at 1.0 [N]"),
-                Param("UAV_TRQ_MAX_R", float(tmax[0]), False, 0.0, math.inf, "roll torque at 1.0 [N m]"),
-                Param("UAV_TRQ_MAX_P", float(tmax[1]), False, 0.0, math.inf, "pitch torque at 1.0 [N m]"),
-                Param("UAV_TRQ_MAX_Y", float(tmax[2]), False, 0.0, math.inf, "yaw torque at 1.0 [N m]"),
-                Param("UAV_GRAVITY", vehicle.body.gravity, False, 0.0, math.inf, "gravity [m/s^2]"),
-                Param("UAV_CTRL_DT", control_period, False, 0.0, math.inf, "control period [s]"),
-            ]
+            ] + (own if airframe else [])
         )
 
     def __len__(self) -> int:

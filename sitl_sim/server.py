@@ -68,12 +68,16 @@ class SitlConfig:
     firmware: str = "px4"  # the autopilot personality (sitl_sim.firmware): px4 or ardupilot
     tcp: tuple[str, int] | None = None  # serve the main link over TCP here (ArduPilot SITL: 5760), not UDP
     ready_time: float | None = None  # [s] simulated until the vehicle may arm (None: the firmware's default)
+    stock_params: bool = False  # px4: without this SITL's UAV_* airframe parameters (a companion sees stock PX4)
 
     def validate(self) -> None:
         if self.firmware not in FIRMWARES:
             raise ValueError(f"--firmware must be one of {', '.join(FIRMWARES)}, got {self.firmware!r}")
         if self.ready_time is not None and not (self.ready_time >= 0 and math.isfinite(self.ready_time)):
             raise ValueError(f"--ready-time must be >= 0 s, got {self.ready_time}")
+        if self.stock_params and self.firmware != "px4":
+            raise ValueError(f"--stock-params is for --firmware px4 (the {self.firmware} personality has no UAV_* "
+                             "parameters); leave it out")
         if not 1 <= self.sysid <= 255:
             raise ValueError(f"--sysid must be 1..255, got {self.sysid}")
         if not self.speed > 0 or not math.isfinite(self.speed):
@@ -141,7 +145,7 @@ class SitlServer:
             raise
         self.plant = make_plant(cfg.model, self.vehicle, ground=self.scenario.ground, physics_rate_hz=cfg.physics_rate)
         self.plant.reset(self.scenario.initial)
-        self.firmware = make_firmware(cfg.firmware, self.vehicle, cfg.control_period, cfg.ready_time)
+        self.firmware = make_firmware(cfg.firmware, self.vehicle, cfg.control_period, cfg.ready_time, cfg.stock_params)
         self.commander = self.firmware  # its modes, arming and failsafes (the name the tests know it by)
         self.params = self.firmware.params
         self.sensors = Sensors(load_sensors(cfg.sensors), cfg.control_period, cfg.sensor_seed)

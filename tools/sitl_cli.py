@@ -53,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ready-time", type=non_negative, metavar="S",
                    help="simulated seconds until the vehicle may arm (its estimator's start): ardupilot default 2 "
                         "(real SITL ~33), px4 default 0 (its record uses 2)")
+    p.add_argument("--stock-params", action="store_true",
+                   help="px4: leave out this SITL's own airframe parameters (UAV_MASS, UAV_THR_MAX, UAV_TRQ_MAX_*): a "
+                        "companion then takes it for stock PX4 (uav-ctl: its px4 dialect, as on the real PX4 SITL)")
     p.add_argument("--sensors", default="none", metavar="PRESET|FILE",
                    help="what the estimator reports instead of the truth: none (default), ekf-good, ekf-typical, "
                         "ekf-poor, or a TOML file of sitl_sim.sensors.SensorModel keys")
@@ -91,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             firmware=args.firmware,
             tcp=_local(args.tcp, "--tcp") if args.tcp else None,
             ready_time=args.ready_time,
+            stock_params=args.stock_params,
             lockstep=args.lockstep,
             speed=args.speed,
             sysid=args.sysid,

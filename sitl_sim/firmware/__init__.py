@@ -15,14 +15,16 @@ from sitl_sim.vehicle import VehicleParams
 FIRMWARES = ("px4", "ardupilot")
 
 
-def make_firmware(name: str, vehicle: VehicleParams, control_period: float, ready_time: float | None = None) -> Firmware:
+def make_firmware(name: str, vehicle: VehicleParams, control_period: float, ready_time: float | None = None,
+                  stock_params: bool = False) -> Firmware:
     """The personality ``name`` for ``vehicle``; ``ready_time`` [s of simulated time] until it may arm (None:
-    its default: ArduPilot 2 s, PX4 0 s)."""
+    its default: ArduPilot 2 s, PX4 0 s); ``stock_params`` (PX4): without this SITL's airframe parameters
+    (UAV_*), so a companion takes it for stock PX4 (ArduPilot has none)."""
     if name == "px4":
         from sitl_sim.firmware.px4 import PX4
         from sitl_sim.params import ParamTable
 
-        return PX4(vehicle, ParamTable.for_vehicle(vehicle, control_period), control_period,
+        return PX4(vehicle, ParamTable.for_vehicle(vehicle, control_period, airframe=not stock_params), control_period,
                    **({} if ready_time is None else {"ready_time": ready_time}))
     if name == "ardupilot":
         from sitl_sim.firmware.ardupilot import ArduCopter

@@ -1,0 +1,55 @@
+"""uav-ctl's PX4 path, in CI: the companion flies `uav-sitl --firmware px4 --stock-params` as it flew the
+real PX4 SITL 752ecd3d (tests/bridge/test_real_autopilots.py, opt-in; docs/real-autopilots.md): it finds
+no UAV_* parameters, so it takes the vehicle for stock PX4 (its px4 dialect: attitude setpoints, the
+autopilot closes the attitude loop), and flies the figure eight with r3f2-irl-ff on the SIH airframe
+file, 30 s, with an estimator's errors (ekf-typical). The real flight's RMS after 10 s was 0.087-0.097 m;
+ours must be within 20 % of that range, and a lockstep flight repeats to the last digit."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from sitl_sim.link import free_udp_port
+from tools.processes import stop
+
+BIN = Path(sys.executable).parent
+VEHICLE = Path(__file__).resolve().parents[2] / "sitl_sim" / "vehicles" / "px4_sih_quadx.toml"
+REAL_RMS = (0.087, 0.097)  # [m] after 10 s on real PX4 SITL (docs/real-autopilots.md)
+
+
+def _flight(tmp_path: Path, name: str) -> tuple[dict, str]:
+    vport, cport = free_udp_port(), free_udp_port()
+    out = tmp_path / f"{name}.json"
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "px4", "--stock-params", "--vehicle", str(VEHICLE),
+                             "--sensors", "ekf-typical", "--scenario", "calm", "--lockstep", "--duration", "45",
+                             "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}", "--quiet"])
+    try:
+        ctl = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "30",
+                              "--controller", "r3f2-irl-ff", "--vehicle", str(VEHICLE), "--no-zenoh",
+                              "--json", str(out)], capture_output=True, text=True, timeout=180)
+        assert ctl.returncode == 0, ctl.stderr[-3000:]
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(timeout=10)
+    finally:
+        stop(sitl, timeout=5)
+    return json.loads(out.read_text()), ctl.stderr
+
+
+def test_uav_ctl_flies_the_stock_px4_personality_as_it_flew_real_px4(tmp_path):
+    a, log = _flight(tmp_path, "a")
+    assert a["dialect"] == "px4" and "autopilot closes the attitude loop" in log, log[-2000:]
+    lo, hi = 0.8 * REAL_RMS[0], 1.2 * REAL_RMS[1]
+    assert lo <= a["rms_pos_after_10s"] <= hi, (a["rms_pos_after_10s"], (lo, hi))
+    b, _ = _flight(tmp_path, "b")
+    for k in ("ticks", "J1", "J2", "rms_pos_after_10s", "max_pos", "rms_yaw"):
+        assert a[k] == b[k], k  # lockstep, seeded estimator errors: the same flight to the last digit
+
+
+def test_stock_params_are_for_px4_only():
+    res = subprocess.run([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--stock-params", "--duration", "1"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode != 0 and "--stock-params is for --firmware px4" in res.stderr, res.stderr
