@@ -7,7 +7,8 @@ critic cannot hold that third state: fed the commanded input, the regression fol
 K is within 0.7 %). The lag is one number and the data say which: over short runs of intervals
 the rates' increments are linear in the rate and in the input the plant *got*,
 
-    Σ Δẏ = a Σ∫ẏ + b Σ∫u_τ + c Σh     (per axis, ``chunk`` intervals summed),
+    Σ Δẏ = a Σ∫ẏ + b Σ∫u_τ + c Σh (+ Γ Σ∫s)     (per axis, ``chunk`` intervals summed;
+                                                  s: a nonlinear plant's known signals, if given),
 
 so for each candidate τ (a bank of first-order filters of the command, run from the first tick)
 that fit's residual is computed, and the τ with the smallest one is taken if it beats τ = 0 by a
