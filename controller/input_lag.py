@@ -87,7 +87,9 @@ class InputLag:
     @property
     def tau(self) -> float:
         """The lag the learner's input is filtered with [s] (0 before the decision)."""
-        return 0.0 if self.index is None else float(self.taus[self.index])
+        return self._tau
+
+    _tau = 0.0
 
     def _gains(self, h: float) -> np.ndarray:
         """e^(-θh/τ) at the Gauss nodes, (c, G); a candidate τ = 0 passes the command (gain 0)."""
@@ -98,7 +100,10 @@ class InputLag:
 
     def nodes(self, h: float, a: np.ndarray) -> np.ndarray:
         """The actuator output at the Gauss nodes of the coming interval of h [s], command a (k,) held:
-        (c, G, k). At the first call the filters start settled at a."""
+        (c, G, k), c the candidates (1 once decided: the bank keeps only the chosen filter). At the first
+        call the filters start settled at a."""
+        if self.index is not None and len(self.taus) > 1:
+            self.taus, self.state = self.taus[[self.index]], self.state[[self.index]]
         a = np.asarray(a, dtype=float)
         if self.state is None:
             self.state = np.repeat(a[None], len(self.taus), axis=0)
@@ -107,7 +112,7 @@ class InputLag:
 
     def chosen(self, nodes: np.ndarray) -> np.ndarray:
         """The learner's row of :meth:`nodes`' output: candidate 0 (the command itself) until decided."""
-        return nodes[0 if self.index is None else self.index]
+        return nodes[0 if self.index is None or len(nodes) == 1 else self.index]
 
     def advance(self, h: float, a: np.ndarray) -> None:
         """Move every filter to the end of the interval of h [s] with command a held."""
@@ -169,7 +174,7 @@ class InputLag:
         self.residuals = rel
         best = int(np.argmin(rel))
         if best > 0 and rel[best] < (1.0 - s.min_gain) * rel[0]:
-            self.index = best
+            self.index, self._tau = best, float(self.taus[best])
             self.reason = (f"input lag {1e3 * self.taus[best]:.1f} ms estimated from the data (fit residual "
                            f"{rel[best] / rel[0]:.2g} of no lag's, {self.chunks} runs)")
         else:

@@ -252,7 +252,7 @@ class AxesLayout:
 
     def rows(self, mom: MFMoments, K: np.ndarray, L: np.ndarray, costs: Costs,
              bias: NoiseBias | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Ξ (N·m, 27) and C (N·m,): window w's equation for axis a is row w·m + a."""
+        """Ξ (N·m, size) and C (N·m,): window w's equation for axis a is row w·m + a."""
         N, m = len(mom), self.m
         Sxx, Sux = mom.Sxx, mom.Sux
         if bias is not None:

@@ -410,13 +410,11 @@ class ModelFreeLearner(PolicyIterationLearner):
         """Start the data afresh (e.g. its input is now seen through the actuator's lag): every window,
         open, pending or accepted, the noise statistics and the instruments' record are dropped, and policy
         iteration starts again from the behaviour gain; the calm gate and the sample clock go on."""
-        self.dropped_windows += int(np.count_nonzero(self._act.used)) + len(self._pending) + len(self._parts)
+        self._restart()  # the open windows, as after a gap
+        self.dropped_windows += len(self._pending) + len(self._parts)
         self._parts, self._pending, self._scales = [], [], []
         self._moments, self._n_stacked = None, 0
-        self._act.used[:] = False
-        self._prev = None
-        self._run_tick = 0
-        self.noise = SampleNoise(2 * self.layout.m, self.layout.m, wrap=self.wrap)
+        self.noise = SampleNoise(2 * self.layout.m, self.layout.m, wrap=self.wrap)  # its sums too
         if self.iv:
             self.record = self.record.fresh()
             self._inst_job = None

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
@@ -134,6 +135,19 @@ def exploration_settings(cfg: "ControllerConfig") -> tuple[float, float, tuple, 
     return tuple(g if g is not None else x for g, x in zip(given, d))  # type: ignore[return-value]
 
 
+class _LastTick(NamedTuple):
+    """What the model-free learners need of the last tick: its time [s], the specific thrust commanded
+    ‖a‖ = F/m [m/s²], the Euler angles and rates measured [rad, rad/s], the torque u₂ commanded [N m] and
+    the velocity measured [m/s, ENU]."""
+
+    t: float
+    accel: float
+    euler: np.ndarray
+    rates: np.ndarray
+    torque: np.ndarray
+    velocity: np.ndarray
+
+
 def angles_between(e0: np.ndarray, r0: np.ndarray, r1: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Euler angles and rates (G, 3) [rad, rad/s] at the Gauss nodes of an interval of h [s] from the
     angles e0 at its start and the rates r0, r1 at its ends, as :func:`controller.irl_kernels.interpolate`
@@ -198,7 +212,7 @@ class GameTheoreticController:
         self._Kz = np.array(model.drag_translational) / model.mass
         self._Kt = np.array(model.drag_rotational)
         self._J = np.array(model.inertia)
-        self._last: tuple | None = None  # the model-free learners' view of the last tick: (t, |a|, ϑ, ϑ̇, u₂, ζ̇)
+        self._last: _LastTick | None = None  # the model-free learners' view of the last tick
         #: the actuators' lag as the data show it (model-free): position's thrust magnitude, attitude's torque
         terms = lc.model_free.attitude_terms
         self.lags = (InputLag(1, 3), InputLag(3, 3, extra=known_terms.count(terms))) \
@@ -317,8 +331,8 @@ class GameTheoreticController:
         self._ticks += 1
         if self.model_free:
             a = vc.u1_applied + np.array([0.0, 0.0, m.gravity])
-            self._last = (tel.t, float(np.linalg.norm(a)), tel.euler.copy(), euler_rates.copy(), np.array(u2, dtype=float),
-                          np.array(tel.velocity, dtype=float))
+            self._last = _LastTick(tel.t, float(np.linalg.norm(a)), tel.euler.copy(), euler_rates.copy(),
+                                   np.array(u2, dtype=float), np.array(tel.velocity, dtype=float))
         return ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
                              vc.u1_applied, u2, ref, self.learned)
 
@@ -351,33 +365,33 @@ class GameTheoreticController:
         :func:`controller.irl_kernels.interpolate` does: rates linear, angles their trapezoid), so the
         attitude loop's lag is in the input, not in an unknown v."""
         last = self._last
-        if last is None or not tel.t > last[0]:
+        if last is None or not tel.t > last.t:
             return None
-        h = tel.t - last[0]
-        eul, _ = angles_between(last[2], last[3], euler_rates, h)
+        h = tel.t - last.t
+        eul, _ = angles_between(last.euler, last.rates, euler_rates, h)
         axis, g = frames.thrust_axis(eul), np.array([0.0, 0.0, self.model.gravity])
         if self.lags is None:
-            return last[1] * axis - g
-        cmd = np.array([last[1]])
+            return last.accel * axis - g
+        cmd = np.array([last.accel])
         every = self.lags[i].nodes(h, cmd)[:, :, :1] * axis[None] - g  # (candidates, G, 3)
-        return self._through_lag(i, h, last[5], tel.velocity, every, cmd)
+        return self._through_lag(i, h, last.velocity, tel.velocity, every, cmd)
 
     def _realised_u2(self, tel: Telemetry, euler_rates: np.ndarray, i: int) -> np.ndarray | None:
         """u₂ at the Gauss nodes of the last tick [N m]: the torque commanded (held), seen through the
         actuators' lag where one was found."""
         last = self._last
-        if last is None or not tel.t > last[0]:
+        if last is None or not tel.t > last.t:
             return None
         if self.lags is None:
-            return np.repeat(last[4][None], len(GAUSS_NODES), axis=0)
-        h = tel.t - last[0]
-        every = self.lags[i].nodes(h, last[4])  # (candidates, G, 3)
+            return np.repeat(last.torque[None], len(GAUSS_NODES), axis=0)
+        h = tel.t - last.t
+        every = self.lags[i].nodes(h, last.torque)  # (candidates, G, 3)
         extra = None
         if self.learners[i].terms != "none" and not self.lags[i].decided:  # the known signals in the lag's fit
-            eul, rates = angles_between(last[2], last[3], euler_rates, h)
+            eul, rates = angles_between(last.euler, last.rates, euler_rates, h)
             extra = np.stack([interval_integral(known_terms.signals(self.learners[i].terms, eul, rates, u), h)
                               for u in every])
-        return self._through_lag(i, h, last[3], euler_rates, every, last[4], extra)
+        return self._through_lag(i, h, last.rates, euler_rates, every, last.torque, extra)
 
     def _through_lag(self, i: int, h: float, yd0: np.ndarray, yd1: np.ndarray, every: np.ndarray,
                      cmd: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
@@ -385,7 +399,7 @@ class GameTheoreticController:
         lag's (c, G, m) fitted against the rates yd0 -> yd1; the command ``cmd`` held moves the filters
         on. When the choice falls on a lag > 0, the learner starts its data afresh."""
         lag = self.lags[i]
-        if lag.observe(self._last[0], h, yd0, yd1, interval_integral(every, h), extra):
+        if not lag.decided and lag.observe(self._last.t, h, yd0, yd1, interval_integral(every, h), extra):
             self.events.append(f"{self.learners[i].name}: {lag.reason}")
             if lag.tau > 0:
                 self.learners[i].discard_data(lag.reason)

@@ -65,15 +65,19 @@ def test_both_games_learned_over_mavlink_to_the_flown_plants_gare(flight):
     assert err > 0.10 and d["attitude"]["error_vs_nominal"]["P"] == pytest.approx(err, abs=1e-9)
 
 
+def _relearned(log: Path, out: Path, extra: list[str]) -> dict:
+    """``uav-replay relearn`` of a flight log (``extra``: e.g. another vehicle file to believe)."""
+    res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(out), *extra],
+                         capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stderr
+    return json.loads(out.read_text())
+
+
 def test_the_same_data_and_a_wildly_wrong_vehicle_file_give_the_same_weights(flight):
     tmp, log, _ = flight
     flown = logged_iterations(log)
     for extra in ([], ["--vehicle", str(tmp / "wrong.toml")]):
-        out = tmp / "relearn.json"
-        res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(out), *extra],
-                             capture_output=True, text=True, timeout=120)
-        assert res.returncode == 0, res.stderr
-        r = json.loads(out.read_text())
+        r = _relearned(log, tmp / "relearn.json", extra)
         for g in ("position", "attitude"):
             # bit for bit, every iteration and every quantity of it (P, K, L, W_c, the nuisance weights
             # N and b, step, residual, windows), compared here with what the flight logged
@@ -131,10 +135,6 @@ def test_the_rigid_body_over_mavlink_lag_found_both_games_learned_and_relearned_
     flown = logged_iterations(log)
     wrong = flight[0] / "wrong.toml"
     for extra in ([], ["--vehicle", str(wrong)]):
-        rel = tmp_path / "relearn.json"
-        res = subprocess.run([str(BIN / "uav-replay"), "relearn", str(log), "--json", str(rel), *extra],
-                             capture_output=True, text=True, timeout=240)
-        assert res.returncode == 0, res.stderr
-        again = json.loads(rel.read_text())
+        again = _relearned(log, tmp_path / "relearn.json", extra)
         for g in ("position", "attitude"):
             assert again[g]["identical_to_flight"] is True and same_iterations(again[g]["history"], flown[g]), (extra, g)
