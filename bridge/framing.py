@@ -8,6 +8,8 @@
   timestamp moves (see its docstring), and :func:`pack` keeping the signing clock at wall time.
 - :func:`load_signing_key`: a 32-byte key from a file (never printed).
 - :func:`loggable_frame`: what a log may keep of a frame (no SETUP_SIGNING, no signatures).
+- :func:`param_to_wire`, :func:`param_from_wire`: an integer parameter in PARAM_VALUE / PARAM_SET's
+  float field, as PX4 puts it (its bytes, "bytewise") or ArduPilot (the number, "C cast").
 
 No sockets here.
 """
@@ -138,6 +140,35 @@ def loggable_frame(raw: bytes) -> bytes | None:
     crc = x25crc(bytes(body[1:]))
     crc.accumulate(struct.pack("B", entry.crc_extra))
     return bytes(body) + struct.pack("<H", crc.crc)
+
+
+#: MAV_PARAM_TYPE of the integers -> their struct format (little endian, as on the wire)
+_PARAM_INT_FORMATS = {
+    mavlink2.MAV_PARAM_TYPE_UINT8: "<B", mavlink2.MAV_PARAM_TYPE_INT8: "<b",
+    mavlink2.MAV_PARAM_TYPE_UINT16: "<H", mavlink2.MAV_PARAM_TYPE_INT16: "<h",
+    mavlink2.MAV_PARAM_TYPE_UINT32: "<I", mavlink2.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
+def param_to_wire(value: float, ptype: int, bytewise: bool) -> float:
+    """The param_value field for ``value`` of MAV_PARAM_TYPE ``ptype``: a float as itself; an integer as
+    itself (ArduPilot) or, ``bytewise`` (PX4), as the float whose four bytes are the integer's. (An INT32 whose
+    bytes are a signalling NaN, -8388607 ... -4194305 and 2139095041 ... 2143289343, comes back quietened: a
+    Python float cannot hold it, in pymavlink neither.)"""
+    fmt = _PARAM_INT_FORMATS.get(ptype)
+    if not bytewise or fmt is None:
+        return float(value)
+    raw = struct.pack(fmt, int(value)).ljust(4, b"\0")
+    return struct.unpack("<f", raw)[0]
+
+
+def param_from_wire(field: float, ptype: int, bytewise: bool) -> float:
+    """The value a param_value field carries (the inverse of :func:`param_to_wire`)."""
+    fmt = _PARAM_INT_FORMATS.get(ptype)
+    if not bytewise or fmt is None:
+        return float(field)
+    raw = struct.pack("<f", field)[: struct.calcsize(fmt)]
+    return float(struct.unpack(fmt, raw)[0])
 
 
 def pack_frames(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> list[bytes]:

@@ -12,6 +12,7 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from bridge.framing import param_to_wire
 from controller import frames
 from sitl_sim import kernels
 from sitl_sim.autopilot import OffboardSetpoint
@@ -191,10 +192,12 @@ def autopilot_version(sysid: int) -> mavlink2.MAVLink_autopilot_version_message:
     )
 
 
-def param_value(name: str, value: float, count: int, index: int,
-                ptype: int = mavlink2.MAV_PARAM_TYPE_REAL32) -> mavlink2.MAVLink_param_value_message:
-    """PARAM_VALUE; the value travels as a float either way (PX4 and ArduPilot both do so for integers)."""
-    return mavlink2.MAVLink_param_value_message(name.encode("ascii"), float(value), ptype, count, index)
+def param_value(name: str, value: float, count: int, index: int, ptype: int = mavlink2.MAV_PARAM_TYPE_REAL32,
+                bytewise: bool = False) -> mavlink2.MAVLink_param_value_message:
+    """PARAM_VALUE; an integer travels as its number in the float (ArduPilot) or, ``bytewise``, as its
+    bytes (PX4: what its parameter manager sends, bridge.framing.param_to_wire)."""
+    return mavlink2.MAVLink_param_value_message(name.encode("ascii"), param_to_wire(value, ptype, bytewise), ptype,
+                                                count, index)
 
 
 def param_id(raw: bytes | str) -> str:

@@ -27,6 +27,8 @@ class Param:
     description: str
     ptype: int = REAL32  # MAV_PARAM_TYPE on the wire
     integer: bool = False  # only whole values (ArduPilot's INT8/16/32 parameters)
+    #: the values this SITL models where it models fewer than the firmware's range (None: all of it)
+    choices: tuple[int, ...] | None = None
 
 
 class ParamTable:
@@ -39,7 +41,7 @@ class ParamTable:
     @classmethod
     def for_vehicle(cls, vehicle: VehicleParams, control_period: float, airframe: bool = True) -> "ParamTable":
         """PX4's table, and this SITL's airframe as UAV_* (``airframe=False``: without them, as stock PX4
-        shows itself; UAV_FS_HOLD_T, this SITL's failsafe timing, stays)."""
+        shows itself, and with PX4's default MPC_THR_HOVER 0.5 instead of the airframe's true hover thrust)."""
         tmax = vehicle.torque_max
         own = [
             Param("UAV_MASS", vehicle.body.mass, False, 0.0, math.inf, "vehicle mass [kg]"),
@@ -52,14 +54,15 @@ class ParamTable:
         ]
         return cls(
             [
-                Param("MPC_THR_HOVER", vehicle.hover_thrust, False, 0.0, 1.0, "normalised hover thrust"),
+                Param("MPC_THR_HOVER", vehicle.hover_thrust if airframe else 0.5, False, 0.0, 1.0,
+                      "normalised hover thrust" + ("" if airframe else " (PX4's default, not the airframe's)")),
                 Param("COM_OF_LOSS_T", 1.0, True, 0.05, 60.0, "offboard loss time-out [s]"),
                 Param("COM_DISARM_LAND", 2.0, True, 0.0, 20.0, "auto-disarm delay after landing [s]"),
                 Param("MPC_LAND_SPEED", vehicle.autopilot.land_speed, True, 0.1, 3.0, "landing speed [m/s]"),
-                Param("COM_OBL_RC_ACT", 0, True, 0, 7, "offboard loss action (PX4's 0: position mode; "
-                      "this SITL holds, then lands)", INT32, integer=True),
+                Param("COM_OBL_RC_ACT", 0, True, 0, 7, "offboard loss action: 0 position mode (held: no RC "
+                      "here), 1 altitude mode, 4 land, 5 hold, 7 disarm", INT32, integer=True,
+                      choices=(0, 1, 4, 5, 7)),
                 Param("NAV_DLL_ACT", 0, True, 0, 6, "data link loss action (0: none)", INT32, integer=True),
-                Param("UAV_FS_HOLD_T", 2.0, True, 0.0, 120.0, "failsafe: hold time before landing [s]"),
             ] + (own if airframe else [])
         )
 
@@ -92,5 +95,7 @@ class ParamTable:
             return False, f"{name}={value} outside [{p.minimum:g}, {p.maximum:g}]"
         if p.integer and value != round(value):
             return False, f"{name} takes whole numbers, got {value}"
+        if p.choices is not None and int(value) not in p.choices:
+            return False, f"{name}={value:g}: only {','.join(map(str, p.choices))}"  # fits a STATUSTEXT
         p.value = float(value)
         return True, ""

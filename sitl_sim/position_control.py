@@ -1,4 +1,5 @@
-"""The vehicle's own PX4-style position controller (hold and land), used in HOLD, LAND and failsafe.
+"""The vehicle's own PX4-style position controller (hold and land), used in HOLD, POSCTL, ALTCTL
+(level, the altitude held), LAND and the failsafes.
 
 P on position -> PI on velocity -> acceleration -> thrust vector -> attitude setpoint + thrust,
 closed by the 1-kHz rate loop of the kernels. ENU world, SI units, radians. It flies on the SITL's
@@ -43,13 +44,18 @@ class PositionController:
         self.integ[:] = 0.0
 
     def command(
-        self, state: VehicleState, target: np.ndarray, yaw: float, dt: float, descend_speed: float | None = None
+        self, state: VehicleState, target: np.ndarray, yaw: float, dt: float, descend_speed: float | None = None,
+        level: bool = False,
     ) -> ActuatorCommand:
-        """Attitude + thrust command towards ``target`` [m, ENU]; ``descend_speed`` [m/s] overrides z."""
+        """Attitude + thrust command towards ``target`` [m, ENU]; ``descend_speed`` [m/s] overrides z;
+        ``level``: only the altitude is held, the attitude level (altitude mode with centred sticks)."""
         v_sp = np.clip(self.kp * (target - state.position), -self.vmax, self.vmax)
         if descend_speed is not None:
             v_sp[2] = -descend_speed
         err = v_sp - state.velocity
+        if level:
+            err[:2] = 0.0
+            self.integ[:2] = 0.0
         if state.on_ground:
             self.integ[:] = 0.0
         else:

@@ -24,6 +24,7 @@ import numpy as np
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from bridge.framing import param_from_wire
 from sitl_sim import kernels
 from sitl_sim import mavlink_vehicle as mv
 from sitl_sim.autopilot import FORCE_MAGIC, RESULT_ACCEPTED, RESULT_DENIED, RESULT_UNSUPPORTED, SEV_WARNING
@@ -69,6 +70,7 @@ class SitlConfig:
     tcp: tuple[str, int] | None = None  # serve the main link over TCP here (ArduPilot SITL: 5760), not UDP
     ready_time: float | None = None  # [s] simulated until the vehicle may arm (None: the firmware's default)
     stock_params: bool = False  # px4: without this SITL's UAV_* airframe parameters (a companion sees stock PX4)
+    params: tuple[tuple[str, float], ...] = ()  # (NAME, value) set at boot, as a PARAM_SET would (--param)
 
     def validate(self) -> None:
         if self.firmware not in FIRMWARES:
@@ -148,6 +150,13 @@ class SitlServer:
         self.firmware = make_firmware(cfg.firmware, self.vehicle, cfg.control_period, cfg.ready_time, cfg.stock_params)
         self.commander = self.firmware  # its modes, arming and failsafes (the name the tests know it by)
         self.params = self.firmware.params
+        for name, value in cfg.params:
+            if self.params.get(name) is None:
+                raise ValueError(f"--param {name}: the {cfg.firmware} personality has no such parameter "
+                                 f"(it has {', '.join(self.params.names())})")
+            ok, why = self.params.set(name, value)
+            if not ok:
+                raise ValueError(f"--param {name}={value:g}: {why}")
         self.sensors = Sensors(load_sensors(cfg.sensors), cfg.control_period, cfg.sensor_seed)
         self._sensors_from_start = False  # the error processes restart, seeded, at the scenario's start
         self._sent_ms = 0  # the timestamp the last telemetry carried (a setpoint answers it)
@@ -316,9 +325,10 @@ class SitlServer:
         frozen = self.scenario.frozen_until_start and not started
         if not self.scenario.ground:
             if self.firmware.landing and not self.plant.ground:
-                # no ground plane in this scenario: land on the home altitude (z = 0), or just below
-                # the vehicle if it is already lower
-                self.plant.set_ground(True, min(0.0, float(self._state.position[2]) - 0.5))
+                # no ground plane in this scenario: land on the home altitude (z = 0), or below the
+                # vehicle if it is already lower, by 0.5 m and the height it needs to stop a fall (2 m/s^2)
+                vz = min(float(self._state.velocity[2]), 0.0)
+                self.plant.set_ground(True, min(0.0, float(self._state.position[2]) - 0.5 - vz * vz / 4.0))
             elif self.firmware.offboard and self.plant.ground:
                 self.plant.set_ground(False)
         t1 = time.perf_counter()
@@ -374,9 +384,9 @@ class SitlServer:
         msgs = mv.telemetry(meas.state, meas.time_ms, self.vehicle.body.gravity)
         streams = self.firmware.streams
         if not streams.every_step:  # (PX4's: all of them every step)
-            ready = self.firmware.ready(self.t)
+            position = self.firmware.has_local_position(self.t)
             due = [mid for mid in mv.TELEMETRY if streams.due(mid, meas.time_ms)
-                   and (ready or mid != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]  # no origin: no local position
+                   and (position or mid != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
             msgs = [m for m in msgs if m.get_msgId() in due]
         self._unstreamed = not msgs
         if not msgs:
@@ -541,10 +551,11 @@ class SitlServer:
     def _param(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message) -> None:
         table = self.params
         n = len(table)
+        bytewise = self.firmware.param_bytewise
         mid = msg.get_msgId()
         if mid == mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             for i, name in enumerate(table.names()):
-                link.send(mv.param_value(name, table[name], n, i, table.get(name).ptype))
+                link.send(mv.param_value(name, table[name], n, i, table.get(name).ptype, bytewise))
             return
         name = mv.param_id(msg.param_id)
         if mid == mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
@@ -552,20 +563,21 @@ class SitlServer:
             if p is None:
                 link.stats.rejected_fields += 1
                 return
-            link.send(mv.param_value(p.name, p.value, n, table.index(p.name), p.ptype))
+            link.send(mv.param_value(p.name, p.value, n, table.index(p.name), p.ptype, bytewise))
             return
         p = table.get(name)
         if p is None:
             link.stats.rejected_fields += 1
             return
-        ok, why = table.set(name, float(msg.param_value))
+        ok, why = table.set(name, param_from_wire(float(msg.param_value), p.ptype, bytewise))
+        reply = mv.param_value(p.name, p.value, n, table.index(p.name), p.ptype, bytewise)
         if not ok:
             link.stats.rejected_fields += 1
             self.commander.say(f"Param rejected: {why}"[:50], SEV_WARNING)
             self._flush_events()
-            link.send(mv.param_value(p.name, p.value, n, table.index(p.name), p.ptype))
+            link.send(reply)
         else:  # like PX4, a change is announced on every link
-            self._broadcast(mv.param_value(p.name, p.value, n, table.index(p.name), p.ptype))
+            self._broadcast(reply)
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> SitlSummary:

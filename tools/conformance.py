@@ -18,6 +18,8 @@ The sequence, for either firmware (its modes and parameter names differ, nothing
     unsupported_command  a command nobody implements: its ACK
     land                 NAV_LAND: ACK, seconds to disarm (bounded), then a forced disarm
 
+Beside the steps, a record keeps every STATUSTEXT and EVENT (PX4's events protocol: id, arguments, the
+step it came in) and the altitude every 0.5 s after the setpoints stop; the diff compares the steps.
 Times are wall seconds (the SITLs run in real time); rates are measured on the vehicle's clock.
 I/O lives here (tools/); nothing of it is in controller/.
 """
@@ -33,6 +35,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m2
 
 from bridge.dialects import PX4, ArduPilot
+from bridge.framing import param_from_wire
 
 PX4_OFFBOARD, AP_GUIDED_NOGPS = 6, 20
 PARAMS = {
@@ -57,6 +60,8 @@ class Session:
     target: tuple[int, int] = (1, 1)
     hb: object = None
     statustext: list[tuple[float, str]] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)  # EVENT messages (PX4's events protocol), as received
+    step: str = ""  # what the sequence is doing (said with each EVENT)
     stamps: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
     last: dict[str, object] = field(default_factory=dict)
     t0: float = field(default_factory=time.monotonic)
@@ -90,6 +95,10 @@ class Session:
                 self.stamps[kind].append(int(stamp))
             if kind == "STATUSTEXT":
                 self.statustext.append((round(self.now(), 2), msg.text))
+            elif kind == "EVENT":
+                self.events.append({"t": round(self.now(), 2), "step": self.step, "id": msg.id,
+                                    "sequence": msg.sequence, "log_levels": msg.log_levels,
+                                    "arguments": bytes(msg.arguments).rstrip(b"\0").hex()})
             if kind == "HEARTBEAT" and msg.get_srcComponent() == self.target[1]:
                 self.hb = msg
             if until is not None and until(msg):
@@ -140,7 +149,9 @@ def _params(s: Session) -> dict:
     for name in PARAMS[s.firmware]:
         s.conn.mav.param_request_read_send(*s.target, name.encode(), -1)
         msg = s.pump(2.0, lambda m, n=name: m.get_type() == "PARAM_VALUE" and m.param_id == n)
-        out[name] = ({"value": round(float(msg.param_value), 6),
+        # PX4 carries an integer's bytes in the float (bytewise), ArduPilot the number
+        value = param_from_wire(float(msg.param_value), msg.param_type, s.firmware == "px4") if msg is not None else None
+        out[name] = ({"value": round(value, 6),
                       "type": m2.enums["MAV_PARAM_TYPE"][msg.param_type].name.removeprefix("MAV_PARAM_TYPE_")}
                      if msg is not None else {"value": None, "type": "absent"})
     return out
@@ -163,7 +174,11 @@ def record(target: str, firmware: str = "auto", ready_timeout: float = 90.0, pro
     """Run the sequence against ``target`` (a pymavlink connection string) and return the record;
     ``loss_watch`` [s]: how long to watch after the setpoints stop; ``land_timeout`` [s]: how long to
     wait for the disarm after NAV_LAND (then it is forced)."""
-    say = progress or (lambda text: None)
+    def say(text: str) -> None:
+        s.step = text
+        if progress is not None:
+            progress(text)
+
     conn = mavutil.mavlink_connection(target, source_system=246, source_component=m2.MAV_COMP_ID_ONBOARD_COMPUTER,
                                       dialect="common", autoreconnect=False)
     s = Session(conn)
@@ -254,12 +269,16 @@ def record(target: str, firmware: str = "auto", ready_timeout: float = 90.0, pro
     changes, before = [], s.mode()
     start = s.now()
     end = time.monotonic() + loss_watch
+    trace, next_trace = [], 0.0  # (seconds after the last setpoint, altitude [m]) every 0.5 s
     while time.monotonic() < end:
         s.pump(0.05)
         m = s.mode()
         if m != before:
             changes.append({"after_s": round(s.now() - start, 2), **m})
             before = m
+        if s.now() - start >= next_trace:
+            trace.append((round(s.now() - start, 2), round(z(), 2)))
+            next_trace += 0.5
     steps["setpoint_loss"] = {"changes": changes, "altitude_m": round(z(), 2)}
     steps["unsupported_command"] = {"ack": s.command(UNSUPPORTED)}
     say("landing")
@@ -271,29 +290,49 @@ def record(target: str, firmware: str = "auto", ready_timeout: float = 90.0, pro
     if disarmed is None:
         s.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0)
     rec["statustext"] = [t for _, t in s.statustext][:100]
+    rec["events"] = s.events[:200]
+    rec["altitude_after_loss_m"] = trace
     conn.close()
     return rec
 
 
 def flatten(d: dict, prefix: str = "") -> dict[str, object]:
+    """Nested keys joined with dots; a list of records (the mode changes) as ``key.0.field``, ...; an
+    empty list stays a value."""
     out: dict[str, object] = {}
     for k, v in d.items():
         key = f"{prefix}{k}"
         if isinstance(v, dict):
             out.update(flatten(v, key + "."))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for i, x in enumerate(v):
+                out.update(flatten(x, f"{key}.{i}."))
         else:
             out[key] = v
     return out
 
 
-#: keys that are measurements (rates [Hz], times [s], altitudes [m]): "same" within the tolerance
-MEASURED = ("rates", "_s", "seconds", "_m", "unasked_streams")
+#: a key is a measurement (rates [Hz], times [s], altitudes [m]) if its last part ends so, or it is a rate
+MEASURED_ENDINGS = ("_s", "_m", "seconds")
+MEASURED_PARTS = ("rates", "unasked_streams")
+#: [s] times read from HEARTBEATs: both autopilots send them at 1 Hz, so a mode change or a disarm is seen up
+#: to a second after it happened (our SITL sends one at once)
+HEARTBEAT_TIMED = ("setpoint_loss.changes.", "land.disarmed_after_s")
+HEARTBEAT_PERIOD = 1.0
+
+
+def measured(key: str) -> bool:
+    parts = key.split(".")
+    return parts[-1].endswith(MEASURED_ENDINGS) or any(p in MEASURED_PARTS for p in parts[:-1])
 
 
 def same(key: str, a: object, b: object, rel: float = 0.2, abs_tol: float = 0.5) -> bool:
-    if any(m in key for m in MEASURED) and isinstance(a, (int, float)) and isinstance(b, (int, float)) \
+    """Equal; a measurement within ``rel`` of the larger or ``abs_tol`` (a heartbeat-timed one also within
+    one heartbeat period more)."""
+    if measured(key) and isinstance(a, (int, float)) and isinstance(b, (int, float)) \
             and not isinstance(a, bool) and not isinstance(b, bool):
-        return abs(a - b) <= max(abs_tol, rel * max(abs(a), abs(b)))
+        slack = HEARTBEAT_PERIOD if key.startswith(HEARTBEAT_TIMED) and key.endswith("_s") else 0.0
+        return abs(a - b) <= max(abs_tol, rel * max(abs(a), abs(b))) + slack
     return a == b
 
 

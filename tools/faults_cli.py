@@ -269,7 +269,8 @@ class Campaign:
                             seen["disarmed"] = time.monotonic()
 
         f = self.fly("kill-ctl", duration=60.0, lockstep=False, controller="gare-hinf", model="rigid",
-                     scenario="hover", ctl_extra=["--reference", "hover"], during=kill)
+                     scenario="hover", ctl_extra=["--reference", "hover"], during=kill,
+                     sitl_extra=["--param", "COM_OBL_RC_ACT=4"])  # land when offboard is lost (PX4: position mode)
         after = seen.get("failsafe", float("inf")) - seen.get("killed", 0.0)
         touchdown = f.sitl.get("touchdown_speed_max", float("inf"))
         ok = after <= 1.0 + 0.2 + 0.1 and "disarmed" in seen and 0.0 < touchdown < 1.0

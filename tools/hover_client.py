@@ -1,8 +1,10 @@
 """A minimal MAVLink companion (plain pymavlink, no project imports) that flies a scripted hover.
 
-It does what any offboard client of PX4 must: wait for the heartbeat, read MPC_THR_HOVER, stream
-SET_ATTITUDE_TARGET (> 2 Hz) before asking for OFFBOARD, arm, climb to an altitude and hold it
-with a PD loop on thrust, then stop sending and watch the vehicle fail safe and land. Each setpoint
+It does what any offboard client of PX4 must: wait for the heartbeat, read MPC_THR_HOVER, ask for
+LOCAL_POSITION_NED at 100 Hz (PX4 sends 30 Hz unasked), set COM_OBL_RC_ACT to 4 (land when offboard is
+lost; PX4's default 0 holds in position mode), stream SET_ATTITUDE_TARGET (> 2 Hz) before asking for
+OFFBOARD, arm, climb to an altitude and hold it with a PD loop on thrust, then stop sending and watch
+the vehicle fail safe and land. Each setpoint
 is stamped with the time_boot_ms of the telemetry it answers, so it also drives a lockstep SITL.
 Used by ``make demo`` until the game-theoretic controller exists, and by the tests.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import time
 from dataclasses import dataclass, field
 
@@ -51,6 +54,11 @@ def fly_hover(
         if hb is None:
             raise TimeoutError(f"no HEARTBEAT on {connect} within 10 s: is the vehicle running?")
         sysid, compid = conn.target_system, conn.target_component
+        conn.mav.command_long_send(sysid, compid, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10000, 0, 0, 0, 0, 0)
+        # PX4 takes an INT32 parameter's bytes in the float field (its "bytewise" encoding)
+        land = struct.unpack("<f", struct.pack("<i", 4))[0]
+        conn.mav.param_set_send(sysid, compid, b"COM_OBL_RC_ACT", land, mavutil.mavlink.MAV_PARAM_TYPE_INT32)
         conn.mav.param_request_read_send(sysid, compid, b"MPC_THR_HOVER", -1)
         hover = None
         state = {"z": 0.0, "vz": 0.0, "t_ms": None}

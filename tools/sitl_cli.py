@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stock-params", action="store_true",
                    help="px4: leave out this SITL's own airframe parameters (UAV_MASS, UAV_THR_MAX, UAV_TRQ_MAX_*): a "
                         "companion then takes it for stock PX4 (uav-ctl: its px4 dialect, as on the real PX4 SITL)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", type=_param,
+                   help="set a parameter at boot, as PARAM_SET would (repeatable), e.g. COM_OBL_RC_ACT=4: land when "
+                        "the offboard setpoints stop")
     p.add_argument("--sensors", default="none", metavar="PRESET|FILE",
                    help="what the estimator reports instead of the truth: none (default), ekf-good, ekf-typical, "
                         "ekf-poor, or a TOML file of sitl_sim.sensors.SensorModel keys")
@@ -64,6 +67,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--print-vehicle", action="store_true", help="print the default vehicle file and exit")
     p.add_argument("--quiet", action="store_true", help="no start-up and exit lines (see --summary-json)")
     return p
+
+
+def _param(text: str) -> tuple[str, float]:
+    """--param NAME=VALUE."""
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name.strip():
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with a number, e.g. COM_OBL_RC_ACT=4, got {text!r}") from None
 
 
 def _local(text: str, what: str = "--local") -> tuple[str, int]:
@@ -95,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             tcp=_local(args.tcp, "--tcp") if args.tcp else None,
             ready_time=args.ready_time,
             stock_params=args.stock_params,
+            params=tuple(args.param),
             lockstep=args.lockstep,
             speed=args.speed,
             sysid=args.sysid,

@@ -109,6 +109,8 @@ class Firmware(ABC):
     armed: bool
     scenario_started_at: float | None  # [s] when first armed in the companion's mode (the scenario's start)
     failsafe_count: int
+    #: integer parameters travel as their bytes in PARAM_VALUE/PARAM_SET's float (PX4), not as numbers
+    param_bytewise: bool = False
 
     # ---------------------------------------------------------------- state the server reads
     @property
@@ -196,3 +198,7 @@ class Firmware(ABC):
     def ready(self, t: float) -> bool:
         """Whether its estimator is ready (a local position exists, arming may pass)."""
         return True
+
+    def has_local_position(self, t: float) -> bool:
+        """Whether LOCAL_POSITION_NED may go out (ArduPilot: not before its estimator has an origin)."""
+        return self.ready(t)

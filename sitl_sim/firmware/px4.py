@@ -1,8 +1,9 @@
 """PX4's personality (``uav-sitl --firmware px4``, the default): flight modes as PX4's custom main and
 sub modes, arming, the offboard rules (setpoints at > 2 Hz for 1 s before arming in OFFBOARD and before
 OFFBOARD in flight; disarmed, OFFBOARD is taken without them, as the real PX4 SITL does), the
-offboard-loss failsafe (COM_OF_LOSS_T, then HOLD, then LAND after UAV_FS_HOLD_T), landing and the
-disarm after it, and PX4's HEARTBEAT and SYS_STATUS.
+offboard-loss failsafe as PX4 takes it (after COM_OF_LOSS_T, the action of COM_OBL_RC_ACT: position
+mode by default, held because there are no sticks here; altitude mode, land, hold or disarm), landing
+and the disarm after it, PX4's unasked telemetry rates, and PX4's HEARTBEAT and SYS_STATUS.
 
 Times are simulated seconds since boot. The latest offboard setpoint (already in ENU/FLU, converted
 at the MAVLink boundary) or the vehicle's own position controller becomes the
@@ -70,12 +71,31 @@ class FlightMode(Enum):
 
 SUPPORTED_MODES = (FlightMode.OFFBOARD, FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.AUTO_LAND)
 
+#: COM_OBL_RC_ACT -> the mode PX4 falls back to when offboard setpoints stop (None: it disarms), and the
+#: words for it; 2 (stabilized), 3 (return) and 6 (terminate) are refused by the parameter table
+OFFBOARD_LOSS_ACTIONS: dict[int, tuple[FlightMode | None, str]] = {
+    0: (FlightMode.POSCTL, "position mode"),
+    1: (FlightMode.ALTCTL, "altitude mode"),
+    4: (FlightMode.AUTO_LAND, "landing"),
+    5: (FlightMode.AUTO_LOITER, "holding"),
+    7: (None, "disarming"),
+}
+
+#: [s] PX4's unasked telemetry intervals on the companion link (measured on its SITL,
+#: docs/conformance/px4-752ecd3d.json): ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50 Hz, LOCAL_POSITION_NED
+#: 30 Hz; HIGHRES_IMU (not measured: the record counts messages stamped in ms) every step
+PX4_INTERVALS_MS = {
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 20.0,
+    mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1000.0 / 30.0,
+    mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU: 0.0,
+}
+
 
 class Failsafe(Enum):
-    """Failsafe causes; the value is the sentence a user reads (STATUSTEXT ≤ 50 chars)."""
+    """Failsafe causes; the value is the start of the sentence a user reads (STATUSTEXT ≤ 50 chars)."""
 
-    OFFBOARD_LOSS = "Failsafe: offboard lost, holding position"
-    LANDING = "Failsafe: landing"
+    OFFBOARD_LOSS = "Failsafe: offboard lost"
 
 
 @dataclass
@@ -103,7 +123,6 @@ class PX4(Firmware):
     # hold / land
     _hold_target: np.ndarray | None = None
     _hold_yaw: float = 0.0
-    _failsafe_t: float = 0.0
     _landed_since: float | None = None
     failsafe_count: int = 0
     #: [s] simulated time until the preflight checks pass (the estimator's start): until then PX4 refuses to
@@ -114,6 +133,7 @@ class PX4(Firmware):
 
     name = "px4"
     autopilot = mavlink2.MAV_AUTOPILOT_PX4
+    param_bytewise = True  # PX4's parameter manager copies an INT32's bytes into the float
 
     def __post_init__(self) -> None:
         if not (self.ready_time >= 0 and math.isfinite(self.ready_time)):
@@ -121,8 +141,8 @@ class PX4(Firmware):
         self.position_controller = PositionController(self.vehicle)
         self._thrust_max = self.vehicle.thrust_max
         self._torque_max = self.vehicle.torque_max
-        # everything every step (a companion asks 100 Hz; real PX4 sends LOCAL_POSITION_NED at 30 Hz unasked)
-        self.streams = Streams({m: 0.0 for m in mv.TELEMETRY}, 1000.0 * self.control_period)
+        # PX4's rates until a client asks (uav-ctl asks for ATTITUDE and LOCAL_POSITION_NED at 100 Hz)
+        self.streams = Streams(dict(PX4_INTERVALS_MS), 1000.0 * self.control_period)
 
     # ------------------------------------------------------------------ state
     @property
@@ -162,6 +182,10 @@ class PX4(Firmware):
         """The preflight checks pass (after ``ready_time`` of simulated time)."""
         return t >= self.ready_time
 
+    def has_local_position(self, t: float) -> bool:
+        """Always: PX4 SITL streams LOCAL_POSITION_NED from boot, before its checks pass (measured)."""
+        return True
+
     def can_arm(self, t: float) -> bool:
         """Ready, and the mode's own requirement met (OFFBOARD: the setpoint stream)."""
         return self.ready(t) and (self.mode is not FlightMode.OFFBOARD or self.offboard_ready(t))
@@ -200,7 +224,7 @@ class PX4(Firmware):
             self.armed = True
             self.position_controller.reset()
             self.say("Armed by external command")
-            if self.mode in (FlightMode.AUTO_LOITER, FlightMode.POSCTL):
+            if self.mode in (FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.ALTCTL):
                 self._capture_hold(state)
             self._maybe_start_scenario(t)
             return RESULT_ACCEPTED
@@ -228,7 +252,7 @@ class PX4(Firmware):
         changed = mode is not self.mode
         if mode is FlightMode.OFFBOARD:
             self.failsafe = None
-        if mode in (FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.AUTO_LAND):
+        if mode in (FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.AUTO_LAND):
             self._capture_hold(state)
         self.mode = mode
         if changed:
@@ -245,22 +269,8 @@ class PX4(Firmware):
         """Supervise (failsafe, landing) and return the command for [t, t + dt]."""
         self._t = t
         self.landed = state.on_ground
-        if self.armed and self.mode is FlightMode.OFFBOARD:
-            if t - self._last_sp_time > self.params["COM_OF_LOSS_T"]:
-                self.failsafe_count += 1
-                self._failsafe_t = t
-                self.say(Failsafe.OFFBOARD_LOSS.value, SEV_CRITICAL)
-                self._enter(t, FlightMode.AUTO_LOITER, state)
-                self.failsafe = Failsafe.OFFBOARD_LOSS
-        if (
-            self.armed
-            and self.failsafe is Failsafe.OFFBOARD_LOSS
-            and self.mode is FlightMode.AUTO_LOITER
-            and t - self._failsafe_t >= self.params["UAV_FS_HOLD_T"]
-        ):
-            self.say(Failsafe.LANDING.value, SEV_CRITICAL)
-            self._enter(t, FlightMode.AUTO_LAND, state)
-            self.failsafe = Failsafe.LANDING
+        if self.armed and self.mode is FlightMode.OFFBOARD and t - self._last_sp_time > self.params["COM_OF_LOSS_T"]:
+            self._offboard_lost(t, state)
         if self.armed and self.mode is FlightMode.AUTO_LAND and state.on_ground:
             if self._landed_since is None:
                 self._landed_since = t
@@ -280,7 +290,21 @@ class PX4(Firmware):
             )
         if state.on_ground:  # armed on the ground in HOLD: idle, do not take off
             return ActuatorCommand(ActuatorMode.ATTITUDE, thrust=0.0, attitude=state.quaternion.copy())
-        return self.position_controller.command(state, self._hold_target, self._hold_yaw, dt)
+        # POSCTL and ALTCTL with the sticks centred (there is no RC here): hold; ALTCTL holds level
+        return self.position_controller.command(state, self._hold_target, self._hold_yaw, dt,
+                                                level=self.mode is FlightMode.ALTCTL)
+
+    def _offboard_lost(self, t: float, state: VehicleState) -> None:
+        """PX4's offboard-loss failsafe: COM_OBL_RC_ACT's mode (or a disarm), MAV_STATE_CRITICAL until the
+        user asks for a mode."""
+        self.failsafe_count += 1
+        mode, words = OFFBOARD_LOSS_ACTIONS[int(self.params["COM_OBL_RC_ACT"])]
+        self.say(f"{Failsafe.OFFBOARD_LOSS.value}, {words}", SEV_CRITICAL)
+        if mode is None:
+            self._disarm("Disarmed by failsafe")
+            return
+        self._enter(t, mode, state)
+        self.failsafe = Failsafe.OFFBOARD_LOSS
 
     def _offboard_command(self, t: float, state: VehicleState, dt: float) -> ActuatorCommand:
         fmax = self._thrust_max
@@ -305,6 +329,8 @@ class PX4(Firmware):
             base |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
         elif self.mode is FlightMode.POSCTL:
             base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+        elif self.mode is FlightMode.ALTCTL:
+            base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if self.failsafe is not None:
             status = mavlink2.MAV_STATE_CRITICAL
         elif self.armed:

@@ -1,13 +1,15 @@
 """End to end: `uav-sitl` as its own process, driven by a plain pymavlink client (tests/mavclient.py).
 
-The client does what a companion computer does with PX4: heartbeat, parameters, setpoint stream,
-OFFBOARD, arm, hover, and then it goes silent and watches the failsafe.
+The client does what a companion computer does with PX4: heartbeat, parameters (an INT32 one set as PX4
+takes it, its bytes in the float), LOCAL_POSITION_NED asked at 100 Hz (PX4 sends 30 Hz unasked),
+setpoint stream, OFFBOARD, arm, hover, and then it goes silent and watches the failsafe land it.
 """
 
 from __future__ import annotations
 
 import json
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -21,7 +23,13 @@ from tests.mavclient import Client, free_port
 UAV_SITL = Path(sys.executable).parent / "uav-sitl"
 OFFBOARD = 6 << 16
 HOLD = (4 << 16) | (3 << 24)
+POSCTL = 3 << 16
 LAND = (4 << 16) | (6 << 24)
+
+
+def bytewise(value: int) -> float:
+    """An INT32 parameter's value as PX4 carries it in the float field (its bytes)."""
+    return struct.unpack("<f", struct.pack("<i", value))[0]
 
 
 @pytest.fixture
@@ -78,11 +86,15 @@ def test_plain_client_hovers_then_sees_failsafe_and_landing(sitl):
         assert params["COM_OF_LOSS_T"] == pytest.approx(1.0)
         assert params["UAV_MASS"] == pytest.approx(2.33)
         hover = params["MPC_THR_HOVER"]
-        # shorten the failsafe hold and the landed-disarm delay (and check PARAM_SET answers)
-        for name, value in (("UAV_FS_HOLD_T", 1.0), ("COM_DISARM_LAND", 0.5)):
-            c.send(m2.MAVLink_param_set_message(1, 1, name.encode(), value, m2.MAV_PARAM_TYPE_REAL32))
+        assert params["COM_OBL_RC_ACT"] == 0.0  # PX4's default: position mode (held: no sticks)
+        # land when offboard is lost (COM_OBL_RC_ACT 4, INT32: bytewise), shorten the landed-disarm delay
+        for name, value, ptype in (("COM_OBL_RC_ACT", bytewise(4), m2.MAV_PARAM_TYPE_INT32),
+                                   ("COM_DISARM_LAND", 0.5, m2.MAV_PARAM_TYPE_REAL32)):
+            c.send(m2.MAVLink_param_set_message(1, 1, name.encode(), value, ptype))
             echo = c.wait_for("PARAM_VALUE", pred=lambda m, n=name: m.param_id == n)
-            assert echo.param_value == pytest.approx(value)
+            assert echo.param_type == ptype and struct.pack("<f", echo.param_value) == struct.pack("<f", value)
+        c.command(m2.MAV_CMD_SET_MESSAGE_INTERVAL, m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10000)
+        assert c.ack(m2.MAV_CMD_SET_MESSAGE_INTERVAL) == m2.MAV_RESULT_ACCEPTED
 
         phase, t0, t_hover, last_sp = "stream", None, None, None
         acks: dict[str, int] = {}
@@ -129,7 +141,7 @@ def test_plain_client_hovers_then_sees_failsafe_and_landing(sitl):
         assert max(abs(z - 2.0) for z in hover_z) < 0.05, "hover at constant altitude for 10 s"
         assert c.last["HEARTBEAT"].custom_mode == OFFBOARD
 
-        # go silent: the vehicle must fail safe 1.0-1.2 s later (simulated time), hold, land, disarm
+        # go silent: the vehicle must fail safe 1.0-1.2 s later (simulated time), land, disarm
         failsafe_t = landed_t = disarmed_t = None
         modes = []
         for _ in range(2000):
@@ -146,7 +158,7 @@ def test_plain_client_hovers_then_sees_failsafe_and_landing(sitl):
                 break
         assert failsafe_t is not None, "no failsafe STATUSTEXT"
         assert 1.0 <= failsafe_t - last_sp <= 1.2
-        assert HOLD in modes and LAND in modes
+        assert LAND in modes and HOLD not in modes and POSCTL not in modes
         assert landed_t is not None and disarmed_t is not None
         assert -c.last["LOCAL_POSITION_NED"].z == pytest.approx(0.0, abs=1e-9)
     finally:

@@ -15,6 +15,7 @@ The random-datagram property of ``parse_datagram`` itself lives in ``test_server
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -471,14 +472,24 @@ def handle_and_check(server: SitlServer, sent: list[m2.MAVLink_message], msg: m2
                 assert d == ({} if known else {"rejected_fields": 1}) and len(values) == int(known)
             else:
                 p = server.params.get(name)
-                value = float(msg.param_value)
+                # PX4 takes an INT32's bytes from the float (bytewise); the other types as numbers
+                int32 = p is not None and p.ptype == m2.MAV_PARAM_TYPE_INT32
+                raw = struct.pack("<f", msg.param_value)
+                value = float(struct.unpack("<i", raw)[0]) if int32 else float(msg.param_value)
                 ok = (p is not None and p.writable and math.isfinite(value) and p.minimum <= value <= p.maximum
-                      and (not p.integer or value == round(value)))  # PX4's INT32 ones take whole numbers
+                      and (not p.integer or value == round(value))  # PX4's INT32 ones take whole numbers
+                      and (p.choices is None or value in p.choices))  # the values this SITL models
                 assert d == ({} if ok else {"rejected_fields": 1}), (d, name, value)
+
+                def wire(v: float) -> bytes:
+                    return struct.pack("<i", int(v)) if int32 else struct.pack("<f", v)
+
                 if ok:
-                    assert server.params[name] == value and values and values[-1].param_value == np.float32(value)
+                    assert server.params[name] == value and values
+                    assert struct.pack("<f", values[-1].param_value) == wire(value)
                 elif p is not None:  # refused: the unchanged value is the answer (PX4)
-                    assert server.params[name] == params0[name] and values[-1].param_value == np.float32(p.value)
+                    assert server.params[name] == params0[name]
+                    assert struct.pack("<f", values[-1].param_value) == wire(p.value)
                 else:
                     assert values == []
         if not (mid == m2.MAVLINK_MSG_ID_PARAM_SET and not gate):

@@ -8,6 +8,7 @@ the real UDP path.
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
 
@@ -90,6 +91,8 @@ def _wrap(a):
 
 def test_telemetry_matches_truth_in_both_frames(rig_factory):
     rig = rig_factory(model="paper", scenario="hover")
+    for mid in (m2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+        rig.server.firmware.streams.set_interval(mid, 10000)  # every step, as a companion asks
     rng = np.random.default_rng(7)
     for _ in range(20):
         x = np.concatenate(
@@ -446,24 +449,89 @@ def test_real_time_mode_is_paced_by_the_clock(rig_factory):
 
 
 def test_paper_scenario_failsafe_lands_even_below_home_and_clears_on_disarm(rig_factory):
-    """The paper scenario has no ground plane and starts falling below z = 0: the failsafe must still end."""
+    """The paper scenario has no ground plane and starts falling below z = 0: a landing failsafe
+    (COM_OBL_RC_ACT 4, set as a PX4 client sets an INT32: its bytes) must still end."""
     rig = rig_factory(model="paper", scenario="paper")
     c = rig.client
-    for name, value in (("UAV_FS_HOLD_T", 0.5), ("COM_DISARM_LAND", 0.5)):
-        c.send(m2.MAVLink_param_set_message(1, 1, name.encode(), value, m2.MAV_PARAM_TYPE_REAL32))
+    for name, value, ptype in (("COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 4))[0], m2.MAV_PARAM_TYPE_INT32),
+                               ("COM_DISARM_LAND", 0.5, m2.MAV_PARAM_TYPE_REAL32)):
+        c.send(m2.MAVLink_param_set_message(1, 1, name.encode(), value, ptype))
     rig.to_offboard_armed(thrust=0.3)
+    assert rig.server.params["COM_OBL_RC_ACT"] == 4
     rig.tick(30, thrust=0.3)  # falling
     assert rig.server.state.position[2] < 0
-    rig.tick(1500)  # silent: failsafe hold, then land on a ground below the vehicle, then disarm
+    rig.tick(1500)  # silent: failsafe, land on a ground below the vehicle, then disarm
     cmd = rig.server.commander
     assert cmd.failsafe_count == 1 and not cmd.armed and cmd.failsafe is None
     assert rig.server.state.on_ground and rig.server.plant.touchdown_speed_max < 1.0
     assert rig.client.last["HEARTBEAT"].system_status == m2.MAV_STATE_STANDBY
     texts = [t for _, t in rig.client.texts]
-    assert texts.index("Failsafe: offboard lost, holding position") < texts.index("Mode: HOLD") < texts.index("Mode: LAND")
+    assert texts.index("Failsafe: offboard lost, landing") < texts.index("Mode: LAND")
+    assert "Mode: HOLD" not in texts
     # resuming OFFBOARD takes the landing ground away again (the paper scenario has none)
     rig.to_offboard_armed(thrust=0.6)
     assert not rig.server.plant.ground
+
+
+@pytest.mark.parametrize("action, mode, armed", [(0, FlightMode.POSCTL, True), (1, FlightMode.ALTCTL, True),
+                                                 (5, FlightMode.AUTO_LOITER, True), (7, FlightMode.OFFBOARD, False)])
+def test_offboard_loss_takes_px4s_action_of_com_obl_rc_act(rig_factory, action, mode, armed):
+    """As PX4: COM_OF_LOSS_T after the last setpoint, COM_OBL_RC_ACT's mode (0, PX4's default: position
+    mode, held here: no sticks), MAV_STATE_CRITICAL; 7 disarms. The held modes hold the vehicle in the air."""
+    rig = rig_factory(model="rigid", scenario="hover", params=(("COM_OBL_RC_ACT", float(action)),))
+    rig.to_offboard_armed(thrust=0.5)
+    hover = rig.server.params["MPC_THR_HOVER"]
+    rig.tick(150, thrust=hover * 1.1)  # up off the ground
+    rig.tick(100, thrust=hover)
+    z0 = float(rig.server.state.position[2])
+    assert z0 > 0.3
+    rig.tick(99)
+    assert rig.server.commander.mode is FlightMode.OFFBOARD  # 0.99 s without setpoints: still offboard
+    rig.tick(400)
+    cmd = rig.server.commander
+    assert cmd.mode is mode and cmd.armed is armed and cmd.failsafe_count == 1
+    hb = rig.client.last["HEARTBEAT"]
+    assert (hb.custom_mode >> 16) & 0xFF == mode.value[0]
+    if armed:
+        assert hb.system_status == m2.MAV_STATE_CRITICAL
+        z1 = float(rig.server.state.position[2])
+        rig.tick(100)
+        assert z1 > 0.3 and abs(float(rig.server.state.position[2]) - z1) < 0.05  # held, in the air
+
+
+def test_unmodelled_offboard_loss_actions_are_refused_with_a_reason(rig_factory):
+    rig = rig_factory(model="paper", scenario="hover")
+    for value in (2, 3, 6):
+        rig.client.send(m2.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", value))[0],
+                                                     m2.MAV_PARAM_TYPE_INT32))
+        rig.tick(2)
+    assert rig.server.params["COM_OBL_RC_ACT"] == 0
+    assert [t for _, t in rig.client.texts].count("Param rejected: COM_OBL_RC_ACT=3: only 0,1,4,5,7") == 1
+    with pytest.raises(ValueError, match="COM_OBL_RC_ACT=6: only 0,1,4,5,7"):
+        SitlServer(SitlConfig(local=("127.0.0.1", 0), params=(("COM_OBL_RC_ACT", 6.0),)))
+    with pytest.raises(ValueError, match="no such parameter"):
+        SitlServer(SitlConfig(local=("127.0.0.1", 0), params=(("COM_OBL_RC_AKT", 4.0),)))
+
+
+def test_px4_sends_its_own_rates_until_asked(rig_factory):
+    """Unasked, PX4's rates (measured on its SITL): ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50 Hz,
+    LOCAL_POSITION_NED 30 Hz; SET_MESSAGE_INTERVAL changes them, 0 restores the default."""
+    rig = rig_factory(model="paper", scenario="hover")
+
+    def counts(n: int = 300) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for m in rig.tick(n):
+            out[m.get_type()] = out.get(m.get_type(), 0) + 1
+        return out
+
+    first = counts()
+    assert (first["ATTITUDE"], first["ATTITUDE_QUATERNION"], first["LOCAL_POSITION_NED"]) == (300, 150, 90)
+    rig.client.command(m2.MAV_CMD_SET_MESSAGE_INTERVAL, m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10000)
+    rig.tick(1)
+    assert counts()["LOCAL_POSITION_NED"] == 300
+    rig.client.command(m2.MAV_CMD_SET_MESSAGE_INTERVAL, m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0)
+    rig.tick(1)
+    assert counts()["LOCAL_POSITION_NED"] == 90
 
 
 def test_control_period_must_be_whole_physics_steps():

@@ -1,7 +1,9 @@
 """uav-conformance: the scripted client sequence run against our SITL records what a PX4-like
 vehicle answers (the oracle is PX4's documented and measured behaviour: OFFBOARD refused without a
-setpoint stream, accepted with one, a failsafe to HOLD after COM_OF_LOSS_T without setpoints, an
-unknown command UNSUPPORTED), and the diff tells same from different, measurements within a tolerance."""
+setpoint stream, accepted with one, a failsafe to position mode after COM_OF_LOSS_T without setpoints,
+an unknown command UNSUPPORTED), the diff tells same from different, measurements within a tolerance,
+and each personality answers what `uav-ctl` relies on as the real autopilot did (its record, checked
+in as data, is the oracle), with nothing else different than what docs/conformance.md lists."""
 
 from __future__ import annotations
 
@@ -15,11 +17,33 @@ from tools.conformance import diff
 from tools.processes import stop
 
 BIN = Path(sys.executable).parent
+ROOT = Path(__file__).resolve().parents[2]
+REAL_PX4 = ROOT / "docs" / "conformance" / "px4-752ecd3d.json"
+# what uav-ctl's PX4 dialects rely on (bridge/dialects.py, bridge/companion.py)
+RELIED_ON_PX4 = (
+    "heartbeat.autopilot", "heartbeat.type", "heartbeat.main_mode", "heartbeat.sub_mode", "heartbeat.armed",
+    "arm_before_ready.ack", "arm_before_ready.prearm_ok", "params.MPC_THR_HOVER.type",
+    "set_message_interval.acks.ATTITUDE", "set_message_interval.acks.LOCAL_POSITION_NED",
+    "set_message_interval.rates.ATTITUDE", "set_message_interval.rates.LOCAL_POSITION_NED",
+    "readiness.prearm_bit_seen", "offboard_no_stream.ack", "offboard.ack", "offboard.main_mode", "arm.ack",
+    "arm.main_mode", "arm.armed", "setpoint_loss.changes.0.main_mode", "unsupported_command.ack", "land.ack",
+)
+# where ours differs, and why (docs/conformance.md): anything else that differs is drift
+KNOWN_DIFFERENT_PX4 = {
+    # streams of sensors and targets this SITL does not model (no GPS, rangefinder, barometer, no targets)
+    "unasked_streams.ATTITUDE_TARGET", "unasked_streams.DISTANCE_SENSOR", "unasked_streams.GLOBAL_POSITION_INT",
+    "unasked_streams.POSITION_TARGET_LOCAL_NED", "unasked_streams.SCALED_PRESSURE", "unasked_streams.SYSTEM_TIME",
+    "setpoint_loss.altitude_m",  # the real one came down in position mode without sticks; ours holds
+    "land.disarmed_after_s",  # from the altitude the failsafe left it at
+}
 
 
-def test_the_sequence_against_our_sitl_records_px4s_rules(tmp_path):
+def test_the_px4_personality_answers_what_uav_ctl_relies_on_as_real_px4_did(tmp_path):
     vport, cport = free_udp_port(), free_udp_port()
+    # as stock PX4 SIH: its airframe file, PX4's default MPC_THR_HOVER (0.5), no UAV_* parameters
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--stock-params", "--model", "rigid", "--vehicle",
+                             str(ROOT / "sitl_sim/vehicles/px4_sih_quadx.toml"),
                              "--scenario", "hover", "--ready-time", "2", "--quiet"])
     out = tmp_path / "ours.json"
     try:
@@ -37,17 +61,23 @@ def test_the_sequence_against_our_sitl_records_px4s_rules(tmp_path):
     assert st["heartbeat"]["system_status"] == 0
     assert st["arm_before_ready"]["ack"] == "TEMPORARILY_REJECTED" and st["arm_before_ready"]["prearm_ok"] is False
     assert st["offboard_no_stream"]["system_status"] == 0 and st["offboard"]["system_status"] == 3
-    # disarmed, OFFBOARD without a stream is taken, as the real PX4 SITL took it (docs/conformance/px4-752ecd3d.json)
+    # disarmed, OFFBOARD without a stream is taken, as the real PX4 SITL took it
     assert st["offboard_no_stream"]["ack"] == "ACCEPTED" and st["offboard_no_stream"]["main_mode"] == 6
     assert st["offboard"]["ack"] == "ACCEPTED" and st["arm"]["ack"] == "ACCEPTED"
     assert st["arm"]["main_mode"] == 6 and st["arm"]["armed"] is True
     assert st["climb_hold"]["climb_m"] > 0.5  # 1.15 x hover thrust climbs
-    first = st["setpoint_loss"]["changes"][0]
-    assert first["main_mode"] == 4 and 0.9 < first["after_s"] < 2.0  # out of OFFBOARD after COM_OF_LOSS_T (1 s)
+    # out of OFFBOARD after COM_OF_LOSS_T (1 s) into position mode (COM_OBL_RC_ACT 0), CRITICAL, nothing more
+    assert [(c["main_mode"], c["system_status"]) for c in st["setpoint_loss"]["changes"]] == [(3, 5)]
+    assert 0.9 < st["setpoint_loss"]["changes"][0]["after_s"] < 2.0
     assert st["unsupported_command"]["ack"] == "UNSUPPORTED" and st["land"]["ack"] == "ACCEPTED"
-    assert st["params"]["MPC_THR_HOVER"]["type"] == "REAL32"
+    assert st["params"]["MPC_THR_HOVER"] == {"value": 0.5, "type": "REAL32"}
     # the pre-arm bit as PX4 sets it (in health only, once its checks pass)
     assert st["readiness"]["prearm_bit_seen"] is True and st["readiness"]["prearm_ok_after_s"] is not None
+    # against the real PX4's record
+    rows = {k: (a, b, ok) for k, a, b, ok in diff(json.loads(REAL_PX4.read_text()), rec)}
+    assert not [k for k in RELIED_ON_PX4 if not rows[k][2]], {k: rows[k] for k in RELIED_ON_PX4}
+    drift = {k: v for k, v in rows.items() if not v[2] and k not in KNOWN_DIFFERENT_PX4}
+    assert not drift, drift
 
 
 def test_the_diff_tells_same_from_different():
@@ -60,9 +90,19 @@ def test_the_diff_tells_same_from_different():
     assert rows["rates.ATTITUDE"][2]  # a rate within 20 %
     assert not rows["loss.after_s"][2]  # a time 1.9 s off
     assert rows["only_real"] == (1, "—", False) and rows["only_ours"] == ("—", 2, False)
+    # a status is a value, not a measurement (ACTIVE 4 is not CRITICAL 5); mode changes are read from 1-Hz
+    # HEARTBEATs, so their times are the same within one heartbeat period more, and each field is a row
+    real = {"steps": {"arm": {"system_status": 4}, "setpoint_loss": {"changes": [{"after_s": 1.84, "main_mode": 3}]}}}
+    ours = {"steps": {"arm": {"system_status": 5}, "setpoint_loss": {"changes": [{"after_s": 1.02, "main_mode": 3},
+                                                                                 {"after_s": 3.0, "main_mode": 4}]}}}
+    rows = {k: (a, b, ok) for k, a, b, ok in diff(real, ours)}
+    assert not rows["arm.system_status"][2]
+    assert rows["setpoint_loss.changes.0.after_s"][2] and rows["setpoint_loss.changes.0.main_mode"][2]
+    assert rows["setpoint_loss.changes.1.main_mode"] == ("—", 4, False)
+    assert not diff({"steps": {"loss": {"after_s": 1.84}}}, {"steps": {"loss": {"after_s": 1.02}}})[0][3]
 
 
-REAL_ARDUPILOT = Path(__file__).resolve().parents[2] / "docs" / "conformance" / "ardupilot-5a54d9a2.json"
+REAL_ARDUPILOT = ROOT / "docs" / "conformance" / "ardupilot-5a54d9a2.json"
 # what uav-ctl's ArduPilot dialect relies on (bridge/dialects.py, bridge/companion.py): these must answer as the
 # real ArduCopter did
 RELIED_ON_ARDUPILOT = (

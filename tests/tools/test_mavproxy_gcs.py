@@ -102,3 +102,48 @@ def test_mavproxy_on_the_gcs_link_sees_arducopter_without_false_alarms(tmp_path)
         stop(sitl, timeout=5)
     alarms = [ln for ln in mp.lines if any(a in ln for a in FALSE_ALARMS)]
     assert not alarms, alarms
+
+
+PX4_PARAMS = {"MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "NAV_DLL_ACT"}
+
+
+def test_mavproxy_on_the_gcs_link_sees_px4_without_false_alarms(tmp_path):
+    """The PX4 personality as stock PX4 (--stock-params): parameters listed at once, the boot mode (HOLD,
+    which MAVProxy names LOITER), mode changes and arming followed, no false alarm of ours.
+
+    Three things MAVProxy does with any PX4, the real one included, and are not ours: its `mode NAME` command
+    fails on PX4 (pymavlink's px4_map holds tuples that its set_mode sends as one number), so the modes are
+    asked with DO_SET_MODE; it prints "fence breach" once, because its fence module starts healthy and PX4's
+    SYS_STATUS never sets the geofence bit (its SYS_STATUS stream fills in batteries, motors, sensors, RC,
+    estimates, logging and pressure only), as ours does not; and "Arming checks disabled" at arming, because
+    it looks for ArduPilot's ARMING_CHECK or ARMING_SKIPCHK, which PX4 does not have."""
+    vport, cport, gport = free_udp_port(), free_udp_port(), free_udp_port()
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "px4", "--stock-params", "--ready-time", "1",
+                             "--scenario", "hover", "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
+                             "--gcs", f"127.0.0.1:{gport}", "--quiet"])
+    mp = Session([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{gport}", "--nowait"], tmp_path)
+    try:
+        mp.expect(r"Detected vehicle 1:1")
+        mp.expect(r"Mode LOITER")
+        n = int(re.search(r"Saved (\d+) parameters", mp.expect(r"Saved \d+ parameters to mav.parm", 20.0)).group(1))
+        saved = {line.split()[0] for line in (tmp_path / "mav.parm").read_text().splitlines() if line.strip()}
+        assert n == len(saved) and PX4_PARAMS <= saved and not any(p.startswith("UAV_") for p in saved), saved
+        mp.send("long DO_SET_MODE 1 3 0")  # POSCTL: custom main mode 3
+        mp.expect(r"Mode POSCTL")
+        mp.send("arm throttle")
+        mp.expect(r"^ARMED")
+        mp.send("param show COM_OF_LOSS_T")
+        mp.expect(r"COM_OF_LOSS_T\s+1(\.0)?")
+        mp.send("disarm")
+        mp.expect(r"^DISARMED")
+        mp.send("long DO_SET_MODE 1 4 6")  # AUTO.LAND
+        mp.expect(r"Mode LAND")
+        mp.drain(2.0)
+    finally:
+        stop(mp.proc, timeout=5)
+        stop(sitl, timeout=5)
+    any_px4 = ("fence breach", "Arming checks disabled")  # MAVProxy's with any PX4 (see above): once each
+    for text in any_px4:
+        assert sum(text in ln for ln in mp.lines) == 1, text
+    alarms = [ln for ln in mp.lines if any(a in ln for a in FALSE_ALARMS if a not in any_px4)]
+    assert not alarms, alarms

@@ -1,4 +1,5 @@
-"""Process faults: SIGKILL the companion (the vehicle fails safe and lands gently) or the vehicle
+"""Process faults: SIGKILL the companion (the vehicle fails safe and, told to land on offboard loss by
+COM_OBL_RC_ACT 4, lands gently) or the vehicle
 (the companion reports it within about a second, closes its log and exits non-zero)."""
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ def test_killing_the_companion_makes_the_vehicle_fail_safe_and_land(tmp_path):
     summary = tmp_path / "sitl.json"
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--model", "rigid", "--scenario", "hover", "--gcs", f"127.0.0.1:{gcs.getsockname()[1]}",
-                             "--summary-json", str(summary), "--quiet"])
+                             "--param", "COM_OBL_RC_ACT=4", "--summary-json", str(summary), "--quiet"])
     ctl = subprocess.Popen([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--reference", "hover",
                             "--controller", "gare-hinf", "--duration", "60", "--quiet", "--no-zenoh"])
     mav = m2.MAVLink(None)
