@@ -245,7 +245,7 @@ class Campaign:
         return self._done(o, f, ok)
 
     def case_kill_companion(self) -> Outcome:
-        o = Outcome("SIGKILL uav-ctl in flight (rigid model, hover)",
+        o = Outcome("SIGKILL uav-ctl in flight (rigid model, hover; COM_OBL_RC_ACT 4: land on offboard loss)",
                     "failsafe within COM_OF_LOSS_T + 0.2 s; lands < 1 m/s; disarms; log still finished")
         seen: dict[str, float] = {}
 
