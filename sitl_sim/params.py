@@ -59,8 +59,9 @@ class ParamTable:
                 Param("COM_OF_LOSS_T", 1.0, True, 0.05, 60.0, "offboard loss time-out [s]"),
                 Param("COM_DISARM_LAND", 2.0, True, 0.0, 20.0, "auto-disarm delay after landing [s]"),
                 Param("MPC_LAND_SPEED", vehicle.autopilot.land_speed, True, 0.1, 3.0, "landing speed [m/s]"),
-                Param("COM_OBL_RC_ACT", 0, True, 0, 7, "offboard loss action: 0 position mode (held: no RC "
-                      "here), 1 altitude mode, 4 land, 5 hold, 7 disarm", INT32, integer=True,
+                Param("LNDMC_TRIG_TIME", 1.0, True, 0.1, 10.0, "land detector: time on the ground until landed [s]"),
+                Param("COM_OBL_RC_ACT", 0, True, 0, 7, "offboard loss action: 0 position mode, 1 altitude mode "
+                      "(without sticks PX4 descends in both), 4 land, 5 hold, 7 disarm", INT32, integer=True,
                       choices=(0, 1, 4, 5, 7)),
                 Param("NAV_DLL_ACT", 0, True, 0, 6, "data link loss action (0: none)", INT32, integer=True),
             ] + (own if airframe else [])

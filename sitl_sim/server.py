@@ -329,7 +329,7 @@ class SitlServer:
                 # vehicle if it is already lower, by 0.5 m and the height it needs to stop a fall (2 m/s^2)
                 vz = min(float(self._state.velocity[2]), 0.0)
                 self.plant.set_ground(True, min(0.0, float(self._state.position[2]) - 0.5 - vz * vz / 4.0))
-            elif self.firmware.offboard and self.plant.ground:
+            elif self.firmware.offboard and self.firmware.armed and self.plant.ground:  # flown again
                 self.plant.set_ground(False)
         t1 = time.perf_counter()
         if frozen:

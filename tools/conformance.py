@@ -6,7 +6,7 @@ The sequence, for either firmware (its modes and parameter names differ, nothing
     heartbeat            the first HEARTBEAT: autopilot, type, modes, ids, seconds to it
     arm_before_ready     an arm command right after it: its ACK, the pre-arm bit and the STATUSTEXTs
                          around it (disarmed again if it armed)
-    unasked_streams      what arrives in 3 s without asking (rates on the vehicle's clock)
+    unasked_streams      what arrives in 4.5 s without asking (rates on the vehicle's clock)
     params               the parameters a companion relies on: value and type, or absent
     set_message_interval ATTITUDE and LOCAL_POSITION_NED asked at 100 Hz: ACKs, rates that arrive
     readiness            seconds until a local position and a healthy pre-arm bit (bounded)
@@ -14,7 +14,7 @@ The sequence, for either firmware (its modes and parameter names differ, nothing
     offboard             offboard asked after 1.5 s of level setpoints: ACK, mode after
     arm                  arm: ACK, armed in the heartbeat
     climb_hold           2 s of climb thrust, 2 s of hover thrust: altitude change of each
-    setpoint_loss        setpoints stopped: mode and armed changes over 10 s, with their times
+    setpoint_loss        setpoints stopped: mode and armed changes over 15 s, with their times
     unsupported_command  a command nobody implements: its ACK
     land                 NAV_LAND: ACK, seconds to disarm (bounded), then a forced disarm
 
@@ -98,7 +98,7 @@ class Session:
             elif kind == "EVENT":
                 self.events.append({"t": round(self.now(), 2), "step": self.step, "id": msg.id,
                                     "sequence": msg.sequence, "log_levels": msg.log_levels,
-                                    "arguments": bytes(msg.arguments).rstrip(b"\0").hex()})
+                                    "arguments": bytes(msg.arguments).hex()})
             if kind == "HEARTBEAT" and msg.get_srcComponent() == self.target[1]:
                 self.hb = msg
             if until is not None and until(msg):
@@ -170,7 +170,7 @@ def _prearm_ok(s: Session) -> bool | None:
 
 
 def record(target: str, firmware: str = "auto", ready_timeout: float = 90.0, progress=None,  # noqa: ANN001
-           loss_watch: float = 10.0, land_timeout: float = 40.0) -> dict:
+           loss_watch: float = 15.0, land_timeout: float = 40.0) -> dict:
     """Run the sequence against ``target`` (a pymavlink connection string) and return the record;
     ``loss_watch`` [s]: how long to watch after the setpoints stop; ``land_timeout`` [s]: how long to
     wait for the disarm after NAV_LAND (then it is forced)."""
@@ -195,6 +195,7 @@ def record(target: str, firmware: str = "auto", ready_timeout: float = 90.0, pro
     steps["heartbeat"] = {"seconds": round(s.now(), 2), "autopilot": m2.enums["MAV_AUTOPILOT"][hb.autopilot].name,
                           "type": m2.enums["MAV_TYPE"][hb.type].name, "sysid": s.target[0], "compid": s.target[1],
                           **s.mode()}
+    say("arming before the vehicle is ready")
     texts_before = len(s.statustext)
     ack = s.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     s.pump(1.0)
@@ -202,8 +203,8 @@ def record(target: str, firmware: str = "auto", ready_timeout: float = 90.0, pro
                                  "statustext": [t for _, t in s.statustext[texts_before:]][:10]}
     if ack == "ACCEPTED":  # it armed: leave it as it was
         s.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0)
-    say("listening without asking (3 s)")
-    steps["unasked_streams"] = s.rates(3.0)
+    say("listening without asking (4.5 s)")
+    steps["unasked_streams"] = s.rates(4.5)  # a 1-Hz stream needs 3 stamps in the window to have a rate
     say("reading parameters")
     steps["params"] = _params(s)
     say("asking for ATTITUDE and LOCAL_POSITION_NED at 100 Hz")
@@ -290,7 +291,10 @@ def record(target: str, firmware: str = "auto", ready_timeout: float = 90.0, pro
     if disarmed is None:
         s.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0)
     rec["statustext"] = [t for _, t in s.statustext][:100]
-    rec["events"] = s.events[:200]
+    # pymavlink's common dialect may not know EVENT (2.4.50 does not): then none can be seen, and the
+    # record says so instead of an empty list that would read as "none sent"
+    rec["events"] = s.events[:200] if hasattr(m2, "MAVLink_event_message") else (
+        "not decodable: this pymavlink's common dialect has no EVENT (410)")
     rec["altitude_after_loss_m"] = trace
     conn.close()
     return rec

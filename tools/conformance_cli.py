@@ -22,8 +22,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the sequence's modes and parameter names (default: from the heartbeat)")
     r.add_argument("--ready-timeout", type=positive, default=90.0, metavar="S",
                    help="wait up to S s for a local position and a healthy pre-arm bit (default 90)")
-    r.add_argument("--loss-watch", type=positive, default=10.0, metavar="S",
-                   help="watch S s after the setpoints stop (default 10: ArduPilot's GUID_TIMEOUT is 3 s)")
+    r.add_argument("--loss-watch", type=positive, default=15.0, metavar="S",
+                   help="watch S s after the setpoints stop (default 15: PX4 without sticks descends, lands and disarms in about 10 s; ArduPilot's GUID_TIMEOUT is 3 s)")
     r.add_argument("--land-timeout", type=positive, default=40.0, metavar="S",
                    help="wait S s for the disarm after NAV_LAND, then force it (default 40)")
     r.add_argument("--json", required=True, metavar="FILE")

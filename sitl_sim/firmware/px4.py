@@ -2,8 +2,10 @@
 sub modes, arming, the offboard rules (setpoints at > 2 Hz for 1 s before arming in OFFBOARD and before
 OFFBOARD in flight; disarmed, OFFBOARD is taken without them, as the real PX4 SITL does), the
 offboard-loss failsafe as PX4 takes it (after COM_OF_LOSS_T, the action of COM_OBL_RC_ACT: position
-mode by default, held because there are no sticks here; altitude mode, land, hold or disarm), landing
-and the disarm after it, PX4's unasked telemetry rates, and PX4's HEARTBEAT and SYS_STATUS.
+mode by default, altitude mode, land, hold or disarm), position and altitude mode as PX4 flies them
+without manual control (there are no sticks here: its manual flight tasks cannot run, and it descends
+level at MPC_LAND_SPEED, the mode unchanged), landing and the disarm after it, PX4's unasked telemetry
+rates, and PX4's HEARTBEAT and SYS_STATUS.
 
 Times are simulated seconds since boot. The latest offboard setpoint (already in ENU/FLU, converted
 at the MAVLink boundary) or the vehicle's own position controller becomes the
@@ -124,6 +126,8 @@ class PX4(Firmware):
     _hold_target: np.ndarray | None = None
     _hold_yaw: float = 0.0
     _landed_since: float | None = None
+    _touchdown: float | None = None  # [s] on the ground since, while landing
+    _airborne: bool = False  # off the ground since it was armed (PX4's land detector needs a take-off first)
     failsafe_count: int = 0
     #: [s] simulated time until the preflight checks pass (the estimator's start): until then PX4 refuses to
     #: arm (TEMPORARILY_REJECTED), reports MAV_STATE_UNINIT and no pre-arm bit in health. 0: at once, the
@@ -240,7 +244,7 @@ class PX4(Firmware):
     def _disarm(self, why: str) -> None:
         self.armed = False
         self.failsafe = None
-        self._landed_since = None
+        self._landed_since = self._touchdown = None
         self.say(why)
 
     def _capture_hold(self, state: VehicleState) -> None:
@@ -269,14 +273,27 @@ class PX4(Firmware):
         """Supervise (failsafe, landing) and return the command for [t, t + dt]."""
         self._t = t
         self.landed = state.on_ground
+        self._airborne = self.armed and (self._airborne or not state.on_ground)
         if self.armed and self.mode is FlightMode.OFFBOARD and t - self._last_sp_time > self.params["COM_OF_LOSS_T"]:
             self._offboard_lost(t, state)
-        if self.armed and self.mode is FlightMode.AUTO_LAND and state.on_ground:
-            if self._landed_since is None:
+        descending = self.mode in (FlightMode.POSCTL, FlightMode.ALTCTL) and self._airborne
+        if self.armed and (self.mode is FlightMode.AUTO_LAND or descending) and state.on_ground:
+            # PX4's land detector: on the ground for LNDMC_TRIG_TIME (its three stages), then the
+            # disarm after COM_DISARM_LAND
+            if self._touchdown is None:
+                self._touchdown = t
+            if self._landed_since is None and t - self._touchdown >= self.params["LNDMC_TRIG_TIME"]:
                 self._landed_since = t
                 self.say("Landing detected")
-            elif t - self._landed_since >= self.params["COM_DISARM_LAND"]:
+            elif self._landed_since is not None and t - self._landed_since >= self.params["COM_DISARM_LAND"]:
+                in_failsafe = self.failsafe is not None
                 self._disarm("Disarmed after landing")
+                if in_failsafe:
+                    # PX4's failsafe flies over the mode the user chose, which it never changes; the disarm
+                    # clears it, and the heartbeat shows OFFBOARD again (measured: main mode 6, UNINIT)
+                    self.mode = FlightMode.OFFBOARD
+        else:
+            self._touchdown = self._landed_since = None
         if not self.armed:
             return ActuatorCommand(ActuatorMode.IDLE)
         if self.mode is FlightMode.OFFBOARD:
@@ -290,9 +307,13 @@ class PX4(Firmware):
             )
         if state.on_ground:  # armed on the ground in HOLD: idle, do not take off
             return ActuatorCommand(ActuatorMode.ATTITUDE, thrust=0.0, attitude=state.quaternion.copy())
-        # POSCTL and ALTCTL with the sticks centred (there is no RC here): hold; ALTCTL holds level
-        return self.position_controller.command(state, self._hold_target, self._hold_yaw, dt,
-                                                level=self.mode is FlightMode.ALTCTL)
+        if self.mode in (FlightMode.POSCTL, FlightMode.ALTCTL):
+            # without manual control PX4's position and altitude tasks cannot run, and its flight mode
+            # manager falls back to the Descend task: level, the heading kept, down at MPC_LAND_SPEED
+            # (752ecd3d FlightModeManager.cpp, FlightTaskDescend.cpp; measured: 0.68 m/s, the mode POSCTL)
+            return self.position_controller.command(state, self._hold_target, self._hold_yaw, dt,
+                                                    descend_speed=self.params["MPC_LAND_SPEED"], level=True)
+        return self.position_controller.command(state, self._hold_target, self._hold_yaw, dt)
 
     def _offboard_lost(self, t: float, state: VehicleState) -> None:
         """PX4's offboard-loss failsafe: COM_OBL_RC_ACT's mode (or a disarm), MAV_STATE_CRITICAL until the

@@ -460,11 +460,12 @@ def test_paper_scenario_failsafe_lands_even_below_home_and_clears_on_disarm(rig_
     assert rig.server.params["COM_OBL_RC_ACT"] == 4
     rig.tick(30, thrust=0.3)  # falling
     assert rig.server.state.position[2] < 0
-    rig.tick(1500)  # silent: failsafe, land on a ground below the vehicle, then disarm
+    rig.tick(1600)  # silent: failsafe, land on a ground below the vehicle, land detector (1 s), then disarm
     cmd = rig.server.commander
     assert cmd.failsafe_count == 1 and not cmd.armed and cmd.failsafe is None
     assert rig.server.state.on_ground and rig.server.plant.touchdown_speed_max < 1.0
-    assert rig.client.last["HEARTBEAT"].system_status == m2.MAV_STATE_STANDBY
+    # back in OFFBOARD (the mode the failsafe flew over), where it may not arm without a stream
+    assert rig.client.last["HEARTBEAT"].system_status == m2.MAV_STATE_UNINIT
     texts = [t for _, t in rig.client.texts]
     assert texts.index("Failsafe: offboard lost, landing") < texts.index("Mode: LAND")
     assert "Mode: HOLD" not in texts
@@ -473,30 +474,46 @@ def test_paper_scenario_failsafe_lands_even_below_home_and_clears_on_disarm(rig_
     assert not rig.server.plant.ground
 
 
-@pytest.mark.parametrize("action, mode, armed", [(0, FlightMode.POSCTL, True), (1, FlightMode.ALTCTL, True),
-                                                 (5, FlightMode.AUTO_LOITER, True), (7, FlightMode.OFFBOARD, False)])
-def test_offboard_loss_takes_px4s_action_of_com_obl_rc_act(rig_factory, action, mode, armed):
+@pytest.mark.parametrize("action, mode", [(0, FlightMode.POSCTL), (1, FlightMode.ALTCTL), (5, FlightMode.AUTO_LOITER),
+                                          (7, FlightMode.OFFBOARD)])
+def test_offboard_loss_takes_px4s_action_of_com_obl_rc_act(rig_factory, action, mode):
     """As PX4: COM_OF_LOSS_T after the last setpoint, COM_OBL_RC_ACT's mode (0, PX4's default: position
-    mode, held here: no sticks), MAV_STATE_CRITICAL; 7 disarms. The held modes hold the vehicle in the air."""
+    mode), MAV_STATE_CRITICAL; 7 disarms. In position and altitude mode without sticks PX4 descends level
+    at MPC_LAND_SPEED, the mode unchanged, and disarms COM_DISARM_LAND after the landing; HOLD holds."""
     rig = rig_factory(model="rigid", scenario="hover", params=(("COM_OBL_RC_ACT", float(action)),))
     rig.to_offboard_armed(thrust=0.5)
     hover = rig.server.params["MPC_THR_HOVER"]
     rig.tick(150, thrust=hover * 1.1)  # up off the ground
     rig.tick(100, thrust=hover)
-    z0 = float(rig.server.state.position[2])
-    assert z0 > 0.3
+    assert float(rig.server.state.position[2]) > 0.3
     rig.tick(99)
     assert rig.server.commander.mode is FlightMode.OFFBOARD  # 0.99 s without setpoints: still offboard
-    rig.tick(400)
+    rig.tick(200)
     cmd = rig.server.commander
-    assert cmd.mode is mode and cmd.armed is armed and cmd.failsafe_count == 1
+    assert cmd.mode is mode and cmd.failsafe_count == 1 and cmd.armed is (action != 7)
     hb = rig.client.last["HEARTBEAT"]
     assert (hb.custom_mode >> 16) & 0xFF == mode.value[0]
-    if armed:
-        assert hb.system_status == m2.MAV_STATE_CRITICAL
-        z1 = float(rig.server.state.position[2])
-        rig.tick(100)
-        assert z1 > 0.3 and abs(float(rig.server.state.position[2]) - z1) < 0.05  # held, in the air
+    if action == 7:
+        return
+    assert hb.system_status == m2.MAV_STATE_CRITICAL
+    rig.tick(150)  # the climb it had at the failsafe taken out
+    z1 = float(rig.server.state.position[2])
+    rig.tick(100)
+    dz = float(rig.server.state.position[2]) - z1
+    if action == 5:
+        assert z1 > 0.3 and abs(dz) < 0.05  # held, in the air
+        return
+    land = rig.server.params["MPC_LAND_SPEED"]
+    assert dz == pytest.approx(-land * 1.0, rel=0.2)  # 1 s at MPC_LAND_SPEED (the real PX4: 0.53-0.77 m/s)
+    assert np.max(np.abs(rig.server.state.euler[:2])) < 0.01  # level
+    p = rig.server.params
+    rig.tick(int(100 * (z1 / land + 1.0 + p["LNDMC_TRIG_TIME"] + p["COM_DISARM_LAND"])))
+    assert not cmd.armed and rig.server.state.on_ground
+    assert [t for _, t in rig.client.texts][-2:] == ["Landing detected", "Disarmed after landing"]
+    # the disarm ends the failsafe, and PX4 shows the mode the user had chosen again, unable to arm there
+    rig.tick(1)
+    hb = rig.client.last["HEARTBEAT"]
+    assert cmd.mode is FlightMode.OFFBOARD and hb.system_status == m2.MAV_STATE_UNINIT
 
 
 def test_unmodelled_offboard_loss_actions_are_refused_with_a_reason(rig_factory):

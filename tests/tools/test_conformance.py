@@ -33,8 +33,7 @@ KNOWN_DIFFERENT_PX4 = {
     # streams of sensors and targets this SITL does not model (no GPS, rangefinder, barometer, no targets)
     "unasked_streams.ATTITUDE_TARGET", "unasked_streams.DISTANCE_SENSOR", "unasked_streams.GLOBAL_POSITION_INT",
     "unasked_streams.POSITION_TARGET_LOCAL_NED", "unasked_streams.SCALED_PRESSURE", "unasked_streams.SYSTEM_TIME",
-    "setpoint_loss.altitude_m",  # the real one came down in position mode without sticks; ours holds
-    "land.disarmed_after_s",  # from the altitude the failsafe left it at
+    "setpoint_loss.altitude_m",  # landed: the real one's estimate reads -0.6 to 1 m on the ground; ours, the truth
 }
 
 
@@ -48,8 +47,8 @@ def test_the_px4_personality_answers_what_uav_ctl_relies_on_as_real_px4_did(tmp_
     out = tmp_path / "ours.json"
     try:
         res = subprocess.run([str(BIN / "uav-conformance"), "record", "--target", f"udpin:127.0.0.1:{cport}",
-                              "--ready-timeout", "2", "--loss-watch", "3", "--land-timeout", "2", "--json", str(out), "--quiet"],
-                             capture_output=True, text=True, timeout=150)
+                              "--ready-timeout", "2", "--loss-watch", "15", "--land-timeout", "2", "--json", str(out),
+                              "--quiet"], capture_output=True, text=True, timeout=150)
     finally:
         stop(sitl)
     assert res.returncode == 0, res.stderr
@@ -66,9 +65,13 @@ def test_the_px4_personality_answers_what_uav_ctl_relies_on_as_real_px4_did(tmp_
     assert st["offboard"]["ack"] == "ACCEPTED" and st["arm"]["ack"] == "ACCEPTED"
     assert st["arm"]["main_mode"] == 6 and st["arm"]["armed"] is True
     assert st["climb_hold"]["climb_m"] > 0.5  # 1.15 x hover thrust climbs
-    # out of OFFBOARD after COM_OF_LOSS_T (1 s) into position mode (COM_OBL_RC_ACT 0), CRITICAL, nothing more
-    assert [(c["main_mode"], c["system_status"]) for c in st["setpoint_loss"]["changes"]] == [(3, 5)]
-    assert 0.9 < st["setpoint_loss"]["changes"][0]["after_s"] < 2.0
+    # out of OFFBOARD after COM_OF_LOSS_T (1 s) into position mode (COM_OBL_RC_ACT 0), CRITICAL; without sticks
+    # it descends at MPC_LAND_SPEED, lands, disarms, and shows OFFBOARD again, unable to arm (UNINIT)
+    changes = st["setpoint_loss"]["changes"]
+    assert [(c["main_mode"], c["armed"], c["system_status"]) for c in changes] == [(3, True, 5), (6, False, 0)]
+    assert 0.9 < changes[0]["after_s"] < 2.0
+    (t3, z3), (t5, z5) = (next(p for p in rec["altitude_after_loss_m"] if p[0] >= t) for t in (3.0, 5.0))
+    assert 0.8 * 0.7 < (z3 - z5) / (t5 - t3) < 1.2 * 0.7  # down at MPC_LAND_SPEED (0.7 m/s)
     assert st["unsupported_command"]["ack"] == "UNSUPPORTED" and st["land"]["ack"] == "ACCEPTED"
     assert st["params"]["MPC_THR_HOVER"] == {"value": 0.5, "type": "REAL32"}
     # the pre-arm bit as PX4 sets it (in health only, once its checks pass)
