@@ -1,5 +1,5 @@
-"""The vehicle's own PX4-style position controller (hold and land), used in HOLD, POSCTL, ALTCTL
-(level, the altitude held), LAND and the failsafes.
+"""The vehicle's own PX4-style position controller (hold and land), used in HOLD, LAND, the level
+descent of POSCTL and ALTCTL without sticks, and the failsafes.
 
 P on position -> PI on velocity -> acceleration -> thrust vector -> attitude setpoint + thrust,
 closed by the 1-kHz rate loop of the kernels. ENU world, SI units, radians. It flies on the SITL's
@@ -48,7 +48,7 @@ class PositionController:
         level: bool = False,
     ) -> ActuatorCommand:
         """Attitude + thrust command towards ``target`` [m, ENU]; ``descend_speed`` [m/s] overrides z;
-        ``level``: only the altitude is held, the attitude level (altitude mode with centred sticks)."""
+        ``level``: the horizontal left alone, the attitude level (PX4's Descend task)."""
         v_sp = np.clip(self.kp * (target - state.position), -self.vmax, self.vmax)
         if descend_speed is not None:
             v_sp[2] = -descend_speed

@@ -317,7 +317,7 @@ class PX4(Firmware):
 
     def _offboard_lost(self, t: float, state: VehicleState) -> None:
         """PX4's offboard-loss failsafe: COM_OBL_RC_ACT's mode (or a disarm), MAV_STATE_CRITICAL until the
-        user asks for a mode."""
+        user asks for a mode or the vehicle disarms."""
         self.failsafe_count += 1
         mode, words = OFFBOARD_LOSS_ACTIONS[int(self.params["COM_OBL_RC_ACT"])]
         self.say(f"{Failsafe.OFFBOARD_LOSS.value}, {words}", SEV_CRITICAL)
