@@ -25,6 +25,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
+from bridge import events as _events  # noqa: F401 - EVENT and CURRENT_EVENT_SEQUENCE into the dialect
+
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
 

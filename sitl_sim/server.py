@@ -24,6 +24,7 @@ import numpy as np
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from bridge import events
 from bridge.framing import param_from_wire
 from sitl_sim import kernels
 from sitl_sim import mavlink_vehicle as mv
@@ -34,6 +35,8 @@ from sitl_sim.plant import make_plant
 from sitl_sim.scenario import make_scenario
 from sitl_sim.sensors import Measurement, Sensors, load_sensors
 from sitl_sim.vehicle import VehicleParams, load_vehicle
+
+EVENT_SEQUENCE_PERIOD = 3.0  # [s] CURRENT_EVENT_SEQUENCE, as PX4 sends it (measured: every 3 s)
 
 
 @dataclass
@@ -181,6 +184,8 @@ class SitlServer:
         self._busy = 0.0
         self.profile = {"physics_s": 0.0, "telemetry_s": 0.0, "input_s": 0.0}
         self._hb_key: tuple | None = None
+        self._event_seq = -1  # the last EVENT's sequence number (-1: none sent yet)
+        self._last_event_seq_sim = -math.inf
         self.zenoh = None
         if cfg.zenoh_connect:
             from bridge.zenoh_telemetry import ZenohSettings, open_session
@@ -410,6 +415,9 @@ class SitlServer:
         wall = max(time.monotonic() - self._wall_start, 1e-9)
         self._broadcast(self.firmware.heartbeat(),
                         *self.firmware.status_messages(errors, int(1000 * self._busy / wall), self._state.on_ground))
+        if self._event_seq >= 0 and self.t - self._last_event_seq_sim >= EVENT_SEQUENCE_PERIOD:
+            self._last_event_seq_sim = self.t  # PX4: the last event's number every 3 s, once there is one
+            self._broadcast(events.MAVLink_current_event_sequence_message(self._event_seq, 0))
 
     # ------------------------------------------------------------------ input
     def _poll(self) -> None:
@@ -511,6 +519,9 @@ class SitlServer:
         for event in self.commander.events:
             self._broadcast(mv.statustext(event.text, event.severity))
         self.commander.events.clear()
+        for event_id, levels, arguments in self.firmware.take_wire_events():  # broadcast, numbered, as PX4's
+            self._event_seq = (self._event_seq + 1) & 0xFFFF
+            self._broadcast(events.event(event_id, self._event_seq, self.t_ms, levels, arguments))
         self._send_heartbeat_now_if_mode_changed()
 
     def _send_heartbeat_now_if_mode_changed(self) -> None:

@@ -35,6 +35,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m2
 
 from bridge.dialects import PX4, ArduPilot
+from bridge import events as _events  # noqa: F401 - so PX4's EVENTs are decoded (pymavlink 2.4.50 has none)
 from bridge.framing import param_from_wire
 
 PX4_OFFBOARD, AP_GUIDED_NOGPS = 6, 20

@@ -195,6 +195,11 @@ class Firmware(ABC):
     def update(self, t: float, state: VehicleState, dt: float) -> ActuatorCommand:
         """Supervise (readiness, failsafes, landing) and return the command for [t, t + dt]."""
 
+    def take_wire_events(self) -> list[tuple[int, int, bytes]]:
+        """EVENTs (id, log_levels, arguments) to send now, taken from the queue: PX4's events protocol
+        (:mod:`bridge.events`); none by default."""
+        return []
+
     def ready(self, t: float) -> bool:
         """Whether its estimator is ready (a local position exists, arming may pass)."""
         return True

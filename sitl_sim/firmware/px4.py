@@ -22,6 +22,7 @@ from enum import Enum
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from bridge.events import log_levels
 from sitl_sim import mavlink_vehicle as mv
 from sitl_sim.autopilot import (
     RESULT_ACCEPTED,
@@ -94,6 +95,23 @@ PX4_INTERVALS_MS = {
 }
 
 
+#: PX4's EVENTs for what this personality reports: (id, log_levels), measured on PX4 SITL 752ecd3d (the names
+#: are its events/all_events.json's; docs/conformance/px4-752ecd3d.json has them in their steps)
+EVENT_ARM_DENIED = (16910493, log_levels(2, 6))  # commander_arm_denied_resolve_failures: critical / info
+EVENT_ARMED_BY = (26266355, log_levels(6, 6))  # commander_armed_by(arm_disarm_reason_t)
+EVENT_TAKEOFF = (21054825, log_levels(6, 6))  # commander_takeoff_detected
+EVENT_FAILSAFE = (31382480, log_levels(2, 4))  # commander_failsafe_enter_generic(uint32, failsafe_action_t)
+EVENT_LANDING_DETECTED = (26622124, log_levels(6, 6))  # commander_landing_detected
+EVENT_DISARMED_BY = (32794487, log_levels(6, 6))  # commander_disarmed_by(arm_disarm_reason_t)
+EVENT_LANDING_HERE = (20099806, log_levels(6, 6))  # commander_landing_current_pos (NAV_LAND)
+#: PX4's arm_disarm_reason_t and failsafe_action_t values used here
+REASON_EXTERNAL, REASON_LANDED, REASON_FAILSAFE = 4, 6, 14
+FAILSAFE_ACTION = {FlightMode.POSCTL: 2, FlightMode.ALTCTL: 3, FlightMode.AUTO_LOITER: 5, FlightMode.AUTO_LAND: 7,
+                   None: 9}
+#: commander_failsafe_enter_generic's first argument as measured with the position fallback (0x00060000)
+FAILSAFE_ARG0 = bytes.fromhex("00000600")
+
+
 class Failsafe(Enum):
     """Failsafe causes; the value is the start of the sentence a user reads (STATUSTEXT ≤ 50 chars)."""
 
@@ -112,6 +130,8 @@ class PX4(Firmware):
     mode: FlightMode = FlightMode.AUTO_LOITER
     failsafe: Failsafe | None = None
     events: list[StatusEvent] = field(default_factory=list)
+    #: EVENTs (id, log_levels, arguments) for the server to send, PX4's events protocol
+    wire_events: list[tuple[int, int, bytes]] = field(default_factory=list)
     scenario_started_at: float | None = None
     landed: bool = True
     # offboard stream
@@ -221,6 +241,7 @@ class PX4(Firmware):
             if self.armed:
                 return RESULT_ACCEPTED
             if not self.ready(t) and not force:  # PX4 says why in an EVENT, not a STATUSTEXT (measured: none)
+                self._event(EVENT_ARM_DENIED)
                 return RESULT_TEMPORARILY_REJECTED
             if self.mode is FlightMode.OFFBOARD and not self.offboard_ready(t) and not force:
                 self.say("Arming denied: no offboard setpoints", SEV_WARNING)
@@ -228,6 +249,7 @@ class PX4(Firmware):
             self.armed = True
             self.position_controller.reset()
             self.say("Armed by external command")
+            self._event(EVENT_ARMED_BY, bytes([REASON_EXTERNAL]))
             if self.mode in (FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.ALTCTL):
                 self._capture_hold(state)
             self._maybe_start_scenario(t)
@@ -237,15 +259,24 @@ class PX4(Firmware):
         if not (state.on_ground or self.landed) and not force:
             self.say("Disarming denied: not landed", SEV_WARNING)
             return RESULT_TEMPORARILY_REJECTED
-        self._disarm("Disarmed by external command")
+        self._disarm("Disarmed by external command", REASON_EXTERNAL)
         return RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ internals
-    def _disarm(self, why: str) -> None:
+    def _event(self, event: tuple[int, int], arguments: bytes = b"") -> None:
+        """Queue one of PX4's EVENTs (the server numbers and sends it)."""
+        self.wire_events.append((*event, arguments))
+
+    def take_wire_events(self) -> list[tuple[int, int, bytes]]:
+        out, self.wire_events = self.wire_events, []
+        return out
+
+    def _disarm(self, why: str, reason: int) -> None:
         self.armed = False
         self.failsafe = None
         self._landed_since = self._touchdown = None
         self.say(why)
+        self._event(EVENT_DISARMED_BY, bytes([reason]))
 
     def _capture_hold(self, state: VehicleState) -> None:
         self._hold_target = state.position.copy()
@@ -273,7 +304,10 @@ class PX4(Firmware):
         """Supervise (failsafe, landing) and return the command for [t, t + dt]."""
         self._t = t
         self.landed = state.on_ground
-        self._airborne = self.armed and (self._airborne or not state.on_ground)
+        airborne = self.armed and (self._airborne or not state.on_ground)
+        if airborne and not self._airborne:
+            self._event(EVENT_TAKEOFF)
+        self._airborne = airborne
         if self.armed and self.mode is FlightMode.OFFBOARD and t - self._last_sp_time > self.params["COM_OF_LOSS_T"]:
             self._offboard_lost(t, state)
         descending = self.mode in (FlightMode.POSCTL, FlightMode.ALTCTL) and self._airborne
@@ -285,9 +319,10 @@ class PX4(Firmware):
             if self._landed_since is None and t - self._touchdown >= self.params["LNDMC_TRIG_TIME"]:
                 self._landed_since = t
                 self.say("Landing detected")
+                self._event(EVENT_LANDING_DETECTED)
             elif self._landed_since is not None and t - self._landed_since >= self.params["COM_DISARM_LAND"]:
                 in_failsafe = self.failsafe is not None
-                self._disarm("Disarmed after landing")
+                self._disarm("Disarmed after landing", REASON_LANDED)
                 if in_failsafe:
                     # PX4's failsafe flies over the mode the user chose, which it never changes; the disarm
                     # clears it, and the heartbeat shows OFFBOARD again (measured: main mode 6, UNINIT)
@@ -321,8 +356,9 @@ class PX4(Firmware):
         self.failsafe_count += 1
         mode, words = OFFBOARD_LOSS_ACTIONS[int(self.params["COM_OBL_RC_ACT"])]
         self.say(f"{Failsafe.OFFBOARD_LOSS.value}, {words}", SEV_CRITICAL)
+        self._event(EVENT_FAILSAFE, FAILSAFE_ARG0 + bytes([FAILSAFE_ACTION[mode]]))
         if mode is None:
-            self._disarm("Disarmed by failsafe")
+            self._disarm("Disarmed by failsafe", REASON_FAILSAFE)
             return
         self._enter(t, mode, state)
         self.failsafe = Failsafe.OFFBOARD_LOSS
@@ -386,4 +422,7 @@ class PX4(Firmware):
         return self.mode_from_command(base_mode, (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
 
     def land(self, t: float, state: VehicleState) -> int:
-        return self.request_mode(t, FlightMode.AUTO_LAND, state)
+        result = self.request_mode(t, FlightMode.AUTO_LAND, state)
+        if result == RESULT_ACCEPTED:
+            self._event(EVENT_LANDING_HERE)
+        return result

@@ -12,6 +12,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from sitl_sim.firmware.px4 import (
+    EVENT_ARM_DENIED, EVENT_ARMED_BY, EVENT_DISARMED_BY, EVENT_FAILSAFE, EVENT_LANDING_DETECTED, EVENT_LANDING_HERE,
+    EVENT_TAKEOFF)
 from sitl_sim.link import free_udp_port
 from tools.conformance import diff
 from tools.processes import stop
@@ -77,7 +80,14 @@ def test_the_px4_personality_answers_what_uav_ctl_relies_on_as_real_px4_did(tmp_
     # the pre-arm bit as PX4 sets it (in health only, once its checks pass)
     assert st["readiness"]["prearm_bit_seen"] is True and st["readiness"]["prearm_ok_after_s"] is not None
     # against the real PX4's record
-    rows = {k: (a, b, ok) for k, a, b, ok in diff(json.loads(REAL_PX4.read_text()), rec)}
+    real = json.loads(REAL_PX4.read_text())
+    # the EVENTs this personality sends, in the same steps, with the same levels and arguments (the real
+    # one's arming-check and health reports, which ours does not model, left out)
+    modelled = {e[0] for e in (EVENT_ARM_DENIED, EVENT_ARMED_BY, EVENT_TAKEOFF, EVENT_FAILSAFE, EVENT_LANDING_DETECTED,
+                               EVENT_DISARMED_BY, EVENT_LANDING_HERE)}
+    told = lambda r: [(e["step"], e["id"], e["log_levels"], e["arguments"]) for e in r["events"] if e["id"] in modelled]  # noqa: E731
+    assert told(rec) == told(real) and len(told(real)) == 7
+    rows = {k: (a, b, ok) for k, a, b, ok in diff(real, rec)}
     assert not [k for k in RELIED_ON_PX4 if not rows[k][2]], {k: rows[k] for k in RELIED_ON_PX4}
     drift = {k: v for k, v in rows.items() if not v[2] and k not in KNOWN_DIFFERENT_PX4}
     assert not drift, drift
