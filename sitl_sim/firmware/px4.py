@@ -5,7 +5,8 @@ offboard-loss failsafe as PX4 takes it (after COM_OF_LOSS_T, the action of COM_O
 mode by default, altitude mode, land, hold or disarm), position and altitude mode as PX4 flies them
 without manual control (there are no sticks here: its manual flight tasks cannot run, and it descends
 level at MPC_LAND_SPEED, the mode unchanged), landing and the disarm after it, PX4's unasked telemetry
-rates, and PX4's HEARTBEAT and SYS_STATUS.
+rates, and PX4's HEARTBEAT, SYS_STATUS and EVENTs (those it sends for arming, take-off, the failsafe,
+the landing and the disarm; only the position fallback's failsafe event was measured).
 
 Times are simulated seconds since boot. The latest offboard setpoint (already in ENU/FLU, converted
 at the MAVLink boundary) or the vehicle's own position controller becomes the
