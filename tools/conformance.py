@@ -336,7 +336,7 @@ def same(key: str, a: object, b: object, rel: float = 0.2, abs_tol: float = 0.5)
     one heartbeat period more)."""
     if measured(key) and isinstance(a, (int, float)) and isinstance(b, (int, float)) \
             and not isinstance(a, bool) and not isinstance(b, bool):
-        slack = HEARTBEAT_PERIOD if key.startswith(HEARTBEAT_TIMED) and key.endswith("_s") else 0.0
+        slack = HEARTBEAT_PERIOD if key.startswith(HEARTBEAT_TIMED) else 0.0
         return abs(a - b) <= max(abs_tol, rel * max(abs(a), abs(b))) + slack
     return a == b
 

@@ -75,14 +75,15 @@ class FlightMode(Enum):
 
 SUPPORTED_MODES = (FlightMode.OFFBOARD, FlightMode.AUTO_LOITER, FlightMode.POSCTL, FlightMode.AUTO_LAND)
 
-#: COM_OBL_RC_ACT -> the mode PX4 falls back to when offboard setpoints stop (None: it disarms), and the
-#: words for it; 2 (stabilized), 3 (return) and 6 (terminate) are refused by the parameter table
-OFFBOARD_LOSS_ACTIONS: dict[int, tuple[FlightMode | None, str]] = {
-    0: (FlightMode.POSCTL, "position mode"),
-    1: (FlightMode.ALTCTL, "altitude mode"),
-    4: (FlightMode.AUTO_LAND, "landing"),
-    5: (FlightMode.AUTO_LOITER, "holding"),
-    7: (None, "disarming"),
+#: COM_OBL_RC_ACT -> the mode PX4 falls back to when offboard setpoints stop (None: it disarms), the words
+#: for it, and PX4's failsafe_action_t for its EVENT; 2 (stabilized), 3 (return) and 6 (terminate) are
+#: refused by the parameter table
+OFFBOARD_LOSS_ACTIONS: dict[int, tuple[FlightMode | None, str, int]] = {
+    0: (FlightMode.POSCTL, "position mode", 2),
+    1: (FlightMode.ALTCTL, "altitude mode", 3),
+    4: (FlightMode.AUTO_LAND, "landing", 7),
+    5: (FlightMode.AUTO_LOITER, "holding", 5),
+    7: (None, "disarming", 9),
 }
 
 #: [s] PX4's unasked telemetry intervals on the companion link (measured on its SITL,
@@ -105,10 +106,8 @@ EVENT_FAILSAFE = (31382480, log_levels(2, 4))  # commander_failsafe_enter_generi
 EVENT_LANDING_DETECTED = (26622124, log_levels(6, 6))  # commander_landing_detected
 EVENT_DISARMED_BY = (32794487, log_levels(6, 6))  # commander_disarmed_by(arm_disarm_reason_t)
 EVENT_LANDING_HERE = (20099806, log_levels(6, 6))  # commander_landing_current_pos (NAV_LAND)
-#: PX4's arm_disarm_reason_t and failsafe_action_t values used here
+#: PX4's arm_disarm_reason_t values used here
 REASON_EXTERNAL, REASON_LANDED, REASON_FAILSAFE = 4, 6, 14
-FAILSAFE_ACTION = {FlightMode.POSCTL: 2, FlightMode.ALTCTL: 3, FlightMode.AUTO_LOITER: 5, FlightMode.AUTO_LAND: 7,
-                   None: 9}
 #: commander_failsafe_enter_generic's first argument as measured with the position fallback (0x00060000)
 FAILSAFE_ARG0 = bytes.fromhex("00000600")
 
@@ -269,6 +268,8 @@ class PX4(Firmware):
         self.wire_events.append((*event, arguments))
 
     def take_wire_events(self) -> list[tuple[int, int, bytes]]:
+        if not self.wire_events:  # every step: no new list when there is nothing to send
+            return self.wire_events
         out, self.wire_events = self.wire_events, []
         return out
 
@@ -355,9 +356,9 @@ class PX4(Firmware):
         """PX4's offboard-loss failsafe: COM_OBL_RC_ACT's mode (or a disarm), MAV_STATE_CRITICAL until the
         user asks for a mode or the vehicle disarms."""
         self.failsafe_count += 1
-        mode, words = OFFBOARD_LOSS_ACTIONS[int(self.params["COM_OBL_RC_ACT"])]
+        mode, words, action = OFFBOARD_LOSS_ACTIONS[int(self.params["COM_OBL_RC_ACT"])]
         self.say(f"{Failsafe.OFFBOARD_LOSS.value}, {words}", SEV_CRITICAL)
-        self._event(EVENT_FAILSAFE, FAILSAFE_ARG0 + bytes([FAILSAFE_ACTION[mode]]))
+        self._event(EVENT_FAILSAFE, FAILSAFE_ARG0 + bytes([action]))
         if mode is None:
             self._disarm("Disarmed by failsafe", REASON_FAILSAFE)
             return

@@ -12,18 +12,13 @@ lockstep flight is deterministic, so the same flight over UDP and over TCP (Ardu
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from sitl_sim.link import free_tcp_port, free_udp_port
-from tools.processes import stop
+from sitl_sim.link import free_tcp_port
+from tests.sitl_pair import fly_against_sitl, udp_link
 
-BIN = Path(sys.executable).parent
 VEHICLE = Path(__file__).resolve().parents[2] / "sitl_sim" / "vehicles" / "ardupilot_quad.toml"
 REAL_RMS = (0.057, 0.070)  # [m] after 10 s on real ArduCopter SITL (docs/real-autopilots.md)
 
@@ -35,23 +30,13 @@ def _flight(tmp_path: Path, name: str, tcp: bool, duration: float = 30.0) -> tup
         port = free_tcp_port()
         link, connect = ["--tcp", f"127.0.0.1:{port}"], f"tcp:127.0.0.1:{port}"
     else:
-        vport, cport = free_udp_port(), free_udp_port()
-        link, connect = ["--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}"], f"udpin:127.0.0.1:{cport}"
-    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
-                             "--vehicle", str(VEHICLE), *link,
-                             "--lockstep", "--lockstep-timeout", "2", "--duration", f"{duration + 10:g}",
-                             "--summary-json", str(sitl_json), "--quiet"])
-    try:
-        if tcp:
-            time.sleep(1.0)  # the server listens before uav-ctl connects (a refused tcp: connect is an error)
-        ctl = subprocess.run([str(BIN / "uav-ctl"), "--connect", connect, "--duration", f"{duration:g}",
-                              "--controller", "r3f2-irl-ff", "--vehicle", str(VEHICLE), "--no-zenoh",
-                              "--json", str(ctl_json)], capture_output=True, text=True, timeout=240)
-        assert ctl.returncode == 0, ctl.stderr[-3000:]
-        sitl.send_signal(signal.SIGTERM)
-        sitl.wait(timeout=10)
-    finally:
-        stop(sitl, timeout=5)
+        link, connect = udp_link()
+    ctl = fly_against_sitl(["--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
+                            "--vehicle", str(VEHICLE), *link, "--lockstep", "--lockstep-timeout", "2",
+                            "--duration", f"{duration + 10:g}", "--summary-json", str(sitl_json), "--quiet"],
+                           ["--connect", connect, "--duration", f"{duration:g}", "--controller", "r3f2-irl-ff",
+                            "--vehicle", str(VEHICLE), "--no-zenoh", "--json", str(ctl_json)], timeout=240,
+                           listen_first=1.0 if tcp else 0.0)  # a refused tcp: connect is an error
     return json.loads(ctl_json.read_text()), json.loads(sitl_json.read_text()), ctl.stderr
 
 
@@ -94,21 +79,13 @@ def test_a_learner_that_cannot_take_stamped_samples_is_refused_before_arming(tmp
     """ArduPilot stamps its samples with its estimator's instants; the instruments (``--learner
     model-free-ekf``: IV for the position game) take regular samples only. uav-ctl says so on the ground,
     after the dialect is known and before it arms, instead of failing once the flight has started."""
-    vport, cport = free_udp_port(), free_udp_port()
+    link, connect = udp_link()
     sitl_json = tmp_path / "sitl.json"
-    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
-                             "--vehicle", str(VEHICLE), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
-                             "--lockstep", "--lockstep-timeout", "2", "--duration", "20",
-                             "--summary-json", str(sitl_json), "--quiet"])
-    try:
-        ctl = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "5",
-                              "--vehicle", str(VEHICLE), "--no-zenoh", "--learner", "model-free-ekf"],
-                             capture_output=True, text=True, timeout=120)
-        sitl.send_signal(signal.SIGTERM)
-        sitl.wait(timeout=10)
-    finally:
-        stop(sitl, timeout=5)
-    assert ctl.returncode == 1
+    ctl = fly_against_sitl(["--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
+                            "--vehicle", str(VEHICLE), *link, "--lockstep", "--lockstep-timeout", "2", "--duration", "20",
+                            "--summary-json", str(sitl_json), "--quiet"],
+                           ["--connect", connect, "--duration", "5", "--vehicle", str(VEHICLE), "--no-zenoh",
+                            "--learner", "model-free-ekf"], timeout=120, exit_code=1)
     last = ctl.stderr.strip().splitlines()[-1]
     assert last.startswith("uav-ctl: error: ardupilot stamps its samples") and "--learner model-free" in last, ctl.stderr
     summary = json.loads(sitl_json.read_text())

@@ -8,34 +8,22 @@ ours must be within 20 % of that range, and a lockstep flight repeats to the las
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
-import sys
 from pathlib import Path
 
-from sitl_sim.link import free_udp_port
-from tools.processes import stop
+from tests.sitl_pair import BIN, fly_against_sitl, udp_link
 
-BIN = Path(sys.executable).parent
 VEHICLE = Path(__file__).resolve().parents[2] / "sitl_sim" / "vehicles" / "px4_sih_quadx.toml"
 REAL_RMS = (0.087, 0.097)  # [m] after 10 s on real PX4 SITL (docs/real-autopilots.md)
 
 
 def _flight(tmp_path: Path, name: str) -> tuple[dict, str]:
-    vport, cport = free_udp_port(), free_udp_port()
+    link, connect = udp_link()
     out = tmp_path / f"{name}.json"
-    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "px4", "--stock-params", "--vehicle", str(VEHICLE),
-                             "--sensors", "ekf-typical", "--scenario", "calm", "--lockstep", "--duration", "45",
-                             "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}", "--quiet"])
-    try:
-        ctl = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "30",
-                              "--controller", "r3f2-irl-ff", "--vehicle", str(VEHICLE), "--no-zenoh",
-                              "--json", str(out)], capture_output=True, text=True, timeout=180)
-        assert ctl.returncode == 0, ctl.stderr[-3000:]
-        sitl.send_signal(signal.SIGTERM)
-        sitl.wait(timeout=10)
-    finally:
-        stop(sitl, timeout=5)
+    ctl = fly_against_sitl(["--firmware", "px4", "--stock-params", "--vehicle", str(VEHICLE), "--sensors", "ekf-typical",
+                            "--scenario", "calm", "--lockstep", "--duration", "45", *link, "--quiet"],
+                           ["--connect", connect, "--duration", "30", "--controller", "r3f2-irl-ff",
+                            "--vehicle", str(VEHICLE), "--no-zenoh", "--json", str(out)])
     return json.loads(out.read_text()), ctl.stderr
 
 

@@ -448,12 +448,17 @@ def test_real_time_mode_is_paced_by_the_clock(rig_factory):
     assert s.exit_reason == "test"
 
 
+def bytewise(value: int) -> float:
+    """An INT32 parameter's value as PX4 carries it in PARAM_SET's float (its bytes)."""
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
 def test_paper_scenario_failsafe_lands_even_below_home_and_clears_on_disarm(rig_factory):
     """The paper scenario has no ground plane and starts falling below z = 0: a landing failsafe
     (COM_OBL_RC_ACT 4, set as a PX4 client sets an INT32: its bytes) must still end."""
     rig = rig_factory(model="paper", scenario="paper")
     c = rig.client
-    for name, value, ptype in (("COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 4))[0], m2.MAV_PARAM_TYPE_INT32),
+    for name, value, ptype in (("COM_OBL_RC_ACT", bytewise(4), m2.MAV_PARAM_TYPE_INT32),
                                ("COM_DISARM_LAND", 0.5, m2.MAV_PARAM_TYPE_REAL32)):
         c.send(m2.MAVLink_param_set_message(1, 1, name.encode(), value, ptype))
     rig.to_offboard_armed(thrust=0.3)
@@ -519,7 +524,7 @@ def test_offboard_loss_takes_px4s_action_of_com_obl_rc_act(rig_factory, action, 
 def test_unmodelled_offboard_loss_actions_are_refused_with_a_reason(rig_factory):
     rig = rig_factory(model="paper", scenario="hover")
     for value in (2, 3, 6):
-        rig.client.send(m2.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", value))[0],
+        rig.client.send(m2.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", bytewise(value),
                                                      m2.MAV_PARAM_TYPE_INT32))
         rig.tick(2)
     assert rig.server.params["COM_OBL_RC_ACT"] == 0

@@ -10,6 +10,7 @@ test skips and says so. The oracle is MAVProxy's own output.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import re
@@ -72,18 +73,35 @@ class Session:
                 pass
 
 
-def test_mavproxy_on_the_gcs_link_sees_arducopter_without_false_alarms(tmp_path):
+@contextlib.contextmanager
+def mavproxy_on_gcs_link(tmp_path: Path, *firmware: str):
+    """``uav-sitl *firmware`` with a ``--gcs`` link and MAVProxy (headless) on it; both stopped after."""
     vport, cport, gport = free_udp_port(), free_udp_port(), free_udp_port()
-    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
+    sitl = subprocess.Popen([str(BIN / "uav-sitl"), *firmware, "--ready-time", "1", "--scenario", "hover",
                              "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--gcs", f"127.0.0.1:{gport}", "--quiet"])
     mp = Session([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{gport}", "--nowait"], tmp_path)
     try:
+        yield mp
+    finally:
+        stop(mp.proc, timeout=5)
+        stop(sitl, timeout=5)
+
+
+def saved_parameters(mp: Session, tmp_path: Path) -> set[str]:
+    """The names MAVProxy saved to mav.parm once it had them all (as many as it said it saved)."""
+    n = int(re.search(r"Saved (\d+) parameters", mp.expect(r"Saved \d+ parameters to mav.parm", 20.0)).group(1))
+    saved = {line.split()[0] for line in (tmp_path / "mav.parm").read_text().splitlines() if line.strip()}
+    assert n == len(saved), saved
+    return saved
+
+
+def test_mavproxy_on_the_gcs_link_sees_arducopter_without_false_alarms(tmp_path):
+    with mavproxy_on_gcs_link(tmp_path, "--firmware", "ardupilot") as mp:
         mp.expect(r"Detected vehicle 1:1")
         mp.expect(r"Mode STABILIZE")
-        n = int(re.search(r"Saved (\d+) parameters", mp.expect(r"Saved \d+ parameters to mav.parm", 20.0)).group(1))
-        saved = {line.split()[0] for line in (tmp_path / "mav.parm").read_text().splitlines() if line.strip()}
-        assert n == len(saved) and PARAMS <= saved, saved
+        saved = saved_parameters(mp, tmp_path)
+        assert PARAMS <= saved, saved
         if not any("origin set" in line for line in mp.lines):  # the readiness phase, as STATUSTEXT ("AP: ...")
             mp.expect(r"origin set")
         mp.send("mode GUIDED_NOGPS")
@@ -97,9 +115,6 @@ def test_mavproxy_on_the_gcs_link_sees_arducopter_without_false_alarms(tmp_path)
         mp.send("mode LAND")
         mp.expect(r"Mode LAND")
         mp.drain(2.0)  # a SYS_STATUS or two more (MAVProxy asked for the streams at its 4 Hz)
-    finally:
-        stop(mp.proc, timeout=5)
-        stop(sitl, timeout=5)
     alarms = [ln for ln in mp.lines if any(a in ln for a in FALSE_ALARMS)]
     assert not alarms, alarms
 
@@ -117,17 +132,11 @@ def test_mavproxy_on_the_gcs_link_sees_px4_without_false_alarms(tmp_path):
     SYS_STATUS never sets the geofence bit (its SYS_STATUS stream fills in batteries, motors, sensors, RC,
     estimates, logging and pressure only), as ours does not; and "Arming checks disabled" at arming, because
     it looks for ArduPilot's ARMING_CHECK or ARMING_SKIPCHK, which PX4 does not have."""
-    vport, cport, gport = free_udp_port(), free_udp_port(), free_udp_port()
-    sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--firmware", "px4", "--stock-params", "--ready-time", "1",
-                             "--scenario", "hover", "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
-                             "--gcs", f"127.0.0.1:{gport}", "--quiet"])
-    mp = Session([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{gport}", "--nowait"], tmp_path)
-    try:
+    with mavproxy_on_gcs_link(tmp_path, "--firmware", "px4", "--stock-params") as mp:
         mp.expect(r"Detected vehicle 1:1")
         mp.expect(r"Mode LOITER")
-        n = int(re.search(r"Saved (\d+) parameters", mp.expect(r"Saved \d+ parameters to mav.parm", 20.0)).group(1))
-        saved = {line.split()[0] for line in (tmp_path / "mav.parm").read_text().splitlines() if line.strip()}
-        assert n == len(saved) and PX4_PARAMS <= saved and not any(p.startswith("UAV_") for p in saved), saved
+        saved = saved_parameters(mp, tmp_path)
+        assert PX4_PARAMS <= saved and not any(p.startswith("UAV_") for p in saved), saved
         mp.send("long DO_SET_MODE 1 3 0")  # POSCTL: custom main mode 3
         mp.expect(r"Mode POSCTL")
         mp.send("arm throttle")
@@ -139,9 +148,6 @@ def test_mavproxy_on_the_gcs_link_sees_px4_without_false_alarms(tmp_path):
         mp.send("long DO_SET_MODE 1 4 6")  # AUTO.LAND
         mp.expect(r"Mode LAND")
         mp.drain(2.0)
-    finally:
-        stop(mp.proc, timeout=5)
-        stop(sitl, timeout=5)
     any_px4 = ("fence breach", "Arming checks disabled")  # MAVProxy's with any PX4 (see above): once each
     for text in any_px4:
         assert sum(text in ln for ln in mp.lines) == 1, text
