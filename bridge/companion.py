@@ -104,6 +104,9 @@ class Companion:
 
     def __init__(self, link: MavLink, controller, cfg: CompanionConfig) -> None:  # noqa: ANN001
         self.link, self.ctrl, self.cfg = link, controller, cfg
+        # command() then learn() (the setpoints go out between them), where the controller's class has both
+        # (looked up on the class: a wrapper delegating attributes must define both itself)
+        self._split = all(callable(getattr(type(controller), name, None)) for name in ("command", "learn"))
         self.phase = Phase.CONNECT
         self.dialect: Dialect | None = None
         self.params: dict[str, float] = {}
@@ -669,20 +672,30 @@ class Companion:
         if self._velocity is not None:
             tel = replace(tel, velocity=self._velocity.update(t, tel.position, tel.velocity))
             self._bias_sq += self._velocity.bias ** 2
-        out = self.ctrl.tick(tel)
-        for text in getattr(self.ctrl, "events", ()):
-            self._learner_event(t, text)
-        if not (math.isfinite(out.thrust) and np.all(np.isfinite(out.attitude_ref)) and np.all(np.isfinite(out.torque))):
+        # the commands go out before the learners work (a controller with command() and learn()); the learners'
+        # slice of policy iteration then overlaps with the vehicle's step instead of delaying it
+        split = self._split
+        out = self.ctrl.command(tel) if split else self.ctrl.tick(tel)
+        if not (math.isfinite(out.thrust) and all(map(math.isfinite, out.attitude_ref))
+                and all(map(math.isfinite, out.torque))):
             # never reaches the actuators: a level, hover-thrust command goes instead (counted, said once a second)
             self.unsafe_outputs += 1
             if self.unsafe_outputs == 1 or self.ticks % 100 == 0:
                 self.say(f"controller output not finite at t = {t:.2f} s: neutral command sent instead")
             self._neutral(stamp, np.array([0.0, 0.0, tel.euler[2]]))
+            if split:
+                self.ctrl.learn()
+            for text in getattr(self.ctrl, "events", ()):
+                self._learner_event(t, text)
             self.ticks += 1
             return
         torque = out.torque if self.torque_path else None
         self._setpoints(stamp, self._thrust_norm(out.thrust), out.attitude_ref, torque)
         self.record.latency_s.append(time.monotonic() - now)
+        if split:
+            out = self.ctrl.learn()
+        for text in getattr(self.ctrl, "events", ()):
+            self._learner_event(t, text)
         c = getattr(self.ctrl, "games", None)
         if c is not None:
             for i, (game, xi, u) in enumerate(zip(c, (out.xi1, out.xi2), (out.u1, out.u2))):

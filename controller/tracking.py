@@ -135,6 +135,24 @@ def exploration_settings(cfg: "ControllerConfig") -> tuple[float, float, tuple, 
     return tuple(g if g is not None else x for g, x in zip(given, d))  # type: ignore[return-value]
 
 
+class _Pending(NamedTuple):
+    """What :meth:`GameTheoreticController.command` computed that :meth:`~GameTheoreticController.learn`
+    uses (ENU/FLU, SI)."""
+
+    tel: Telemetry
+    ref: ReferenceSample
+    xi1: np.ndarray
+    xi2: np.ndarray
+    vc: object  # controller.virtual_control's solution
+    u2: np.ndarray
+    extra1: np.ndarray
+    extra2: np.ndarray
+    att_ref: np.ndarray
+    att_rate_ref: np.ndarray
+    euler_rates: np.ndarray
+    out: ControlOutput
+
+
 class _LastTick(NamedTuple):
     """What the model-free learners need of the last tick: its time [s], the specific thrust commanded
     ‖a‖ = F/m [m/s²], the Euler angles and rates measured [rad, rad/s], the torque u₂ commanded [N m] and
@@ -218,6 +236,7 @@ class GameTheoreticController:
         self.lags = (InputLag(1, 3), InputLag(3, 3, extra=known_terms.count(terms))) \
             if self.model_free and lc.model_free.input_lag else None
         self.learner_restarts: list[tuple[int, str]] = []  # this tick's (game, why) data restarts, for logs and replay
+        self._pending: _Pending | None = None  # what command() computed, for learn()
 
     def set_sample_times(self, stamped: bool) -> None:
         """Whether the telemetry's stamps are the instants the samples were taken (a real autopilot's
@@ -231,6 +250,17 @@ class GameTheoreticController:
         return tuple(lr.status is LearnerStatus.LEARNED for lr in self.learners)  # type: ignore[return-value]
 
     def tick(self, tel: Telemetry) -> ControlOutput:
+        """One control period: :meth:`command`, then :meth:`learn`."""
+        self.command(tel)
+        return self.learn()
+
+    def command(self, tel: Telemetry) -> ControlOutput:
+        """This period's commands from the telemetry (its ``learned`` as before this period's learning).
+        :meth:`learn` must follow before the next command: a companion sends the commands in between, so
+        the learners' work is off the path from telemetry to setpoint (the same arithmetic in the same
+        order as :meth:`tick`)."""
+        if self._pending is not None:
+            raise RuntimeError("command() twice without learn(): call learn() after each command()")
         c, m = self.cfg, self.model
         ref = self.trajectory.sample(tel.t)
         # ---- position game
@@ -267,6 +297,20 @@ class GameTheoreticController:
         if self._compensating(1):
             extra2 -= self.observers[1].estimate
         u2 = np.clip(u2 + extra2, -self._torque_max, self._torque_max)
+        out = ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
+                            vc.u1_applied, u2, ref, self.learned)
+        self._pending = _Pending(tel, ref, xi1, xi2, vc, u2, extra1, extra2, att_ref, att_rate_ref, euler_rates, out)
+        return out
+
+    def learn(self) -> ControlOutput:
+        """The rest of the period :meth:`command` began: the observers, the gain monitors and the
+        learners' slice of work. Returns that period's output with ``learned`` as it is now."""
+        p, self._pending = self._pending, None
+        if p is None:
+            raise RuntimeError("learn() without command(): call command(telemetry) first")
+        c, m = self.cfg, self.model
+        tel, ref, xi1, xi2, vc, u2, extra1, extra2 = p.tel, p.ref, p.xi1, p.xi2, p.vc, p.u2, p.extra1, p.extra2
+        att_ref, att_rate_ref, euler_rates = p.att_ref, p.att_rate_ref, p.euler_rates
         if c.compensate:
             self._observe(tel, ref, att_ref, att_rate_ref, xi1, xi2, vc, u2)
         # ---- the learned gains on the plant: back to the behaviour policy if one misbehaves
@@ -333,8 +377,8 @@ class GameTheoreticController:
             a = vc.u1_applied + np.array([0.0, 0.0, m.gravity])
             self._last = _LastTick(tel.t, float(np.linalg.norm(a)), tel.euler.copy(), euler_rates.copy(),
                                    np.array(u2, dtype=float), np.array(tel.velocity, dtype=float))
-        return ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
-                             vc.u1_applied, u2, ref, self.learned)
+        learned = self.learned
+        return p.out if learned == p.out.learned else replace(p.out, learned=learned)
 
     def _boost_exploration(self, i: int, lr, t: float) -> None:  # noqa: ANN001
         """The halves of the data disagree: the learner collects more, and more excitation makes the

@@ -43,19 +43,28 @@ class LearnedGainFault:
             raise ValueError("--inject-gain-fault needs a learning controller (r3f2-irl, ls-irl, gd-rl, ...)")
         self.ctrl, self.game, self.scale, self.row = ctrl, game, scale, row
         self.t_injected: float | None = None
+        self._t = 0.0  # [s] the period command() began
 
     def __getattr__(self, name: str):  # noqa: ANN204 - delegate games, learners, events, bases, ...
         return getattr(self.ctrl, name)
 
     def tick(self, tel):  # noqa: ANN001, ANN201
-        out = self.ctrl.tick(tel)
+        self.command(tel)
+        return self.learn()
+
+    def command(self, tel):  # noqa: ANN001, ANN201 - the wrapped controller's (the fault comes with learn)
+        self._t = tel.t
+        return self.ctrl.command(tel)
+
+    def learn(self):  # noqa: ANN201
+        out = self.ctrl.learn()
         lr = self.ctrl.learners[self.game]
         if self.t_injected is None and lr.gain is not None and self.ctrl.K[self.game] is lr.gain:
             k = np.array(lr.gain, dtype=float)
             k[slice(None) if self.row is None else self.row] *= self.scale
             lr.gain = k
             self.ctrl.K[self.game] = lr.gain
-            self.t_injected = tel.t
+            self.t_injected = self._t
             where = "" if self.row is None else f" ({AXES[self.game][self.row]} row)"
             self.ctrl.events.append(f"{GAMES[self.game]}: fault injected, learned gain{where} x {self.scale:g}")
         return out

@@ -53,8 +53,8 @@ def test_a_controller_output_that_is_not_finite_is_replaced_by_a_level_hover_com
     rig = _flying_rig()
     _tick(rig)
     assert rig.comp.unsafe_outputs == 0
-    real_tick = rig.comp.ctrl.tick
-    rig.comp.ctrl.tick = lambda tel: dataclasses.replace(real_tick(tel), thrust=math.nan)
+    real_command = rig.comp.ctrl.command  # (the companion sends between command() and learn())
+    rig.comp.ctrl.command = lambda tel: dataclasses.replace(real_command(tel), thrust=math.nan)
     k = len(rig.link.sent)
     _tick(rig)
     sent = _sent_since(rig, k)
@@ -67,7 +67,7 @@ def test_a_controller_output_that_is_not_finite_is_replaced_by_a_level_hover_com
     assert sp.thrust == _hover() and sp.time_boot_ms == rig.ms
     assert sp.type_mask == 0b00000111  # body rates ignored, attitude and thrust used
     # the next finite output flies again; the counter counts episodes of ticks, not messages
-    rig.comp.ctrl.tick = real_tick
+    rig.comp.ctrl.command = real_command
     k = len(rig.link.sent)
     _tick(rig)
     assert rig.comp.unsafe_outputs == 1
@@ -79,8 +79,8 @@ def test_stale_telemetry_holds_a_level_hover_command_and_pauses_the_controller_u
     rig = _flying_rig()
     _tick(rig)
     calls = []
-    real_tick = rig.comp.ctrl.tick
-    rig.comp.ctrl.tick = lambda tel: calls.append(tel.t) or real_tick(tel)
+    real_command = rig.comp.ctrl.command
+    rig.comp.ctrl.command = lambda tel: calls.append(tel.t) or real_command(tel)
     last = rig.ms
     later = time.monotonic() + 2 * rig.comp.cfg.telemetry_timeout  # no sample for twice the timeout
     k = len(rig.link.sent)
