@@ -425,6 +425,7 @@ class Companion:
                                  "vehicle's estimator is not ready yet)")
                 self._heartbeat()
                 self._maybe_tick(now)
+                self.link.flush_taps()  # (a tick that flew handed its frames over already)
                 self._settle_refusal(now)
                 self._expire_pending(now)
         except KeyboardInterrupt:
@@ -692,6 +693,7 @@ class Companion:
         torque = out.torque if self.torque_path else None
         self._setpoints(stamp, self._thrust_norm(out.thrust), out.attitude_ref, torque)
         self.record.latency_s.append(time.monotonic() - now)
+        self.link.flush_taps()  # this tick's frames to the log, now that its setpoints are out (log time order kept)
         if split:
             out = self.ctrl.learn()
         for text in getattr(self.ctrl, "events", ()):

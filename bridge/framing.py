@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
 from bridge import events as _events  # noqa: F401 - EVENT and CURRENT_EVENT_SEQUENCE into the dialect
+from bridge import hot_frames
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
@@ -179,7 +180,7 @@ def pack_frames(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> list[
         mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
     parts = []
     for msg in msgs:
-        parts.append(msg.pack(mav))
+        parts.append(hot_frames.pack(mav, msg))  # pymavlink's bytes (its pack for all but the hot messages)
         mav.seq = (mav.seq + 1) & 0xFF
     return parts
 
@@ -234,7 +235,15 @@ def _parse(mav: mavlink2.MAVLink, data: bytes, st, stream: bool) -> tuple[list[m
             continue
         mav.reject_reason = None
         try:
-            msg = mav.decode(bytearray(data[i : i + total]))
+            frame = data[i : i + total]
+            msg = hot_frames.decode(mav, frame)  # the period's telemetry and setpoints; None: pymavlink's decode
+            if msg is None:
+                msg = mav.decode(bytearray(frame))
+        except hot_frames.BadCrc:
+            st.bad_crc += 1
+            st.garbage_bytes += 1
+            i += 1
+            continue
         except mavlink2.MAVError as exc:
             text = str(exc.message if hasattr(exc, "message") else exc)
             if "CRC" in text:

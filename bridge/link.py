@@ -65,7 +65,8 @@ class MavLink:
         self.mav = make_mav(sysid, compid, signing_key)
         self.vehicle: Vehicle | None = None
         self.want_sysid = want_sysid
-        self.tap = None  # callable(direction, msg, raw_frame) for logs: every frame kept and sent
+        self.tap = None  # callable(direction, msg, raw_frame, t_ns) for logs: every frame kept and sent
+        self._tapped: list[tuple] = []  # frames for the tap, handed over by flush_taps (see there)
 
     def _filter(self, msg: mavlink2.MAVLink_message, addr: object) -> bool:
         """Keep only the locked vehicle's frames; lock on the first autopilot heartbeat."""
@@ -93,8 +94,19 @@ class MavLink:
             self.stats.send_errors += 1
             return
         if self.tap is not None:
-            for msg, raw in zip(msgs, parts):
-                self.tap("out", msg, raw)
+            now = time.time_ns()
+            self._tapped.extend(("out", msg, raw, now) for msg, raw in zip(msgs, parts))
+
+    def flush_taps(self) -> None:
+        """Hand the frames kept and sent since the last call to the tap, in their order, each with the
+        time it arrived or left [ns]. Every ``recv`` starts with it; the companion calls it after a tick's
+        setpoints are out, so a log's work on the frames is off the path from telemetry to setpoint."""
+        if self._tapped:
+            tapped, self._tapped = self._tapped, []
+            tap = self.tap
+            if tap is not None:
+                for direction, msg, raw, t_ns in tapped:
+                    tap(direction, msg, raw, t_ns)
 
     def close(self) -> None: ...
 
@@ -125,6 +137,7 @@ class UdpLink(MavLink):
         It busy-polls for ``spin`` seconds before sleeping: a lockstep vehicle answers within a few
         hundred µs, and a sleep costs a scheduler wake-up each tick.
         """
+        self.flush_taps()
         out: list[mavlink2.MAVLink_message] = []
         spin_end = time.monotonic() + min(self.spin, timeout)
         while True:
@@ -152,7 +165,7 @@ class UdpLink(MavLink):
                     out.append(msg)
                     self.stats.accepted += 1
                     if self.tap is not None:
-                        self.tap("in", msg, msg.get_msgbuf())
+                        self._tapped.append(("in", msg, msg.get_msgbuf(), time.time_ns()))
         return out
 
     def send(self, *msgs: mavlink2.MAVLink_message) -> None:
@@ -162,6 +175,7 @@ class UdpLink(MavLink):
         self._send(msgs, lambda buf: self.sock.sendto(buf, dest))
 
     def close(self) -> None:
+        self.flush_taps()
         self.sock.close()
 
 
@@ -183,6 +197,7 @@ class MavutilLink(MavLink):
         self.mav.robust_parsing = True
 
     def recv(self, timeout: float) -> list[mavlink2.MAVLink_message]:
+        self.flush_taps()
         out = []
         end = time.monotonic() + timeout
         while True:
@@ -200,13 +215,14 @@ class MavutilLink(MavLink):
                 out.append(msg)
                 self.stats.accepted += 1
                 if self.tap is not None:
-                    self.tap("in", msg, msg.get_msgbuf())
+                    self._tapped.append(("in", msg, msg.get_msgbuf(), time.time_ns()))
         return out
 
     def send(self, *msgs: mavlink2.MAVLink_message) -> None:
         self._send(msgs, self.conn.write)
 
     def close(self) -> None:
+        self.flush_taps()
         self.conn.close()
 
 

@@ -61,10 +61,13 @@ class PaperDisturbance:
             on |= (t >= a) & (t <= b)
         return on
 
+    def off_between(self, lo: float, hi: float) -> bool:
+        """Whether d = 0 at every instant of [lo, hi] [s] (most control periods)."""
+        return not any(a <= hi and lo <= b for a, b in self.windows)
+
     def sample(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
-        lo, hi = float(t.min()), float(t.max())
-        if not any(a <= hi and lo <= b for a, b in self.windows):  # most control periods: all off
+        if self.off_between(float(t.min()), float(t.max())):  # most control periods: all off
             return np.zeros((len(t), 6))
         on = self.active(t)
         a = np.stack([0.2 * np.sin(0.1 * t), 0.2 * np.cos(0.1 * t), np.full(t.shape, 0.1)], axis=-1)

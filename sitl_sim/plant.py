@@ -142,6 +142,7 @@ class _KernelPlant:
         self.integ = np.zeros(3)
         self.aux = np.zeros(6)
         self._cmd = np.zeros(12)
+        self._zero_dist: dict[int, np.ndarray] = {}  # physics steps -> d = 0 at their stage times (read only)
         self.t = 0.0
         self.reset(InitialState())
 
@@ -172,8 +173,12 @@ class _KernelPlant:
 
     def advance(self, dt: float, command: ActuatorCommand, disturbance: Disturbance, t_scenario: float) -> None:
         n = self._steps(dt)
-        if t_scenario < 0.0 or isinstance(disturbance, NoDisturbance):
-            dist = np.zeros((2 * n + 1, 6))
+        off = getattr(disturbance, "off_between", None)  # the stage times' span, as sample() would see it
+        if t_scenario < 0.0 or isinstance(disturbance, NoDisturbance) or (
+                off is not None and off(t_scenario, t_scenario + 2 * n * (0.5 * self.h))):
+            dist = self._zero_dist.get(n)
+            if dist is None:
+                dist = self._zero_dist[n] = np.zeros((2 * n + 1, 6))
         else:
             dist = disturbance.sample(t_scenario + np.arange(2 * n + 1) * (0.5 * self.h))
         self._kernel(self.x, command.pack(self._cmd), self.integ, dist, self.prm, self.h, n, self.aux)

@@ -72,8 +72,8 @@ class Result:
 MUTATIONS: tuple[Mutation, ...] = (
     Mutation("nan-output", "a non-finite controller output is sent instead of the level hover command",
              "bridge/companion.py",
-             "if not (math.isfinite(out.thrust) and np.all(np.isfinite(out.attitude_ref))",
-             "if False and not (math.isfinite(out.thrust) and np.all(np.isfinite(out.attitude_ref))",
+             "if not (math.isfinite(out.thrust) and all(map(math.isfinite, out.attitude_ref))",
+             "if False and not (math.isfinite(out.thrust) and all(map(math.isfinite, out.attitude_ref))",
              ("tests/bridge/test_companion_safety.py",)),
     Mutation("nan-telemetry", "the companion uses telemetry with NaN fields",
              "bridge/companion.py",

@@ -90,6 +90,9 @@ class FakeLink:
         self.inbox: list[m2.MAVLink_message] = []
         self.answers = answers
 
+    def flush_taps(self) -> None:  # (no tap: nothing kept)
+        pass
+
     def send(self, *msgs: m2.MAVLink_message) -> None:
         for msg in msgs:
             msg.pack(self.mav)  # an unpackable setpoint (int out of range, float beyond float32) raises here

@@ -59,8 +59,9 @@ def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=
                 p.send_signal(signal.SIGTERM)
                 p.wait(timeout=10)
     assert res.returncode == 0, res.stderr
-    return (json.loads(cjson.read_text()), json.loads(sjson.read_text()),
-            json.loads(pjson.read_text()) if proxy else None)
+    sitl = json.loads(sjson.read_text())
+    sitl["intruder_datagrams"] = intruder.sent if intruder else 0  # what was thrown at it (a wall-clock rate)
+    return json.loads(cjson.read_text()), sitl, json.loads(pjson.read_text()) if proxy else None
 
 
 @pytest.fixture(scope="module")
@@ -112,4 +113,7 @@ def test_only_the_configured_ids_command_the_vehicle(tmp_path, clean):
     assert ctl["exit_reason"] == "duration reached"
     assert _flown(ctl) == _flown(clean)  # exactly the clean flight (lockstep)
     assert sitl["failsafes"] == 0 and sitl["armed"] and ctl["resumed"] == 0
-    assert sitl["links"]["offboard"]["disallowed_sender"] > 300
+    # every intruding datagram (3 frames, 10-ms wall period: how many depends on the flight's speed) counted
+    # as a disallowed sender; a few may land after the vehicle stopped
+    assert sitl["intruder_datagrams"] > 50
+    assert sitl["links"]["offboard"]["disallowed_sender"] > 2 * sitl["intruder_datagrams"]

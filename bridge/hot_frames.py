@@ -1,0 +1,127 @@
+"""The frames of every control period, packed and parsed in one step each instead of pymavlink's
+general path: ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and HIGHRES_IMU (the vehicle's
+telemetry), SET_ATTITUDE_TARGET and SET_ACTUATOR_CONTROL_TARGET (the companion's setpoints).
+
+pymavlink stays the codec of record: the messages are its own classes, built from its own struct,
+field order, CRC_EXTRA and CRC function (fastcrc's MCRF4XX where pymavlink uses it), and
+tests/bridge/test_hot_frames.py holds every field, every byte and every attribute of the result
+equal to pymavlink's ``pack`` and ``decode``. Only unsigned MAVLink 2 frames take this path; a
+signing link, MAVLink 1 and every other message go through pymavlink. No sockets here.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid (24 bits)
+_CRC = struct.Struct("<H")
+_crc16 = getattr(mavlink2, "mcrf4xx", None)
+
+
+def _crc_slow(buf: bytes, crc: int) -> int:
+    c = mavlink2.x25crc()
+    c.crc = crc
+    c.accumulate(buf)
+    return c.crc
+
+
+crc16 = _crc16 if _crc16 is not None else _crc_slow  # (buf, start) -> CRC-16/MCRF4XX, as pymavlink's x25crc
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """How one message class goes to and from the wire."""
+
+    cls: type
+    body: struct.Struct
+    crc_extra: bytes
+    wire: tuple[tuple[str, int], ...]  # (field, array length or 0) in wire order, for packing
+    fields: tuple[tuple[int, int], ...]  # (start in the unpacked tuple, array length or 0), constructor order
+
+
+def _plan(cls: type) -> _Plan:
+    lengths = cls.lengths  # per wire field
+    if "s" in cls.unpacker.format or "c" in cls.unpacker.format:
+        raise ValueError(f"{cls.msgname} has character fields: not a hot message")
+    fields = []
+    for order in cls.orders:  # constructor order -> wire field, as pymavlink's decode reads them
+        start = sum(lengths[:order])
+        fields.append((start, lengths[order] if lengths[order] > 1 else 0))
+    wire = tuple((name, n) for name, n in zip(cls.ordered_fieldnames, cls.array_lengths))
+    return _Plan(cls, cls.unpacker, bytes((cls.crc_extra,)), wire, tuple(fields))
+
+
+HOT = (
+    mavlink2.MAVLink_attitude_message,
+    mavlink2.MAVLink_attitude_quaternion_message,
+    mavlink2.MAVLink_local_position_ned_message,
+    mavlink2.MAVLink_highres_imu_message,
+    mavlink2.MAVLink_set_attitude_target_message,
+    mavlink2.MAVLink_set_actuator_control_target_message,
+)
+PLANS = {cls.id: _plan(cls) for cls in HOT}
+
+
+def pack(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
+    """``msg.pack(mav)`` for an unsigned link: the same frame bytes and the same attributes left on the
+    message (its header, payload, buffer and CRC). Other messages and signing links: pymavlink's pack."""
+    cls = type(msg)  # (its class id: HIGHRES_IMU has a field named "id")
+    p = PLANS.get(cls.id) if not mav.signing.sign_outgoing else None
+    if p is None:
+        return msg.pack(mav)
+    values = []
+    for name, n in p.wire:
+        if n:
+            values.extend(getattr(msg, name)[:n])
+        else:
+            values.append(getattr(msg, name))
+    payload = p.body.pack(*values)
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 trims trailing zeros (pymavlink does)
+        plen -= 1
+    payload = payload[:plen]
+    mid = cls.id
+    frame = bytearray(_HEADER.pack(0xFD, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16))
+    frame += payload
+    crc = crc16(bytes(frame[1:]) + p.crc_extra, 0xFFFF)
+    frame += _CRC.pack(crc)
+    msg._payload = payload
+    msg._header = mavlink2.MAVLink_header(mid, 0, 0, plen, mav.seq, mav.srcSystem, mav.srcComponent)
+    msg._msgbuf = frame
+    msg._crc = crc
+    return bytes(frame)
+
+
+class BadCrc(Exception):
+    """The frame's CRC does not match its contents."""
+
+
+def decode(mav: mavlink2.MAVLink, frame: bytes) -> mavlink2.MAVLink_message | None:
+    """``mav.decode(bytearray(frame))`` for one whole unsigned MAVLink 2 frame of a hot message (the same
+    message, fields and attributes); None where pymavlink must decode it (signing, MAVLink 1, flags,
+    another message). Raises :class:`BadCrc` as pymavlink raises its CRC error."""
+    if frame[0] != 0xFD or frame[2] != 0 or mav.signing.secret_key is not None:
+        return None
+    mid = frame[7] | frame[8] << 8 | frame[9] << 16
+    p = PLANS.get(mid)
+    if p is None:
+        return None
+    mlen = frame[1]
+    crc = frame[10 + mlen] | frame[11 + mlen] << 8
+    if crc16(bytes(frame[1 : 10 + mlen]) + p.crc_extra, 0xFFFF) != crc:
+        raise BadCrc(f"invalid MAVLink CRC in msgID {mid}")
+    size = p.body.size
+    payload = frame[10 : 10 + mlen]
+    if mlen < size:
+        payload = payload + bytes(size - mlen)
+    t = p.body.unpack(payload[:size])
+    m = p.cls(*[t[start] if not n else list(t[start : start + n]) for start, n in p.fields])
+    buf = bytearray(frame)
+    m._msgbuf = buf
+    m._payload = buf[6:-2]
+    m._crc = crc
+    m._header = mavlink2.MAVLink_header(mid, 0, frame[3], mlen, frame[4], frame[5], frame[6])
+    return m
