@@ -203,10 +203,11 @@ class Companion:
         sys_, comp = self._target()
         msgs = []
         if torque is not None:
-            tmax = np.array(self.cfg.torque_max or (1.0, 1.0, 1.0))
-            ctl = np.clip(frames.flu_to_frd(torque) / tmax, -1.0, 1.0)
+            tmax = self.cfg.torque_max or (1.0, 1.0, 1.0)
+            # FLU -> FRD, normalised and clipped to -1..1, in floats (as numpy would, to the bit: a finite output)
+            ctl = [min(max(float(v) / float(m), -1.0), 1.0) for v, m in zip(frames.flu_to_frd(list(torque)), tmax)]
             msgs.append(mavlink2.MAVLink_set_actuator_control_target_message(
-                stamp_ms * 1000, 0, sys_, comp, [float(ctl[0]), float(ctl[1]), float(ctl[2]), thrust_norm, 0, 0, 0, 0]))
+                stamp_ms * 1000, 0, sys_, comp, [ctl[0], ctl[1], ctl[2], thrust_norm, 0, 0, 0, 0]))
         msgs.append(mavlink2.MAVLink_set_attitude_target_message(
             stamp_ms, sys_, comp, 0b00000111, [float(v) for v in q], 0.0, 0.0, 0.0, thrust_norm))
         self.link.send(*msgs)

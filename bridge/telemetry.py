@@ -15,10 +15,13 @@ def telemetry_from_ned(
     t: float, pos_ned: np.ndarray, vel_ned: np.ndarray, euler_ned: np.ndarray, rates_frd: np.ndarray
 ) -> Telemetry:
     """LOCAL_POSITION_NED (x, y, z, vx, vy, vz) and ATTITUDE (roll, pitch, yaw, body rates) -> ENU/FLU."""
+    def three(v) -> list[float] | np.ndarray:  # noqa: ANN001 - a message's three fields as they came, or an array
+        return v if type(v) is list else np.asarray(v, dtype=float)
+
     return Telemetry(
         t=float(t),
-        position=frames.ned_to_enu(np.asarray(pos_ned, dtype=float)),
-        velocity=frames.ned_to_enu(np.asarray(vel_ned, dtype=float)),
-        euler=frames.euler_ned_frd_to_enu_flu(np.asarray(euler_ned, dtype=float)),
-        body_rates=frames.frd_to_flu(np.asarray(rates_frd, dtype=float)),
+        position=frames.ned_to_enu(three(pos_ned)),
+        velocity=frames.ned_to_enu(three(vel_ned)),
+        euler=frames.euler_ned_frd_to_enu_flu(three(euler_ned)),
+        body_rates=frames.frd_to_flu(three(rates_frd)),
     )

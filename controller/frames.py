@@ -50,6 +50,8 @@ _SQRT_HALF = math.sqrt(0.5)
 
 def wrap_pi(angle: float | np.ndarray) -> float | np.ndarray:
     """Wrap an angle [rad] to (-pi, pi]."""
+    if isinstance(angle, float):  # a scalar: Python's float % is numpy's mod (fmod, then the sign of 2 pi), to the bit
+        return float(math.pi - ((math.pi - angle) % (2.0 * math.pi)))
     wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
 
@@ -180,6 +182,8 @@ def euler_rates_from_body_rates(eul: np.ndarray, omega: np.ndarray) -> np.ndarra
 
 def enu_to_ned(v: np.ndarray) -> np.ndarray:
     """World vector ENU -> NED: north = y_enu, east = x_enu, down = -z_enu (works on (..., 3))."""
+    if type(v) is list and len(v) == 3:  # three numbers (a message's fields): no array in between
+        return np.array([float(v[1]), float(v[0]), -float(v[2])])
     v = np.asarray(v, dtype=float)
     if v.ndim == 1:
         return np.array([v[1], v[0], -v[2]])
@@ -193,6 +197,8 @@ def ned_to_enu(v: np.ndarray) -> np.ndarray:
 
 def flu_to_frd(v: np.ndarray) -> np.ndarray:
     """Body vector FLU -> FRD: a half turn about body x (works on (..., 3))."""
+    if type(v) is list and len(v) == 3:  # three numbers (a message's fields): no array in between
+        return np.array([float(v[0]), -float(v[1]), -float(v[2])])
     v = np.asarray(v, dtype=float)
     if v.ndim == 1:
         return np.array([v[0], -v[1], -v[2]])

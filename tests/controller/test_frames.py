@@ -411,3 +411,20 @@ def test_compiled_telemetry_kernel_agrees_with_the_frames_module():
         assert out[6:10] == pytest.approx(q_ned, abs=1e-9)
         assert out[10:13] == pytest.approx(frames.enu_to_ned(p)) and out[13:16] == pytest.approx(frames.enu_to_ned(v))
         assert out[16:19] == pytest.approx(frames.flu_to_frd(R.T @ (a + np.array([0, 0, 9.8]))), abs=1e-9)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.one_of(st.floats(allow_nan=False, allow_infinity=False),
+                 st.integers(-40, 40).flatmap(lambda k: st.floats(k * math.pi / 2 - 1e-12, k * math.pi / 2 + 1e-12))))
+def test_a_scalar_wraps_to_the_bit_as_an_array_does(angle):
+    """wrap_pi's float path (Python's %) against its array path (numpy's mod): the same bits."""
+    scalar = fr.wrap_pi(angle)
+    array = fr.wrap_pi(np.array([angle]))[0]
+    assert isinstance(scalar, float) and np.float64(scalar).tobytes() == array.tobytes()
+    assert -math.pi < scalar <= math.pi or not math.isfinite(math.pi - angle)
+
+
+@given(st.lists(st.floats(allow_nan=False, width=32), min_size=3, max_size=3))
+def test_three_message_fields_convert_as_their_array_does(v):
+    for f in (fr.ned_to_enu, fr.flu_to_frd):
+        assert f(list(v)).tobytes() == f(np.array(v)).tobytes()
