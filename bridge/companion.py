@@ -12,8 +12,9 @@ Phases (a small state machine, driven by each telemetry tick, never blocking it)
     DONE      leave the vehicle holding (HOLD/BRAKE) and say so
 
 Each tick: ATTITUDE + LOCAL_POSITION_NED (same or newer stamps) -> bridge.telemetry (NED -> ENU)
--> controller.tick -> SET_ACTUATOR_CONTROL_TARGET (torque path, where the vehicle takes it) and
-SET_ATTITUDE_TARGET (q_r, normalised thrust), one datagram.
+-> controller.command -> SET_ACTUATOR_CONTROL_TARGET (torque path, where the vehicle takes it) and
+SET_ATTITUDE_TARGET (q_r, normalised thrust), one datagram -> the log's frames -> controller.learn
+(the learners' work while the vehicle steps) -> costs, log, Zenoh.
 
 A refusal of the command it is waiting for stands only if no acceptance of that command follows
 within ``ack_grace``: without signing, anyone using the companion's ids is answered as the companion.

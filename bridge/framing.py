@@ -11,7 +11,8 @@
 - :func:`param_to_wire`, :func:`param_from_wire`: an integer parameter in PARAM_VALUE / PARAM_SET's
   float field, as PX4 puts it (its bytes, "bytewise") or ArduPilot (the number, "C cast").
 
-No sockets here.
+The messages of every control period go through :mod:`bridge.hot_frames` (pymavlink's bytes and
+objects, in one step each); everything else through pymavlink. No sockets here.
 """
 
 from __future__ import annotations
