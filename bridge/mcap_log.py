@@ -20,9 +20,12 @@ A metadata record carries the dialect, versions and settings; an attachment carr
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import pickle
 import queue
+import struct
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import SimpleNamespace
@@ -37,6 +40,8 @@ from bridge.framing import loggable_frame
 from controller import frames
 
 _JSON_SCHEMA = "jsonschema"
+_LENGTH = struct.Struct("<Q")  # the byte length of each pickled batch on the writer's pipe
+_F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
 
 _FRAME_TRANSFORM = {
     "title": "foxglove.FrameTransform", "type": "object",
@@ -284,9 +289,26 @@ class FlightLog:
         self._fh.close()
 
 
-def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_every: float, q) -> None:  # noqa: ANN001
-    """The writer process: decodes, serialises and writes what the companion queues."""
+def _read_batches(rfd: int) -> Iterator:
+    """The pickled batches of the companion's pipe, in order, until it closes it (or dies)."""
+    with os.fdopen(rfd, "rb", buffering=1 << 20) as fh:
+        while True:
+            head = fh.read(_LENGTH.size)
+            if len(head) < _LENGTH.size:
+                return
+            (n,) = _LENGTH.unpack(head)
+            data = fh.read(n)
+            if len(data) < n:
+                return  # the companion died in the middle of a batch: what came before is in the file
+            yield pickle.loads(data)
+
+
+def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_every: float, rfd: int,
+                 wfd: int) -> None:
+    """The writer process: decodes, serialises and writes what the companion sends through the pipe."""
     import signal as _signal
+
+    os.close(wfd)  # the companion's end: the pipe ends (EOF) when the companion closes it or dies
 
     from pymavlink.dialects.v20 import common as m2
 
@@ -309,17 +331,8 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
         model = NominalModel.from_vehicle(vehicle_from_dict(tomllib.loads(attachments["vehicle.toml"].decode())))
         games = (position_game(model), attitude_game(model))
     prev = None
-    parent = os.getppid()
     try:
-        while True:
-            try:
-                batch = q.get(timeout=0.5)
-            except queue.Empty:
-                if os.getppid() != parent:  # the companion was killed (SIGKILL): no "close" will come
-                    break
-                continue
-            except (EOFError, OSError):
-                break  # the companion died: finish the file with what arrived
+        for batch in _read_batches(rfd):
             if isinstance(batch, tuple) and batch[0] == "close":  # ("close", summary or None)
                 summary = batch[1]
                 break
@@ -378,9 +391,10 @@ def _write_item(log: FlightLog, parser, games, prev, item: tuple):  # noqa: ANN0
 
 class ProcessFlightLog:
     """:class:`FlightLog` written by a separate process: the control loop only collects bytes and small
-    tuples (a few µs) and hands them over once per tick (one queue message); the JSON, the MCAP
-    bookkeeping and the disk never take its interpreter, and the writer runs at a lower priority.
-    If the companion is killed, the writer finishes the file with everything it received."""
+    tuples (a few µs) and hands them over once per tick (one pickle written to a pipe, never waiting);
+    the JSON, the MCAP bookkeeping and the disk never take its interpreter, and the writer runs at a
+    lower priority. If the companion is killed, the writer finishes the file with everything the pipe
+    holds."""
 
     def __init__(self, path: str | Path, metadata: dict[str, str], attachments: dict[str, bytes] | None = None,
                  flush_every: float = 1.0) -> None:
@@ -391,10 +405,18 @@ class ProcessFlightLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "ab"):
             pass  # fail here, in the companion, if the file cannot be written
-        self._q = ctx.Queue(maxsize=200_000)
-        self._proc = ctx.Process(target=_writer_main, args=(str(path), metadata, attachments, flush_every, self._q),
+        rfd, wfd = os.pipe()
+        try:  # room for about a second of a fast flight's records, where the system allows it
+            fcntl.fcntl(wfd, _F_SETPIPE_SZ, self.PIPE_BYTES)
+        except OSError:
+            pass
+        self._proc = ctx.Process(target=_writer_main, args=(str(path), metadata, attachments, flush_every, rfd, wfd),
                                  name="uav-ctl-mcap", daemon=False)
         self._proc.start()
+        os.close(rfd)
+        os.set_blocking(wfd, False)
+        self._fd: int | None = wfd
+        self._backlog = bytearray()  # whole pickled batches the pipe could not take yet (their bytes in order)
         self.closed = False
         self.dropped = 0
         self._batch: list[tuple] = []
@@ -406,17 +428,37 @@ class ProcessFlightLog:
         if len(self._batch) >= self.BATCH:
             self._flush()
 
-    BATCH = 64  # records per queue message at most; a tick always ends one
+    BATCH = 64  # records per pipe message at most; a tick always ends one
+    PIPE_BYTES = 1 << 20  # the pipe's capacity asked for (Linux allows up to /proc/sys/fs/pipe-max-size)
+    BACKLOG_BYTES = 16 << 20  # beyond this much waiting for the writer, new records are dropped (counted)
 
     def _flush(self) -> None:
-        """Hand the records so far to the writer in one queue message (one pickle, one pipe write)."""
+        """Hand the records so far to the writer: one pickle, written to the pipe without ever blocking
+        (what the pipe cannot take now waits here and goes first next time), in the control loop's own
+        thread: no feeder thread takes the interpreter while the next telemetry is waited for."""
         if not self._batch:
             return
         batch, self._batch = self._batch, []
-        try:
-            self._q.put_nowait(batch)
-        except Exception:  # noqa: BLE001 - a full queue drops the records, never blocks the tick
-            self.dropped += len(batch)
+        if self._fd is None or len(self._backlog) > self.BACKLOG_BYTES:
+            self.dropped += len(batch)  # the writer is gone or far behind: the tick never waits for it
+            return
+        data = pickle.dumps(batch, protocol=pickle.HIGHEST_PROTOCOL)
+        self._backlog += _LENGTH.pack(len(data))
+        self._backlog += data
+        self._write_backlog()
+
+    def _write_backlog(self) -> None:
+        while self._backlog and self._fd is not None:
+            try:
+                n = os.write(self._fd, self._backlog)
+            except BlockingIOError:
+                return  # the pipe is full: the writer is behind; the rest goes next time
+            except OSError:  # the writer died: nothing more can reach the file
+                self._backlog.clear()
+                os.close(self._fd)
+                self._fd = None
+                return
+            del self._backlog[:n]
 
     def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
         raw = loggable_frame(raw)  # no key material or signatures cross into the writer process
@@ -460,10 +502,15 @@ class ProcessFlightLog:
         if self.closed:
             return
         self._flush()
-        self._q.put(("close", summary))
         self.closed = True
-        self._q.close()
-        self._q.join_thread()
+        if self._fd is not None:
+            data = pickle.dumps(("close", summary), protocol=pickle.HIGHEST_PROTOCOL)
+            self._backlog += _LENGTH.pack(len(data))
+            self._backlog += data
+            os.set_blocking(self._fd, True)  # at the end the rest may take its time
+            self._write_backlog()
+            os.close(self._fd)
+            self._fd = None
         self._proc.join(timeout=60)
 
 

@@ -92,10 +92,13 @@ def main(argv: list[str] | None = None) -> int:
                 check_writable(path, option, make_dirs=option == "--log")
         if args.zenoh_config and not args.no_zenoh:
             check_readable(args.zenoh_config, "--zenoh-config file")
-        # with a log, its writer process needs the spare core a busy-poll would take (150-s lockstep flight
-        # with the log, 2 cores: 15-17 s wall without the spin, 18-20 s with it)
+        # the link busy-polls 0.3 ms before it sleeps, with a log too: the log's writer takes the core the
+        # vehicle sleeps on (uav-fly gives uav-sitl --lockstep-spin 0 with a log). 150-s lockstep flights with
+        # the log, 2 cores, 2026-12-24: 3 740-4 160 ticks/s so, 3 110-3 150 with neither spinning, 2 940-3 020
+        # with both (on 2026-12-22, when the hand-over to the writer still took a feeder thread, the spin on
+        # both sides was slower than on neither)
         link = open_link(args.connect, sysid=args.sysid, signing_key=key, want_sysid=args.target_sysid,
-                         spin=0.0 if args.log else 0.0003)
+                         spin=0.0003)
     except INPUT_ERRORS as exc:
         return fail("uav-ctl", exc)
     model = NominalModel.from_vehicle(vehicle)

@@ -434,3 +434,30 @@ def test_the_foxglove_layout_names_only_what_a_fresh_flight_log_has(learned_log)
         assert isinstance(value, (int, float)) and math.isfinite(value), (path, value)
     with pytest.raises((KeyError, IndexError, TypeError)):  # the check can fail: a field the log does not have
         _field(first["/controller/tick"][1], "xi3[0]")
+
+
+def test_a_stalled_writer_never_holds_the_tick_and_loses_nothing(tmp_path):
+    """The companion hands the writer process its records through a pipe it never waits on: with the
+    writer stopped (SIGSTOP) the pipe fills, the records wait in the companion, every call returns;
+    once the writer runs again the file holds every frame, in order."""
+    from bridge.framing import make_mav, pack_frames
+    from bridge.mcap_log import ProcessFlightLog, read_log
+
+    log = ProcessFlightLog(tmp_path / "stalled.mcap", {"test": "stall"})
+    os.kill(log._proc.pid, signal.SIGSTOP)
+    try:
+        mav = make_mav(1, 1)
+        n = 60_000  # more than the pipe holds (1 MB asked for)
+        for k in range(n):
+            att = m2.MAVLink_attitude_message(k, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+            log.frame("in", att, pack_frames(mav, att)[0], t_ns=1_000_000 + k)
+            if k % 10 == 9:
+                log._flush()  # a tick's end
+        assert len(log._backlog) > 0 and log.dropped == 0  # the pipe is full; the rest waits, nothing dropped
+    finally:
+        os.kill(log._proc.pid, signal.SIGCONT)
+    log.close()
+    with read_log(tmp_path / "stalled.mcap") as reader:
+        stamps = [m2.MAVLink(None).decode(bytearray(msg.data)).time_boot_ms
+                  for _, ch, msg in reader.iter_messages(log_time_order=False) if ch.topic == "/mavlink/raw/in"]
+    assert stamps == list(range(n))
