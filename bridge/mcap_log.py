@@ -36,7 +36,9 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from bridge import hot_frames
 from bridge.framing import loggable_frame
+from bridge.mcap_messages import appender
 from controller import frames
 
 _JSON_SCHEMA = "jsonschema"
@@ -123,6 +125,7 @@ class FlightLog:
         self._w = Writer(self._fh, chunk_size=1 << 20, compression=CompressionType.ZSTD, enable_crcs=True,
                          enable_data_crcs=True)
         self._w.start(profile="", library="uav-games")
+        self._add = appender(self._w)  # add_message's records, in one step each
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
@@ -185,7 +188,7 @@ class FlightLog:
         now = time.time_ns() if t_ns is None else t_ns
         seq = self._seq.get(cid, 0)
         self._seq[cid] = seq + 1
-        self._w.add_message(channel_id=cid, log_time=now, data=data, publish_time=now, sequence=seq)
+        self._add(cid, now, data, now, seq)
         if time.monotonic() - self._last_flush >= self._flush_every:
             self._w.flush()  # a closed chunk at least every second: a killed process loses ≤ 1 s
             self._last_flush = time.monotonic()
@@ -347,8 +350,8 @@ def _write_item(log: FlightLog, parser, games, prev, item: tuple):  # noqa: ANN0
     kind = item[0]
     if kind == "frame":
         _, direction, raw, t_ns = item
-        try:
-            msg = parser.decode(bytearray(raw))  # one whole frame, as the link's tap handed it over
+        try:  # one whole frame, as the link's tap handed it over (the period's messages in one step)
+            msg = hot_frames.decode(parser, raw) or parser.decode(bytearray(raw))
         except Exception:  # noqa: BLE001 - the link checked it; a frame that does not decode is skipped
             return prev
         log._frame(direction, msg, raw, t_ns)
