@@ -221,6 +221,7 @@ class GameTheoreticController:
         self._started = False
         self._ticks = 0
         self._torque_max = np.array(c.torque_max, dtype=float)
+        self._torque_min = -self._torque_max
         self.observers = tuple(DisturbanceObserver(g, c.compensation_tau) for g in self.games)
         self._prev: dict | None = None  # last tick's reference and commands (for the observers)
         self.learner_inputs: list = []
@@ -296,7 +297,7 @@ class GameTheoreticController:
             extra2 += self._Kt * att_rate_ref + self._J * att_acc_ref
         if self._compensating(1):
             extra2 -= self.observers[1].estimate
-        u2 = np.clip(u2 + extra2, -self._torque_max, self._torque_max)
+        u2 = np.minimum(np.maximum(u2 + extra2, self._torque_min), self._torque_max)  # (np.clip's, cheaper)
         out = ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
                             vc.u1_applied, u2, ref, self.learned)
         self._pending = _Pending(tel, ref, xi1, xi2, vc, u2, extra1, extra2, att_ref, att_rate_ref, euler_rates, out)

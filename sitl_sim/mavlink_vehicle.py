@@ -70,9 +70,9 @@ def decode_attitude_target(msg: mavlink2.MAVLink_set_attitude_target_message) ->
         thrust = float(msg.thrust)
     attitude = None
     if not mask & IGNORE_ATTITUDE:
-        q = np.asarray(msg.q, dtype=float)
-        if not np.all(np.isfinite(q)):
+        if not all(map(math.isfinite, msg.q)):
             return "quaternion not finite"
+        q = np.asarray(msg.q, dtype=float)
         n = float(np.linalg.norm(q))
         if not 0.9 <= n <= 1.1:
             return f"quaternion norm {n:.3g} is not 1"

@@ -156,6 +156,7 @@ class Sensors:
         self._queue: list[tuple[VehicleState, int]] = []  # the last delay/dt + 1 outputs
         self.lost = 0
         self.samples = 0
+        self._perfect = model.perfect  # (the model is frozen: asked once, not every period)
 
     @staticmethod
     def _gm(x: np.ndarray, sigma: float, tau: float, h: float, rng: np.random.Generator) -> np.ndarray:
@@ -167,7 +168,7 @@ class Sensors:
     def measure(self, st: VehicleState, t_ms: int) -> Measurement | None:
         m, h, rng = self.model, self.dt, self.rng
         self.samples += 1
-        if m.perfect:
+        if self._perfect:
             return Measurement(st, t_ms)
         # error processes advance every period, whether or not the sample is then sent
         self.rate_bias = self._gm(self.rate_bias, m.rate_bias, m.rate_bias_tau, h, rng)
