@@ -104,9 +104,9 @@ MUTATIONS: tuple[Mutation, ...] = (
               "everything_else", "tests/bridge/test_logs.py")),
     Mutation("log-drop", "the flight log drops one record of each channel (its 50th)",
              "bridge/mcap_log.py",
-             "        self._w.add_message(channel_id=cid, log_time=now, data=data, publish_time=now, sequence=seq)",
+             "        self._add(cid, now, data, now, seq)",
              "        if seq != 50:\n"
-             "            self._w.add_message(channel_id=cid, log_time=now, data=data, publish_time=now, sequence=seq)",
+             "            self._add(cid, now, data, now, seq)",
              ("tests/bridge/test_logs.py",)),
     Mutation("replay", "a replayed signed frame is accepted",
              "bridge/framing.py",
