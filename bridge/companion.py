@@ -455,33 +455,43 @@ class Companion:
         self._locked_at = time.monotonic()
         self.say(f"locked onto system {v.sysid} component {v.compid} (autopilot {v.autopilot})")
 
+    STREAM_ATTEMPTS = 3  # transmissions of an unanswered SET_MESSAGE_INTERVAL (a lossy link loses some)
+    STREAM_WAIT = 0.5  # [s] for each one's ACK
+
     def _request_streams(self) -> None:
         """Ask for each needed message at ``telemetry_rate`` with SET_MESSAGE_INTERVAL, one at a time
-        (each ACK names only the command); where it is refused or not answered within a second, ask
-        for its stream group with REQUEST_DATA_STREAM (never acknowledged). What arrives is measured
-        and reported when offboard control is requested."""
+        (each ACK names only the command), sent again (confirmation 1, 2) while unanswered for
+        ``STREAM_WAIT``; where it is refused or never answered, ask for its stream group with
+        REQUEST_DATA_STREAM (never acknowledged). What arrives is measured and reported when offboard
+        control is requested. (A lost request would leave the vehicle's own rate: PX4 sends
+        LOCAL_POSITION_NED at 30 Hz unasked, and REQUEST_DATA_STREAM does not change it.)"""
         target = self._target()
         refused = False
         for mid, (name, _) in NEEDED.items():
             st = self.streams[mid] = StreamState(name, self.cfg.telemetry_rate)
-            self.link.send(interval_command(target, mid, self.cfg.telemetry_rate))
-            end = time.monotonic() + 1.0
-            while st.ack is None and time.monotonic() < end:
-                for msg in self.link.recv(0.05):
-                    if (msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK
-                            and msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
-                            and getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem)):
-                        st.ack = RESULTS.get(msg.result, f"result {msg.result}")
-                    else:
-                        self._handle(msg)  # no setpoints yet: a lockstep vehicle waits (same steps every run)
-                self._heartbeat()
+            for attempt in range(self.STREAM_ATTEMPTS):
+                if st.ack is not None:
+                    break
+                self.link.send(interval_command(target, mid, self.cfg.telemetry_rate, confirmation=attempt))
+                st.sent += 1
+                end = time.monotonic() + self.STREAM_WAIT
+                while st.ack is None and time.monotonic() < end:
+                    for msg in self.link.recv(0.05):
+                        if (msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK
+                                and msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+                                and getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem)):
+                            st.ack = RESULTS.get(msg.result, f"result {msg.result}")
+                        else:
+                            self._handle(msg)  # no setpoints yet: a lockstep vehicle waits (same steps every run)
+                    self._heartbeat()
             refused |= st.ack != "accepted"
         if refused:
             self.link.send(*data_stream_requests(target, self.cfg.telemetry_rate))
             for st in self.streams.values():
                 st.fallback = st.ack != "accepted"
         self.say("streams asked: " + "; ".join(f"{st.name} {st.asked_hz:g} Hz, SET_MESSAGE_INTERVAL "
-                                               f"{st.ack or 'not answered'}" for st in self.streams.values())
+                                               f"{st.ack or 'not answered'}" + (f" (sent {st.sent} times)" if st.sent > 1 else "")
+                                               for st in self.streams.values())
                  + ("; REQUEST_DATA_STREAM sent" if refused else ""))
 
     def _report_streams(self) -> None:
@@ -809,6 +819,7 @@ class Companion:
                      "resumed": self.resumed, "unsafe_outputs": self.unsafe_outputs,
                      "refusals_contradicted": self.refusals_contradicted, "arm_refusals": self.arm_refusals,
                      "streams": {st.name: {"asked_hz": st.asked_hz, "set_message_interval": st.ack,
+                                           "set_message_interval_sent": st.sent,
                                            "request_data_stream": st.fallback,
                                            "measured_hz": self._meters[mid].rate_hz}
                                  for mid, st in self.streams.items()},

@@ -29,12 +29,14 @@ RESULTS = {mavlink2.MAV_RESULT_ACCEPTED: "accepted", mavlink2.MAV_RESULT_TEMPORA
            mavlink2.MAV_RESULT_FAILED: "failed", mavlink2.MAV_RESULT_IN_PROGRESS: "in progress"}
 
 
-def interval_command(target: tuple[int, int], msg_id: int, rate_hz: float) -> mavlink2.MAVLink_command_long_message:
-    """MAV_CMD_SET_MESSAGE_INTERVAL: ``msg_id`` every 1/rate_hz s (param2 in µs)."""
+def interval_command(target: tuple[int, int], msg_id: int, rate_hz: float,
+                     confirmation: int = 0) -> mavlink2.MAVLink_command_long_message:
+    """MAV_CMD_SET_MESSAGE_INTERVAL: ``msg_id`` every 1/rate_hz s (param2 in µs); ``confirmation``: 0 for
+    the first transmission, 1, 2, ... for the repeats of an unanswered one (MAVLink's command protocol)."""
     if not rate_hz > 0:
         raise ValueError(f"a stream rate must be > 0 Hz, got {rate_hz!r}")
-    return mavlink2.MAVLink_command_long_message(target[0], target[1], mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                 float(msg_id), 1e6 / rate_hz, 0, 0, 0, 0, 0)
+    return mavlink2.MAVLink_command_long_message(target[0], target[1], mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                 confirmation, float(msg_id), 1e6 / rate_hz, 0, 0, 0, 0, 0)
 
 
 def data_stream_requests(target: tuple[int, int], rate_hz: float) -> list[mavlink2.MAVLink_request_data_stream_message]:
@@ -51,11 +53,13 @@ class StreamState:
     name: str
     asked_hz: float
     ack: str | None = None  # the COMMAND_ACK's result to SET_MESSAGE_INTERVAL, None: none came
+    sent: int = 0  # SET_MESSAGE_INTERVAL transmissions (repeated while unanswered)
     fallback: bool = False  # REQUEST_DATA_STREAM was sent for its group
     measured_hz: float | None = None  # on the vehicle's clock, over the last samples
 
     def describe(self) -> str:
-        how = f"SET_MESSAGE_INTERVAL {self.ack or 'not answered'}" + (", REQUEST_DATA_STREAM sent" if self.fallback else "")
+        how = f"SET_MESSAGE_INTERVAL {self.ack or 'not answered'}" + (
+            f" (sent {self.sent} times)" if self.sent > 1 else "") + (", REQUEST_DATA_STREAM sent" if self.fallback else "")
         got = "nothing yet" if self.measured_hz is None else f"{self.measured_hz:.0f} Hz arriving"
         return f"{self.name}: asked {self.asked_hz:g} Hz ({how}); {got}"
 

@@ -93,6 +93,41 @@ def test_a_vehicle_that_never_sends_a_position_is_given_up_after_the_ready_timeo
     # it asked for both streams first (SET_MESSAGE_INTERVAL; unanswered here, so REQUEST_DATA_STREAM too)
     asked = [m for m in link.sent if m.get_msgId() == m2.MAVLINK_MSG_ID_COMMAND_LONG
              and m.command == m2.MAV_CMD_SET_MESSAGE_INTERVAL]
-    assert sorted(int(m.param1) for m in asked) == sorted(NEEDED)
+    assert sorted(int(m.param1) for m in asked) == sorted(list(NEEDED) * Companion.STREAM_ATTEMPTS)  # and repeated
+    assert sorted(m.confirmation for m in asked) == sorted(list(range(Companion.STREAM_ATTEMPTS)) * len(NEEDED))
     assert any(m.get_msgId() == m2.MAVLINK_MSG_ID_REQUEST_DATA_STREAM for m in link.sent)
     assert comp.summary()["streams"]["ATTITUDE"]["set_message_interval"] is None
+
+
+def test_a_lost_stream_request_is_sent_again_until_answered():
+    """A lossy link loses the first SET_MESSAGE_INTERVAL of each stream: the companion sends it again
+    (confirmation 1) and takes its ACK; nothing falls back to REQUEST_DATA_STREAM. (Unanswered, PX4
+    would keep sending LOCAL_POSITION_NED at its own 30 Hz.)"""
+    import copy
+
+    from bridge.companion import Companion, CompanionConfig
+    from bridge.link import Vehicle
+    from tests.bridge.test_fuzz_companion import _CTRL, PARAMS, V, FakeLink, wire
+
+    class LossyLink(FakeLink):
+        def send(self, *msgs: m2.MAVLink_message) -> None:
+            super().send(*msgs)
+            for msg in msgs:  # the first transmission is lost; a repeat is answered
+                if msg.get_msgId() == m2.MAVLINK_MSG_ID_COMMAND_LONG and msg.command == m2.MAV_CMD_SET_MESSAGE_INTERVAL \
+                        and msg.confirmation > 0:
+                    self.inbox.append(wire(m2.MAVLink_command_ack_message(msg.command, m2.MAV_RESULT_ACCEPTED, 0, 0,
+                                                                           245, 191)))
+
+    link = LossyLink({n: PARAMS[n] for n in PARAMS.names()})
+    link.vehicle = Vehicle(1, 1, m2.MAV_AUTOPILOT_PX4, m2.MAV_TYPE_QUADROTOR, ("127.0.0.1", 14580))
+    said: list[str] = []
+    comp = Companion(link, copy.deepcopy(_CTRL), CompanionConfig(mass=V.body.mass, gravity=V.body.gravity,
+                                                                   progress=said.append))
+    comp.STREAM_WAIT = 0.05
+    comp._request_streams()
+    asked = [(int(m.param1), m.confirmation) for m in link.sent if m.get_msgId() == m2.MAVLINK_MSG_ID_COMMAND_LONG
+             and m.command == m2.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert asked == [(mid, c) for mid in NEEDED for c in (0, 1)]
+    assert all(st.ack == "accepted" and st.sent == 2 and not st.fallback for st in comp.streams.values())
+    assert not any(m.get_msgId() == m2.MAVLINK_MSG_ID_REQUEST_DATA_STREAM for m in link.sent)
+    assert any("(sent 2 times)" in s for s in said)
