@@ -489,8 +489,7 @@ class Companion:
             self.link.send(*data_stream_requests(target, self.cfg.telemetry_rate))
             for st in self.streams.values():
                 st.fallback = st.ack != "accepted"
-        self.say("streams asked: " + "; ".join(f"{st.name} {st.asked_hz:g} Hz, SET_MESSAGE_INTERVAL "
-                                               f"{st.ack or 'not answered'}" + (f" (sent {st.sent} times)" if st.sent > 1 else "")
+        self.say("streams asked: " + "; ".join(f"{st.name} {st.asked_hz:g} Hz, {st.request_text()}"
                                                for st in self.streams.values())
                  + ("; REQUEST_DATA_STREAM sent" if refused else ""))
 
@@ -687,8 +686,7 @@ class Companion:
             self._bias_sq += self._velocity.bias ** 2
         # the commands go out before the learners work (a controller with command() and learn()); the learners'
         # slice of policy iteration then overlaps with the vehicle's step instead of delaying it
-        split = self._split
-        out = self.ctrl.command(tel) if split else self.ctrl.tick(tel)
+        out = self.ctrl.command(tel) if self._split else self.ctrl.tick(tel)
         if not (math.isfinite(out.thrust) and all(map(math.isfinite, out.attitude_ref))
                 and all(map(math.isfinite, out.torque))):
             # never reaches the actuators: a level, hover-thrust command goes instead (counted, said once a second)
@@ -696,20 +694,14 @@ class Companion:
             if self.unsafe_outputs == 1 or self.ticks % 100 == 0:
                 self.say(f"controller output not finite at t = {t:.2f} s: neutral command sent instead")
             self._neutral(stamp, np.array([0.0, 0.0, tel.euler[2]]))
-            if split:
-                self.ctrl.learn()
-            for text in getattr(self.ctrl, "events", ()):
-                self._learner_event(t, text)
+            self._learn(t, out)
             self.ticks += 1
             return
         torque = out.torque if self.torque_path else None
         self._setpoints(stamp, self._thrust_norm(out.thrust), out.attitude_ref, torque)
         self.record.latency_s.append(time.monotonic() - now)
         self.link.flush_taps()  # this tick's frames to the log, now that its setpoints are out (log time order kept)
-        if split:
-            out = self.ctrl.learn()
-        for text in getattr(self.ctrl, "events", ()):
-            self._learner_event(t, text)
+        out = self._learn(t, out)
         c = getattr(self.ctrl, "games", None)
         if c is not None:
             for i, (game, xi, u) in enumerate(zip(c, (out.xi1, out.xi2), (out.u1, out.u2))):
@@ -743,6 +735,15 @@ class Companion:
         r.u2.append(out.u2)
         r.learned.append(out.learned)
         self.ticks += 1
+
+    def _learn(self, t: float, out):  # noqa: ANN001, ANN202 - ControlOutput
+        """The period's second half (a split controller's learn()), then what its learners did, said;
+        returns the period's output as it stands after it."""
+        if self._split:
+            out = self.ctrl.learn()
+        for text in getattr(self.ctrl, "events", ()):
+            self._learner_event(t, text)
+        return out
 
     def _learner_event(self, t: float, text: str) -> None:
         """A learner switched, gave up or reverted: said, logged and published at once."""

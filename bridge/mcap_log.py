@@ -445,10 +445,14 @@ class ProcessFlightLog:
         if self._fd is None or len(self._backlog) > self.BACKLOG_BYTES:
             self.dropped += len(batch)  # the writer is gone or far behind: the tick never waits for it
             return
-        data = pickle.dumps(batch, protocol=pickle.HIGHEST_PROTOCOL)
+        self._append(batch)
+        self._write_backlog()
+
+    def _append(self, obj: object) -> None:
+        """``obj`` pickled, after its byte length, at the end of what waits for the pipe."""
+        data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
         self._backlog += _LENGTH.pack(len(data))
         self._backlog += data
-        self._write_backlog()
 
     def _write_backlog(self) -> None:
         while self._backlog and self._fd is not None:
@@ -507,9 +511,7 @@ class ProcessFlightLog:
         self._flush()
         self.closed = True
         if self._fd is not None:
-            data = pickle.dumps(("close", summary), protocol=pickle.HIGHEST_PROTOCOL)
-            self._backlog += _LENGTH.pack(len(data))
-            self._backlog += data
+            self._append(("close", summary))
             os.set_blocking(self._fd, True)  # at the end the rest may take its time
             self._write_backlog()
             os.close(self._fd)

@@ -22,6 +22,15 @@ _MESSAGE = 0x05  # mcap.opcode.Opcode.MESSAGE
 _FIXED = _HEAD.size - 9  # the record's bytes before its data, after opcode and length
 
 
+def _widen(rec, first: bool, t: int) -> None:  # noqa: ANN001 - the library's Statistics or ChunkBuilder
+    """The time range [ns] of ``rec`` (the file's statistics, a chunk) to include ``t``, as the library does:
+    the first message sets its start."""
+    if first or t < rec.message_start_time:
+        rec.message_start_time = t
+    if t > rec.message_end_time:
+        rec.message_end_time = t
+
+
 def appender(w: Writer) -> Callable[[int, int, bytes, int, int], None]:
     """``add(channel_id, log_time, data, publish_time, sequence)`` for the started, chunked writer ``w``."""
     st = getattr(w, "_Writer__statistics", None)
@@ -33,20 +42,10 @@ def appender(w: Writer) -> Callable[[int, int, bytes, int, int], None]:
             channel_id=channel_id, log_time=log_time, data=data, publish_time=publish_time, sequence=sequence)
 
     def add(channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
-        if st.message_count == 0:
-            st.message_start_time = log_time
-        elif log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
+        _widen(st, st.message_count == 0, log_time)
         st.channel_message_counts[channel_id] += 1
         st.message_count += 1
-        if cb.num_messages == 0:
-            cb.message_start_time = log_time
-        elif log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
+        _widen(cb, cb.num_messages == 0, log_time)
         records = cb.message_indices.get(channel_id)
         if not records:
             records = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])

@@ -57,9 +57,12 @@ class StreamState:
     fallback: bool = False  # REQUEST_DATA_STREAM was sent for its group
     measured_hz: float | None = None  # on the vehicle's clock, over the last samples
 
+    def request_text(self) -> str:
+        """What came of SET_MESSAGE_INTERVAL, e.g. 'SET_MESSAGE_INTERVAL accepted (sent 2 times)'."""
+        return f"SET_MESSAGE_INTERVAL {self.ack or 'not answered'}" + (f" (sent {self.sent} times)" if self.sent > 1 else "")
+
     def describe(self) -> str:
-        how = f"SET_MESSAGE_INTERVAL {self.ack or 'not answered'}" + (
-            f" (sent {self.sent} times)" if self.sent > 1 else "") + (", REQUEST_DATA_STREAM sent" if self.fallback else "")
+        how = self.request_text() + (", REQUEST_DATA_STREAM sent" if self.fallback else "")
         got = "nothing yet" if self.measured_hz is None else f"{self.measured_hz:.0f} Hz arriving"
         return f"{self.name}: asked {self.asked_hz:g} Hz ({how}); {got}"
 

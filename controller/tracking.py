@@ -137,14 +137,10 @@ def exploration_settings(cfg: "ControllerConfig") -> tuple[float, float, tuple, 
 
 class _Pending(NamedTuple):
     """What :meth:`GameTheoreticController.command` computed that :meth:`~GameTheoreticController.learn`
-    uses (ENU/FLU, SI)."""
+    uses beside its output (ENU/FLU, SI; ξ, u₂ and the reference are the output's)."""
 
     tel: Telemetry
-    ref: ReferenceSample
-    xi1: np.ndarray
-    xi2: np.ndarray
     vc: object  # controller.virtual_control's solution
-    u2: np.ndarray
     extra1: np.ndarray
     extra2: np.ndarray
     att_ref: np.ndarray
@@ -300,7 +296,7 @@ class GameTheoreticController:
         u2 = np.minimum(np.maximum(u2 + extra2, self._torque_min), self._torque_max)  # (np.clip's, cheaper)
         out = ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
                             vc.u1_applied, u2, ref, self.learned)
-        self._pending = _Pending(tel, ref, xi1, xi2, vc, u2, extra1, extra2, att_ref, att_rate_ref, euler_rates, out)
+        self._pending = _Pending(tel, vc, extra1, extra2, att_ref, att_rate_ref, euler_rates, out)
         return out
 
     def learn(self) -> ControlOutput:
@@ -310,8 +306,8 @@ class GameTheoreticController:
         if p is None:
             raise RuntimeError("learn() without command(): call command(telemetry) first")
         c, m = self.cfg, self.model
-        tel, ref, xi1, xi2, vc, u2, extra1, extra2 = p.tel, p.ref, p.xi1, p.xi2, p.vc, p.u2, p.extra1, p.extra2
-        att_ref, att_rate_ref, euler_rates = p.att_ref, p.att_rate_ref, p.euler_rates
+        tel, vc, extra1, extra2, att_ref, att_rate_ref, euler_rates, out = p
+        ref, xi1, xi2, u2 = out.reference, out.xi1, out.xi2, out.u2
         if c.compensate:
             self._observe(tel, ref, att_ref, att_rate_ref, xi1, xi2, vc, u2)
         # ---- the learned gains on the plant: back to the behaviour policy if one misbehaves
@@ -379,7 +375,7 @@ class GameTheoreticController:
             self._last = _LastTick(tel.t, float(np.linalg.norm(a)), tel.euler.copy(), euler_rates.copy(),
                                    np.array(u2, dtype=float), np.array(tel.velocity, dtype=float))
         learned = self.learned
-        return p.out if learned == p.out.learned else replace(p.out, learned=learned)
+        return out if learned == out.learned else replace(out, learned=learned)
 
     def _boost_exploration(self, i: int, lr, t: float) -> None:  # noqa: ANN001
         """The halves of the data disagree: the learner collects more, and more excitation makes the

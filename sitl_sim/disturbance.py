@@ -18,7 +18,8 @@ from controller.time_table import read_time_table
 
 
 class Disturbance(Protocol):
-    """Template: ``sample(t)`` with t of shape (k,) [s] returns (k, 6) [N, N m]."""
+    """Template: ``sample(t)`` with t of shape (k,) [s] returns (k, 6) [N, N m]. One may also have
+    ``off_between(lo, hi)``: True where d = 0 over all of [lo, hi] [s] (the plant then samples nothing)."""
 
     def sample(self, t: np.ndarray) -> np.ndarray: ...
 
@@ -30,6 +31,10 @@ class DisturbanceFileError(ValueError):
 @dataclass(frozen=True)
 class NoDisturbance:
     """d = 0."""
+
+    def off_between(self, lo: float, hi: float) -> bool:
+        """Always: d = 0."""
+        return True
 
     def sample(self, t: np.ndarray) -> np.ndarray:
         return np.zeros((len(t), 6))

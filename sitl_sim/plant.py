@@ -15,7 +15,7 @@ import numpy as np
 
 from controller import frames
 from sitl_sim import kernels
-from sitl_sim.disturbance import Disturbance, NoDisturbance
+from sitl_sim.disturbance import Disturbance
 from sitl_sim.vehicle import VehicleParams
 
 
@@ -173,9 +173,8 @@ class _KernelPlant:
 
     def advance(self, dt: float, command: ActuatorCommand, disturbance: Disturbance, t_scenario: float) -> None:
         n = self._steps(dt)
-        off = getattr(disturbance, "off_between", None)  # the stage times' span, as sample() would see it
-        if t_scenario < 0.0 or isinstance(disturbance, NoDisturbance) or (
-                off is not None and off(t_scenario, t_scenario + 2 * n * (0.5 * self.h))):
+        off = getattr(disturbance, "off_between", None)  # over the stage times' span, as sample() would see it
+        if t_scenario < 0.0 or (off is not None and off(t_scenario, t_scenario + 2 * n * (0.5 * self.h))):
             dist = self._zero_dist.get(n)
             if dist is None:
                 dist = self._zero_dist[n] = np.zeros((2 * n + 1, 6))

@@ -43,7 +43,6 @@ class LearnedGainFault:
             raise ValueError("--inject-gain-fault needs a learning controller (r3f2-irl, ls-irl, gd-rl, ...)")
         self.ctrl, self.game, self.scale, self.row = ctrl, game, scale, row
         self.t_injected: float | None = None
-        self._t = 0.0  # [s] the period command() began
 
     def __getattr__(self, name: str):  # noqa: ANN204 - delegate games, learners, events, bases, ...
         return getattr(self.ctrl, name)
@@ -53,7 +52,6 @@ class LearnedGainFault:
         return self.learn()
 
     def command(self, tel):  # noqa: ANN001, ANN201 - the wrapped controller's (the fault comes with learn)
-        self._t = tel.t
         return self.ctrl.command(tel)
 
     def learn(self):  # noqa: ANN201
@@ -64,7 +62,7 @@ class LearnedGainFault:
             k[slice(None) if self.row is None else self.row] *= self.scale
             lr.gain = k
             self.ctrl.K[self.game] = lr.gain
-            self.t_injected = self._t
+            self.t_injected = out.t
             where = "" if self.row is None else f" ({AXES[self.game][self.row]} row)"
             self.ctrl.events.append(f"{GAMES[self.game]}: fault injected, learned gain{where} x {self.scale:g}")
         return out
