@@ -36,9 +36,9 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from bridge import hot_frames
+from bridge import hot_frames, log_json
 from bridge.framing import loggable_frame
-from bridge.mcap_messages import appender
+from bridge.mcap_messages import batch_appender
 from controller import frames
 
 _JSON_SCHEMA = "jsonschema"
@@ -125,7 +125,9 @@ class FlightLog:
         self._w = Writer(self._fh, chunk_size=1 << 20, compression=CompressionType.ZSTD, enable_crcs=True,
                          enable_data_crcs=True)
         self._w.start(profile="", library="uav-games")
-        self._add = appender(self._w)  # add_message's records, in one step each
+        self._add_many = batch_appender(self._w)  # add_message's records, a batch at a time
+        self._pending: list[tuple] = []  # records not yet handed to the MCAP writer (see _commit)
+        self._parser = None  # pymavlink's, for the frames log_json does not format
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
@@ -157,6 +159,8 @@ class FlightLog:
             fn, args = item
             try:
                 fn(*args)
+                if self._queue.empty():
+                    self._commit()
             except BaseException as exc:  # noqa: BLE001 - keep the first error; the flight goes on
                 self.error = self.error or exc
 
@@ -188,7 +192,16 @@ class FlightLog:
         now = time.time_ns() if t_ns is None else t_ns
         seq = self._seq.get(cid, 0)
         self._seq[cid] = seq + 1
-        self._add(cid, now, data, now, seq)
+        self._pending.append((cid, now, data, now, seq))
+        if len(self._pending) >= 256:
+            self._commit()
+
+    def _commit(self) -> None:
+        """The records written so far into the MCAP writer (in order), and a closed chunk at least every
+        ``flush_every`` seconds. The writer process commits after each batch from the companion."""
+        if self._pending:
+            pending, self._pending = self._pending, []
+            self._add_many(pending)
         if time.monotonic() - self._last_flush >= self._flush_every:
             self._w.flush()  # a closed chunk at least every second: a killed process loses ≤ 1 s
             self._last_flush = time.monotonic()
@@ -205,6 +218,25 @@ class FlightLog:
             self._submit(self._frame, direction, msg, raw, time.time_ns() if t_ns is None else t_ns)
 
     def _frame(self, direction: str, msg, raw: bytes, now: int) -> None:  # noqa: ANN001
+        """``msg``: the frame decoded, or None to decode it here (a period's frames need not be)."""
+        fast = log_json.frame(raw)
+        if fast is not None:
+            cid = self._channels.get(f"/mavlink/{direction}/{fast[0]}")
+            if cid is not None:  # (a new channel takes the general path below: it makes the schema)
+                self._write(self._raw[direction], bytes(raw), now)
+                self.counts[f"raw_{direction}"] += 1
+                self._write(cid, fast[1], now)
+                return
+        if msg is None:
+            if self._parser is None:
+                from pymavlink.dialects.v20 import common as m2
+
+                self._parser = m2.MAVLink(None)
+                self._parser.robust_parsing = True
+            try:
+                msg = hot_frames.decode(self._parser, raw) or self._parser.decode(bytearray(raw))
+            except Exception:  # noqa: BLE001 - the link checked it; a frame that does not decode is skipped
+                return
         self._write(self._raw[direction], bytes(raw), now)
         self.counts[f"raw_{direction}"] += 1
         kind = msg.get_type()
@@ -243,6 +275,19 @@ class FlightLog:
         self._json("/pose/reference", ("foxglove.PoseInFrame", _POSE_IN_FRAME), {
             "timestamp": ts, "frame_id": "world", "pose": {"position": dict(zip("xyz", map(float, r.pos))),
                                                           "orientation": dict(zip("wxyz", map(float, qr)))}}, now)
+
+    def _tick_packed(self, v: list[float], now: int) -> None:
+        """A tick packed as :meth:`ProcessFlightLog.tick` packs it (:data:`bridge.log_json.TICK_VALUES` floats)."""
+        fast = log_json.tick(v, now)
+        if fast is None:
+            a = np.array(v)
+            ref = SimpleNamespace(pos=a[3:6], vel=a[6:9])
+            out = SimpleNamespace(t=v[0], thrust=v[2], reference=ref, xi1=a[9:15], xi2=a[15:21], u1=a[21:24],
+                                  u2=a[24:27], attitude_ref=a[27:30], learned=(bool(v[30]), bool(v[31])))
+            self._tick(out, int(v[1]), a[32:35], a[35:39], a[39:42], now)
+            return
+        for (topic, schema), data in zip(_TICK_CHANNELS, fast):
+            self._write(self._channel(topic, schema), data, now)
 
     def iteration(self, game: str, it, bases) -> None:  # noqa: ANN001
         if not self.closed:
@@ -288,8 +333,17 @@ class FlightLog:
             flat = {k: json.dumps(v) if not isinstance(v, str) else v for k, v in summary.items()
                     if k not in ("position", "attitude")}
             self._w.add_metadata("summary", flat)
+        self._commit()
         self._w.finish()
         self._fh.close()
+
+
+_V_ESTIMATE = ("uav.controller.VEstimate", {"title": "uav.controller.VEstimate", "type": "object",
+                                            "properties": {k: {} for k in ("t0", "t1", "v1", "v2")}})
+_TICK_CHANNELS = (("/controller/tick", ("uav.controller.Tick", _TICK)),
+                  ("/tf", ("foxglove.FrameTransform", _FRAME_TRANSFORM)),
+                  ("/pose/vehicle", ("foxglove.PoseInFrame", _POSE_IN_FRAME)),
+                  ("/pose/reference", ("foxglove.PoseInFrame", _POSE_IN_FRAME)))
 
 
 def _read_batches(rfd: int) -> Iterator:
@@ -313,26 +367,23 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
 
     os.close(wfd)  # the companion's end: the pipe ends (EOF) when the companion closes it or dies
 
-    from pymavlink.dialects.v20 import common as m2
-
     _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # Ctrl-C is the companion's to handle; it closes us
     try:
         os.nice(10)  # the control loop and the vehicle come first; the log catches up on spare CPU
     except OSError:
         pass
     log = FlightLog(path, metadata, attachments, flush_every, threaded=False)
-    parser = m2.MAVLink(None)
-    parser.robust_parsing = True
     summary = None
-    games = None
+    estimates = None
     if attachments and "vehicle.toml" in attachments:  # the nominal model, for the v estimate
         import tomllib
 
         from controller.games import NominalModel, attitude_game, position_game
+        from controller.irl import IntervalDisturbance
         from sitl_sim.vehicle import vehicle_from_dict
 
         model = NominalModel.from_vehicle(vehicle_from_dict(tomllib.loads(attachments["vehicle.toml"].decode())))
-        games = (position_game(model), attitude_game(model))
+        estimates = (IntervalDisturbance(position_game(model)), IntervalDisturbance(attitude_game(model)))
     prev = None
     try:
         for batch in _read_batches(rfd):
@@ -340,36 +391,34 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
                 summary = batch[1]
                 break
             for item in batch:
-                prev = _write_item(log, parser, games, prev, item)
+                prev = _write_item(log, estimates, prev, item)
+            log._commit()
     finally:
         log.close(summary)
 
 
-def _write_item(log: FlightLog, parser, games, prev, item: tuple):  # noqa: ANN001, ANN201
-    """One queued record into the log; returns the state the v estimate carries to the next tick."""
+def _write_item(log: FlightLog, estimates, prev, item: tuple):  # noqa: ANN001, ANN201
+    """One queued record into the log; returns the state the v estimate carries to the next tick
+    (``estimates``: the two games' :class:`controller.irl.IntervalDisturbance`, or None for none)."""
     kind = item[0]
     if kind == "frame":
         _, direction, raw, t_ns = item
-        try:  # one whole frame, as the link's tap handed it over (the period's messages in one step)
-            msg = hot_frames.decode(parser, raw) or parser.decode(bytearray(raw))
-        except Exception:  # noqa: BLE001 - the link checked it; a frame that does not decode is skipped
-            return prev
-        log._frame(direction, msg, raw, t_ns)
+        log._frame(direction, None, raw, t_ns)  # one whole frame, as the link's tap handed it over
     elif kind == "tick":
-        v = np.frombuffer(item[1], dtype=np.float64)
-        ref = SimpleNamespace(pos=v[3:6], vel=v[6:9])
-        out = SimpleNamespace(t=float(v[0]), thrust=float(v[2]), reference=ref, xi1=v[9:15], xi2=v[15:21],
-                              u1=v[21:24], u2=v[24:27], attitude_ref=v[27:30], learned=(bool(v[30]), bool(v[31])))
-        log._tick(out, int(v[1]), v[32:35], v[35:39], v[39:42], item[2])
-        if games is not None and prev is not None and v[0] > prev[0]:
-            from controller.irl import lumped_disturbance
-
-            ts = np.array([prev[0], v[0]])
-            est = [lumped_disturbance(ts, np.array([prev[1 + i], xi]), prev[3 + i][None], g)[0]
-                   for i, (g, xi) in enumerate(zip(games, (out.xi1, out.xi2)))]
-            log._record("/controller/v_estimate", "uav.controller.VEstimate",
-                        {"t0": prev[0], "t1": float(v[0]), "v1": est[0], "v2": est[1]}, item[2])
-        return (float(v[0]), out.xi1.copy(), out.xi2.copy(), out.u1.copy(), out.u2.copy())
+        a = np.frombuffer(item[1], dtype=np.float64)
+        v = a.tolist()
+        log._tick_packed(v, item[2])
+        if estimates is not None and prev is not None and v[0] > prev[0]:
+            xi1, xi2 = a[9:15], a[15:21]
+            e1 = estimates[0](prev[0], v[0], prev[1], xi1, prev[3]).tolist()
+            e2 = estimates[1](prev[0], v[0], prev[2], xi2, prev[4]).tolist()
+            data = log_json.v_estimate(prev[0], v[0], e1, e2)
+            if data is not None:
+                log._write(log._channel("/controller/v_estimate", _V_ESTIMATE), data, item[2])
+            else:
+                log._record("/controller/v_estimate", "uav.controller.VEstimate",
+                            {"t0": prev[0], "t1": v[0], "v1": e1, "v2": e2}, item[2])
+        return (v[0], a[9:15], a[15:21], a[21:24], a[24:27])
     elif kind == "status":
         log._record("/controller/status", "uav.controller.Status", item[1], item[2])
     elif kind == "cost":

@@ -157,6 +157,26 @@ def lumped_disturbance(t: np.ndarray, xi: np.ndarray, u_int: np.ndarray, game: G
     return np.linalg.solve(Gl, rhs.T).T - u_int
 
 
+class IntervalDisturbance:
+    """:func:`lumped_disturbance` of one interval at a time, for a log's per-period estimate: the rows of
+    G and F it needs are found once. Where G_l is diagonal (the paper's games) it divides by it."""
+
+    def __init__(self, game: Game) -> None:
+        rows = np.flatnonzero(np.any(game.G != 0, axis=1))
+        self.rows = rows
+        self.Gl = game.G[rows]
+        self.FlT = np.ascontiguousarray(game.F[rows].T)
+        d = np.diag(self.Gl)
+        self.diag = d.copy() if np.array_equal(self.Gl, np.diag(d)) else None
+        assert self.Gl.shape[0] == self.Gl.shape[1] and game.n == 2 * self.Gl.shape[0]
+
+    def __call__(self, t0: float, t1: float, xi0: np.ndarray, xi1: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """v̄ [the game's input units] over [t0, t1) [s] from ξ at both ends, with u held."""
+        r = self.rows
+        rhs = (xi1[r] - xi0[r]) / (t1 - t0) - (0.5 * (xi1 + xi0)) @ self.FlT
+        return (rhs / self.diag if self.diag is not None else np.linalg.solve(self.Gl, rhs)) - u
+
+
 def bellman_rows(mom: WindowMoments, Wa: np.ndarray, Wd: np.ndarray, game: Game) -> tuple[np.ndarray, np.ndarray]:
     """Ξ (N, n_w) and C (N,) of the regression for target policies W_a (na x m), W_d (nd x m)."""
     R, eta2 = game.costs.R, game.costs.eta2

@@ -11,16 +11,23 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from bridge.mcap_messages import appender
+from bridge.mcap_messages import appender, batch_appender
 
 
-def _file(fast: bool, compression: CompressionType, records: list[tuple]) -> bytes:
+def _file(fast: bool | str, compression: CompressionType, records: list[tuple]) -> bytes:
     fh = io.BytesIO()
     w = Writer(fh, chunk_size=4096, compression=compression, enable_crcs=True, enable_data_crcs=True)
     w.start(profile="", library="test")
     sid = w.register_schema("s", "jsonschema", b"{}")
     chans = [w.register_channel(f"/c{k}", "json", sid) for k in range(3)]
     add = appender(w)
+    if fast == "batches":  # the same records handed over in batches of 0-40
+        add_many, rng, i = batch_appender(w), random.Random(3), 0
+        while i < len(records):
+            k = rng.randrange(0, 41)
+            add_many([(chans[c], t, data, t + 1, seq) for c, t, data, seq in records[i:i + k]])
+            i += k
+        records = []
     for c, t, data, seq in records:
         if fast:
             add(chans[c], t, data, t + 1, seq)
@@ -37,5 +44,6 @@ def test_the_file_is_the_librarys_to_the_byte(compression):  # noqa: ANN001
                for k in range(3000)]  # about 500 kB: many 4-kB chunks
     ours, theirs = _file(True, compression, records), _file(False, compression, records)
     assert ours == theirs
+    assert _file("batches", compression, records) == theirs
     got = [(m.log_time, m.data) for _, _, m in make_reader(io.BytesIO(ours)).iter_messages(log_time_order=False)]
     assert got == [(t, d) for _, t, d, _ in records]
