@@ -108,6 +108,9 @@ class Companion:
         # command() then learn() (the setpoints go out between them), where the controller's class has both
         # (looked up on the class: a wrapper delegating attributes must define both itself)
         self._split = all(callable(getattr(type(controller), name, None)) for name in ("command", "learn"))
+        # work of the next period that needs no telemetry, done while the vehicle steps (see _fly_tick)
+        self._prepare = getattr(controller, "prepare", None) if self._split else None
+        self._last_stamp: int | None = None
         self.phase = Phase.CONNECT
         self.dialect: Dialect | None = None
         self.params: dict[str, float] = {}
@@ -735,6 +738,10 @@ class Companion:
         r.u2.append(out.u2)
         r.learned.append(out.learned)
         self.ticks += 1
+        if self._prepare is not None:  # the next period's telemetry-free part, for the stamp one step on
+            if self._last_stamp is not None and stamp > self._last_stamp:
+                self._prepare((2 * stamp - self._last_stamp - self._t0_ms) / 1000.0)
+            self._last_stamp = stamp
 
     def _learn(self, t: float, out):  # noqa: ANN001, ANN202 - ControlOutput
         """The period's second half (a split controller's learn()), then what its learners did, said;

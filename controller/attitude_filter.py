@@ -39,6 +39,7 @@ class CommandFilter:
         self._Gam = M[:2, 2]
         self._aug = aug
         self._node_cache: dict[tuple[float, ...], np.ndarray] = {}
+        self._ahead: tuple | None = None  # (x, xdot, command, next x, next xdot): see prepare()
         self.x = np.zeros(self.dim)
         self.xdot = np.zeros(self.dim)
         self.command = np.zeros(self.dim)
@@ -49,11 +50,23 @@ class CommandFilter:
         self.xdot = np.zeros(self.dim)
         self.command = np.array(value, dtype=float)
 
-    def advance(self) -> None:
-        """Propagate one period with the command held (call once per tick, before :meth:`set`)."""
+    def _step(self) -> tuple[np.ndarray, np.ndarray]:
         x = self._Phi[0, 0] * self.x + self._Phi[0, 1] * self.xdot + self._Gam[0] * self.command
         xd = self._Phi[1, 0] * self.x + self._Phi[1, 1] * self.xdot + self._Gam[1] * self.command
-        self.x, self.xdot = x, xd
+        return x, xd
+
+    def prepare(self) -> None:
+        """The next :meth:`advance` computed now, for the state as it is (x, ẋ and the command are replaced,
+        never changed in place, so advance() takes it only if they are still the same arrays)."""
+        self._ahead = (self.x, self.xdot, self.command, *self._step())
+
+    def advance(self) -> None:
+        """Propagate one period with the command held (call once per tick, before :meth:`set`)."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] is self.x and ahead[1] is self.xdot and ahead[2] is self.command:
+            self.x, self.xdot = ahead[3], ahead[4]
+            return
+        self.x, self.xdot = self._step()
 
     def set(self, command: np.ndarray) -> None:
         """The command held over the coming period."""

@@ -30,6 +30,7 @@ class Exploration:
     _stop_t: float | None = field(default=None, init=False)
     scale: float = field(default=1.0, init=False)  # the amplitude's multiple now asked for
     _ramp: tuple[float, float, float] = field(default=(-math.inf, 1.0, 1.0), init=False)  # (t, from, to)
+    _ahead: tuple[float, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)  # see prepare()
 
     def __post_init__(self) -> None:
         if self.amplitude < 0 or self.terms < 1 or not 0 < self.band[0] < self.band[1]:
@@ -79,8 +80,20 @@ class Exploration:
             fade = max(0.0, 1.0 - (t - self._stop_t) / self.fade_time) if self.fade_time > 0 else 0.0
         return fade * self.scale_at(t)
 
+    def _sines(self, t: float) -> np.ndarray:
+        """Σ_j sin(ω_j t + φ_j) per channel at t [s] (what prepare(t) computed, if it was for t)."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == t:
+            return ahead[1]
+        return np.sin(self._w * t + self._phi).sum(axis=1)
+
+    def prepare(self, t: float) -> None:
+        """The sinusoids at t [s] ahead of the call for t (they depend on t alone; the scale is applied then)."""
+        self._ahead = (t, np.sin(self._w * t + self._phi).sum(axis=1))
+
     def __call__(self, t: float) -> np.ndarray:
         k = self.multiple(t)
         if k == 0.0:
+            self._ahead = None
             return np.zeros(self.channels)
-        return k * self._a * np.sin(self._w * t + self._phi).sum(axis=1)
+        return k * self._a * self._sines(t)

@@ -28,7 +28,8 @@ class ReferenceSample:
 
 
 class Trajectory(Protocol):
-    """Template: ``sample(t)`` at scenario time t [s]."""
+    """Template: ``sample(t)`` at scenario time t [s], a function of t alone (the controller may sample
+    a period ahead, and samples the nodes inside each period for its learners)."""
 
     def sample(self, t: float) -> ReferenceSample: ...
 

@@ -234,6 +234,7 @@ class GameTheoreticController:
             if self.model_free and lc.model_free.input_lag else None
         self.learner_restarts: list[tuple[int, str]] = []  # this tick's (game, why) data restarts, for logs and replay
         self._pending: _Pending | None = None  # what command() computed, for learn()
+        self._ahead: tuple | None = None  # (t, reference, its feedforward) from prepare(t), for command()
 
     def set_sample_times(self, stamped: bool) -> None:
         """Whether the telemetry's stamps are the instants the samples were taken (a real autopilot's
@@ -259,7 +260,12 @@ class GameTheoreticController:
         if self._pending is not None:
             raise RuntimeError("command() twice without learn(): call learn() after each command()")
         c, m = self.cfg, self.model
-        ref = self.trajectory.sample(tel.t)
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == tel.t:  # prepare(t) did this period's reference part
+            _, ref, ff1 = ahead
+        else:
+            ref = self.trajectory.sample(tel.t)
+            ff1 = ref.acc + self._Kz * ref.vel if c.feedforward else None
         # ---- position game
         xi1 = np.concatenate([tel.position - ref.pos, tel.velocity - ref.vel])
         u1_cmd = -self.K[0] @ xi1 + self.exploration[0](tel.t)
@@ -267,7 +273,7 @@ class GameTheoreticController:
         # (G(u + v) is all the plant sees), so the u channel keeps the behaviour policy's excitation
         extra1 = np.zeros(3)
         if c.feedforward:  # cancel the reference part of v₁ = -(K_ζ/m) ζ̇_r - ζ̈_r + d_ζ/m + f_ϑ
-            extra1 += ref.acc + self._Kz * ref.vel
+            extra1 += ff1
         if self._compensating(0):
             extra1 -= self.observers[0].estimate
         u1_cmd = u1_cmd + extra1
@@ -298,6 +304,19 @@ class GameTheoreticController:
                             vc.u1_applied, u2, ref, self.learned)
         self._pending = _Pending(tel, vc, extra1, extra2, att_ref, att_rate_ref, euler_rates, out)
         return out
+
+    def prepare(self, t: float) -> None:
+        """What the command at scenario time t [s] needs and no telemetry decides, computed ahead: the
+        reference there and its feedforward, the exploration's sinusoids, the command filter's step. A
+        companion calls it after :meth:`learn`, while it waits for the vehicle; :meth:`command` takes it if
+        its telemetry is at t and computes the same numbers itself otherwise (the trajectory is a function
+        of t alone)."""
+        ref = self.trajectory.sample(t)
+        self._ahead = (t, ref, ref.acc + self._Kz * ref.vel if self.cfg.feedforward else None)
+        for e in self.exploration:
+            e.prepare(t)
+        if self._started:
+            self.filter.prepare()
 
     def learn(self) -> ControlOutput:
         """The rest of the period :meth:`command` began: the observers, the gain monitors and the

@@ -46,3 +46,32 @@ def test_the_halves_give_ticks_commands_and_ticks_learning():
         assert c.learned == a.learned and np.array_equal(c.torque, a.torque)
     assert [lr.windows for lr in whole.learners] == [lr.windows for lr in halves.learners]
     assert all(lr.windows > 0 for lr in whole.learners)  # the learners did take data
+
+
+class _Counting:
+    """A trajectory that counts its samples."""
+
+    def __init__(self, inner) -> None:  # noqa: ANN001
+        self.inner, self.calls = inner, 0
+
+    def sample(self, t: float):  # noqa: ANN201
+        self.calls += 1
+        return self.inner.sample(t)
+
+
+def test_a_period_prepared_ahead_commands_as_one_that_was_not():
+    plain, ahead = _controller(), _controller()
+    ahead.trajectory = _Counting(ahead.trajectory)
+    for k in range(300):
+        a = plain.command(_tel(k))
+        before = ahead.trajectory.calls
+        b = ahead.command(_tel(k))
+        taken = ahead.trajectory.calls == before  # the reference came from prepare()
+        assert taken == (k > 0 and k % 7 != 3), k  # (every 7th period was prepared for the wrong time)
+        for name in ("thrust", "attitude_ref", "torque", "xi1", "xi2", "u1", "u2"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (k, name)
+        plain.learn()
+        ahead.learn()
+        ahead.prepare(0.01 * (k + 1) + (0.005 if k % 7 == 2 else 0.0))
+        assert all(e._ahead is not None for e in ahead.exploration) and ahead.filter._ahead is not None
+    assert [lr.windows for lr in plain.learners] == [lr.windows for lr in ahead.learners] != [0, 0]
