@@ -11,7 +11,9 @@ signing link, MAVLink 1 and every other message go through pymavlink. No sockets
 
 from __future__ import annotations
 
+import operator
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -40,6 +42,9 @@ class _Plan:
     crc_extra: bytes
     wire: tuple[tuple[str, int], ...]  # (field, array length or 0) in wire order, for packing
     fields: tuple[tuple[int, int], ...]  # (start in the unpacked tuple, array length or 0), constructor order
+    get: Callable  # msg -> its fields' values in wire order (arrays as lists)
+    arrays: tuple[tuple[int, int], ...]  # (position in get's tuple, length) of each array field, last first
+    scalars: Callable | None  # unpacked tuple -> the constructor's arguments, where no field is an array
 
 
 def _plan(cls: type) -> _Plan:
@@ -51,7 +56,10 @@ def _plan(cls: type) -> _Plan:
         start = sum(lengths[:order])
         fields.append((start, lengths[order] if lengths[order] > 1 else 0))
     wire = tuple((name, n) for name, n in zip(cls.ordered_fieldnames, cls.array_lengths))
-    return _Plan(cls, cls.unpacker, bytes((cls.crc_extra,)), wire, tuple(fields))
+    arrays = tuple((k, n) for k, (_, n) in reversed(list(enumerate(wire))) if n)
+    get = operator.attrgetter(*(name for name, _ in wire))
+    scalars = None if arrays else operator.itemgetter(*(start for start, _ in fields))
+    return _Plan(cls, cls.unpacker, bytes((cls.crc_extra,)), wire, tuple(fields), get, arrays, scalars)
 
 
 HOT = (
@@ -72,27 +80,23 @@ def pack(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
     p = PLANS.get(cls.id) if not mav.signing.sign_outgoing else None
     if p is None:
         return msg.pack(mav)
-    values = []
-    for name, n in p.wire:
-        if n:
-            values.extend(getattr(msg, name)[:n])
-        else:
-            values.append(getattr(msg, name))
-    payload = p.body.pack(*values)
+    values = p.get(msg)  # the fields in wire order, arrays as they are
+    if p.arrays:
+        values = list(values)
+        for k, n in p.arrays:  # (last first: the positions before stay valid)
+            values[k : k + 1] = values[k][:n]
+    payload = p.body.pack(*values).rstrip(b"\x00") or b"\x00"  # MAVLink 2 trims trailing zeros, keeps one byte
     plen = len(payload)
-    while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 trims trailing zeros (pymavlink does)
-        plen -= 1
-    payload = payload[:plen]
     mid = cls.id
-    frame = bytearray(_HEADER.pack(0xFD, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16))
-    frame += payload
-    crc = crc16(bytes(frame[1:]) + p.crc_extra, 0xFFFF)
-    frame += _CRC.pack(crc)
+    head = _HEADER.pack(0xFD, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+    body = head + payload
+    crc = crc16(body[1:] + p.crc_extra, 0xFFFF)
+    frame = body + _CRC.pack(crc)
     msg._payload = payload
     msg._header = mavlink2.MAVLink_header(mid, 0, 0, plen, mav.seq, mav.srcSystem, mav.srcComponent)
-    msg._msgbuf = frame
+    msg._msgbuf = bytearray(frame)
     msg._crc = crc
-    return bytes(frame)
+    return frame
 
 
 class BadCrc(Exception):
@@ -118,7 +122,10 @@ def decode(mav: mavlink2.MAVLink, frame: bytes) -> mavlink2.MAVLink_message | No
     if mlen < size:
         payload = payload + bytes(size - mlen)
     t = p.body.unpack(payload[:size])
-    m = p.cls(*[t[start] if not n else list(t[start : start + n]) for start, n in p.fields])
+    if p.scalars is not None:  # no array fields: the constructor's arguments in one step
+        m = p.cls(*p.scalars(t))
+    else:
+        m = p.cls(*[t[start] if not n else list(t[start : start + n]) for start, n in p.fields])
     buf = bytearray(frame)
     m._msgbuf = buf
     m._payload = buf[6:-2]

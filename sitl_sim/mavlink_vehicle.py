@@ -8,6 +8,7 @@ through :mod:`controller.frames`. No sockets here (see :mod:`sitl_sim.link`).
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -114,22 +115,31 @@ TELEMETRY = (
 )
 
 
-def telemetry(state: VehicleState, t_ms: int, gravity: float) -> list[mavlink2.MAVLink_message]:
-    """ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, HIGHRES_IMU for the truth ``state``."""
+def telemetry(state: VehicleState, t_ms: int, gravity: float,
+              wanted: Collection[int] | None = None) -> list[mavlink2.MAVLink_message]:
+    """ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, HIGHRES_IMU for the truth ``state`` (those of
+    their ids in ``wanted`` only, in this order; None: all four)."""
     f = np.empty(19)
     kernels.ned_telemetry(state.quaternion, state.body_rates, state.position, state.velocity, state.acceleration,
                           gravity, f)
     v = f.tolist()
     p_, q_, r_ = v[3], v[4], v[5]
-    return [
-        mavlink2.MAVLink_attitude_message(t_ms, v[0], v[1], v[2], p_, q_, r_),
-        mavlink2.MAVLink_attitude_quaternion_message(t_ms, v[6], v[7], v[8], v[9], p_, q_, r_, [0.0] * 4),
-        mavlink2.MAVLink_local_position_ned_message(t_ms, v[10], v[11], v[12], v[13], v[14], v[15]),
-        mavlink2.MAVLink_highres_imu_message(
-            t_ms * 1000, v[16], v[17], v[18], p_, q_, r_, 0.0, 0.0, 0.0,
-            0.0, 0.0, float(state.position[2]), 20.0, 0b111111, 0,
-        ),
-    ]
+    ids = TELEMETRY if wanted is None else [mid for mid in TELEMETRY if mid in wanted]
+    out = []
+    for mid in ids:
+        if mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
+            out.append(mavlink2.MAVLink_attitude_message(t_ms, v[0], v[1], v[2], p_, q_, r_))
+        elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            out.append(mavlink2.MAVLink_attitude_quaternion_message(t_ms, v[6], v[7], v[8], v[9], p_, q_, r_,
+                                                                     [0.0] * 4))
+        elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            out.append(mavlink2.MAVLink_local_position_ned_message(t_ms, v[10], v[11], v[12], v[13], v[14], v[15]))
+        else:
+            out.append(mavlink2.MAVLink_highres_imu_message(
+                t_ms * 1000, v[16], v[17], v[18], p_, q_, r_, 0.0, 0.0, 0.0,
+                0.0, 0.0, float(state.position[2]), 20.0, 0b111111, 0,
+            ))
+    return out
 
 
 def sys_status(errors_comm: int, load_permille: int, prearm_present: bool = False,

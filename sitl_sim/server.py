@@ -386,13 +386,13 @@ class SitlServer:
         self._sample_lost = meas is None
         if meas is None:  # the estimator's output never left the vehicle this period
             return
-        msgs = mv.telemetry(meas.state, meas.time_ms, self.vehicle.body.gravity)
         streams = self.firmware.streams
+        due = None
         if not streams.every_step:  # (PX4's: all of them every step)
             position = self.firmware.has_local_position(self.t)
             due = [mid for mid in mv.TELEMETRY if streams.due(mid, meas.time_ms)
                    and (position or mid != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
-            msgs = [m for m in msgs if m.get_msgId() in due]
+        msgs = mv.telemetry(meas.state, meas.time_ms, self.vehicle.body.gravity, due) if due != [] else []
         self._unstreamed = not msgs
         if not msgs:
             return
