@@ -27,6 +27,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field, replace
 from enum import Enum
+from operator import attrgetter
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -39,6 +40,13 @@ from controller import frames
 from controller.consistent_velocity import ConsistentVelocity
 from controller.gain_monitor import stage_cost
 from controller.metrics import flight_metrics
+
+
+#: the telemetry fields the control loop reads, each message's in one step
+_ATTITUDE_FIELDS = attrgetter("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
+_POSITION_FIELDS = attrgetter("x", "y", "z", "vx", "vy", "vz")
+#: ATTITUDE angles are -pi..pi (pitch -pi/2..pi/2); a yaw of 0..2pi is taken too (it is wrapped)
+_ATTITUDE_LIMITS = {"roll": math.pi, "pitch": math.pi / 2, "yaw": 2 * math.pi}
 
 
 class Phase(Enum):
@@ -203,17 +211,17 @@ class Companion:
         return min(max(F / fmax, 0.0), 1.0)
 
     def _setpoints(self, stamp_ms: int, thrust_norm: float, euler_enu: np.ndarray, torque: np.ndarray | None) -> None:
-        q = frames.quat_enu_flu_to_ned_frd(frames.euler_to_quaternion(euler_enu))
+        q = frames.euler_enu_flu_to_quat_ned_frd(*euler_enu)  # (floats: no array in between, the same bits)
         sys_, comp = self._target()
         msgs = []
         if torque is not None:
             tmax = self.cfg.torque_max or (1.0, 1.0, 1.0)
             # FLU -> FRD, normalised and clipped to -1..1, in floats (as numpy would, to the bit: a finite output)
-            ctl = [min(max(float(v) / float(m), -1.0), 1.0) for v, m in zip(frames.flu_to_frd(list(torque)), tmax)]
+            ctl = [min(max(v / float(m), -1.0), 1.0) for v, m in zip(frames.flu_to_frd_floats(*torque), tmax)]
             msgs.append(mavlink2.MAVLink_set_actuator_control_target_message(
                 stamp_ms * 1000, 0, sys_, comp, [ctl[0], ctl[1], ctl[2], thrust_norm, 0, 0, 0, 0]))
         msgs.append(mavlink2.MAVLink_set_attitude_target_message(
-            stamp_ms, sys_, comp, 0b00000111, [float(v) for v in q], 0.0, 0.0, 0.0, thrust_norm))
+            stamp_ms, sys_, comp, 0b00000111, q, 0.0, 0.0, 0.0, thrust_norm))
         self.link.send(*msgs)
 
     def _neutral(self, stamp_ms: int, euler_enu: np.ndarray) -> None:
@@ -221,13 +229,13 @@ class Companion:
         self._setpoints(stamp_ms, hover, euler_enu, None)
 
     # ------------------------------------------------------------------ input
-    def _fresh(self, last, msg, fields: tuple[str, ...],  # noqa: ANN001
+    def _fresh(self, last, msg, fields: attrgetter,  # noqa: ANN001
                limits: dict[str, float] | None = None) -> bool:
         """A telemetry sample is used only if finite, within ``limits`` (|field| <= limit, e.g. the
         MAVLink range of an angle, with float32 rounding allowed) and not older than the last one
         (counted)."""
-        if not all(math.isfinite(getattr(msg, f)) for f in fields) or any(
-                abs(getattr(msg, f)) > lim + 1e-3 for f, lim in (limits or {}).items()):
+        if not all(map(math.isfinite, fields(msg))) or (limits and any(
+                abs(getattr(msg, f)) > lim + 1e-3 for f, lim in limits.items())):
             self.telemetry_dropped += 1
             return False
         if last is not None and msg.time_boot_ms < last.time_boot_ms:
@@ -248,13 +256,12 @@ class Companion:
             self._check_mode(msg)
         elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
             # ATTITUDE angles are -pi..pi (pitch -pi/2..pi/2); a yaw of 0..2pi is taken too (it is wrapped)
-            if self._fresh(self._att, msg, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
-                           {"roll": math.pi, "pitch": math.pi / 2, "yaw": 2 * math.pi}):
+            if self._fresh(self._att, msg, _ATTITUDE_FIELDS, _ATTITUDE_LIMITS):
                 self._att = msg
                 self._att_wall = time.monotonic()
                 self._meters[mid].add(msg.time_boot_ms)
         elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            if self._fresh(self._pos, msg, ("x", "y", "z", "vx", "vy", "vz")):
+            if self._fresh(self._pos, msg, _POSITION_FIELDS):
                 self._pos = msg
                 self._pos_wall = time.monotonic()
                 self._meters[mid].add(msg.time_boot_ms)

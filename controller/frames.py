@@ -89,17 +89,19 @@ def rotation_to_euler(R: np.ndarray) -> np.ndarray:
 
 def euler_to_quaternion(eul: np.ndarray) -> np.ndarray:
     """ZYX Euler angles [rad] -> unit quaternion [w, x, y, z] (body -> world)."""
-    phi, theta, psi = eul
+    return np.array(euler_to_quaternion_floats(*eul))
+
+
+def euler_to_quaternion_floats(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """:func:`euler_to_quaternion` as four floats (w, x, y, z), for one message's fields."""
     cf, sf = math.cos(phi / 2), math.sin(phi / 2)
     ct, st = math.cos(theta / 2), math.sin(theta / 2)
     cp, sp = math.cos(psi / 2), math.sin(psi / 2)
-    return np.array(
-        [
-            cf * ct * cp + sf * st * sp,
-            sf * ct * cp - cf * st * sp,
-            cf * st * cp + sf * ct * sp,
-            cf * ct * sp - sf * st * cp,
-        ]
+    return (
+        cf * ct * cp + sf * st * sp,
+        sf * ct * cp - cf * st * sp,
+        cf * st * cp + sf * ct * sp,
+        cf * ct * sp - sf * st * cp,
     )
 
 
@@ -205,6 +207,11 @@ def flu_to_frd(v: np.ndarray) -> np.ndarray:
     return np.stack([v[..., 0], -v[..., 1], -v[..., 2]], axis=-1)
 
 
+def flu_to_frd_floats(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`flu_to_frd` of three numbers, as floats."""
+    return float(x), -float(y), -float(z)
+
+
 def frd_to_flu(v: np.ndarray) -> np.ndarray:
     """Body vector FRD -> FLU (its own inverse)."""
     return flu_to_frd(v)
@@ -215,10 +222,13 @@ def _swap_frames(q: np.ndarray) -> np.ndarray:
 
     The map is its own inverse (both frame changes are half turns), so it serves both directions.
     """
-    w, x, y, z = (float(v) for v in q)
+    return np.array(_swap_frames_floats(*(float(v) for v in q)))
+
+
+def _swap_frames_floats(w: float, x: float, y: float, z: float) -> list[float]:
     n = math.sqrt(w * w + x * x + y * y + z * z)
     s = _SQRT_HALF / n if w + z >= 0.0 else -_SQRT_HALF / n
-    return np.array([s * (w + z), s * (x + y), s * (x - y), s * (w - z)])
+    return [s * (w + z), s * (x + y), s * (x - y), s * (w - z)]
 
 
 def quat_enu_flu_to_ned_frd(q: np.ndarray) -> np.ndarray:
@@ -227,6 +237,12 @@ def quat_enu_flu_to_ned_frd(q: np.ndarray) -> np.ndarray:
     Equals ``q_NED_from_ENU ⊗ q ⊗ q_FLU_from_FRD`` (half turns about (1,1,0)/√2 and about body x).
     """
     return _swap_frames(q)
+
+
+def euler_enu_flu_to_quat_ned_frd(phi: float, theta: float, psi: float) -> list[float]:
+    """ZYX Euler angles [rad] of FLU in ENU -> the quaternion [w, x, y, z] of FRD in NED (MAVLink's
+    attitude setpoint), as floats: ``quat_enu_flu_to_ned_frd(euler_to_quaternion(...))`` to the bit."""
+    return _swap_frames_floats(*euler_to_quaternion_floats(float(phi), float(theta), float(psi)))
 
 
 def quat_ned_frd_to_enu_flu(q: np.ndarray) -> np.ndarray:

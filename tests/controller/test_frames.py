@@ -289,6 +289,20 @@ def test_quaternion_enu_flu_from_ned_frd_round_trip(eul):
     assert same_rotation_quat(fr.quat_enu_flu_to_ned_frd(q_enu), q_ned, atol=1e-12)
 
 
+@given(eulers, vec3)
+@FAST
+def test_the_setpoints_float_paths_are_the_array_paths_to_the_bit(eul, v):
+    """What the companion sends (an attitude setpoint's quaternion, a torque in FRD) from floats, as the
+    array functions give it, and the rotation the matrices give."""
+    q = fr.euler_enu_flu_to_quat_ned_frd(*eul)
+    assert type(q) is list and all(type(x) is float for x in q)
+    assert np.array_equal(np.array(q), fr.quat_enu_flu_to_ned_frd(fr.euler_to_quaternion(eul)))
+    R_enu = fr.quaternion_to_rotation(fr.euler_to_quaternion(eul))
+    assert np.allclose(fr.quaternion_to_rotation(np.array(q)), T @ R_enu @ T_B, atol=1e-12) and q[0] >= 0
+    frd = fr.flu_to_frd_floats(*v)
+    assert np.array_equal(np.array(frd), fr.flu_to_frd(v)) and all(type(x) is float for x in frd)
+
+
 def test_level_attitudes_in_ned():
     # level, facing east in ENU (yaw 0): in NED level (roll = pitch = 0), yaw +90 deg (east)
     e = fr.euler_enu_flu_to_ned_frd(np.array([0.0, 0.0, 0.0]))
