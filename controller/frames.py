@@ -178,7 +178,7 @@ def euler_rates_from_body_rates(eul: np.ndarray, omega: np.ndarray) -> np.ndarra
     """Body rates [rad/s] -> Euler rates [rad/s]; singular at theta = ±pi/2 (SPEC's Euler limits)."""
     phi, theta, _ = eul
     cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta)
-    p, q, r = omega
+    p, q, r = omega.tolist() if type(omega) is np.ndarray else omega  # (floats: the same arithmetic, quicker)
     return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
 
 

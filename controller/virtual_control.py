@@ -31,22 +31,26 @@ def solve_virtual_control(
     u1: np.ndarray, yaw: float, mass: float, gravity: float, thrust_max: float = math.inf, tilt_max: float = 1.2
 ) -> VirtualCommand:
     """(F, ϕ_r, θ_r) from u₁ [m/s², ENU] and ψ_r [rad]; tilt ≤ tilt_max [rad], 0 < F ≤ thrust_max [N]."""
-    a = np.array([u1[0], u1[1], u1[2] + gravity], dtype=float)
+    # in floats, each step as numpy did it on the vector a = u₁ + g b_z (the same bits; ‖a‖ by numpy's own dot)
+    ax, ay, az = float(u1[0]), float(u1[1]), float(u1[2] + gravity)
     saturated = False
     a_min = 0.05 * gravity  # never ask for a downward or vanishing thrust vector
-    if a[2] < a_min:
-        a[2] = a_min
+    if az < a_min:
+        az = a_min
         saturated = True
-    horiz = math.hypot(a[0], a[1])
-    if horiz > a[2] * math.tan(tilt_max):
-        a[:2] *= a[2] * math.tan(tilt_max) / horiz
+    horiz = math.hypot(ax, ay)
+    if horiz > az * math.tan(tilt_max):
+        k = az * math.tan(tilt_max) / horiz
+        ax, ay = ax * k, ay * k
         saturated = True
-    norm = float(np.linalg.norm(a))
+    a = np.array([ax, ay, az])
+    norm = math.sqrt(a.dot(a))  # (np.linalg.norm's arithmetic without its checks)
     if mass * norm > thrust_max:
-        a *= thrust_max / (mass * norm)
+        k = thrust_max / (mass * norm)
+        ax, ay, az = ax * k, ay * k, az * k
         norm = thrust_max / mass
         saturated = True
     c, s = math.cos(yaw), math.sin(yaw)
-    pitch = math.atan((a[0] * c + a[1] * s) / a[2])
-    roll = math.asin(max(-1.0, min(1.0, (a[0] * s - a[1] * c) / norm)))
-    return VirtualCommand(mass * norm, roll, pitch, a - np.array([0.0, 0.0, gravity]), saturated)
+    pitch = math.atan((ax * c + ay * s) / az)
+    roll = math.asin(max(-1.0, min(1.0, (ax * s - ay * c) / norm)))
+    return VirtualCommand(mass * norm, roll, pitch, np.array([ax, ay, az - gravity]), saturated)

@@ -41,6 +41,42 @@ def test_virtual_control_limits_and_reports_what_it_applies():
     assert vc.u1_applied == pytest.approx(rebuilt)
 
 
+def _virtual_control_on_arrays(u1, yaw, mass, gravity, thrust_max, tilt_max):  # noqa: ANN001, ANN202
+    """The virtual control as first written, on numpy vectors (before its float path): the oracle for the bits."""
+    a = np.array([u1[0], u1[1], u1[2] + gravity], dtype=float)
+    sat = False
+    if a[2] < 0.05 * gravity:
+        a[2] = 0.05 * gravity
+        sat = True
+    horiz = math.hypot(a[0], a[1])
+    if horiz > a[2] * math.tan(tilt_max):
+        a[:2] *= a[2] * math.tan(tilt_max) / horiz
+        sat = True
+    norm = float(np.linalg.norm(a))
+    if mass * norm > thrust_max:
+        a *= thrust_max / (mass * norm)
+        norm = thrust_max / mass
+        sat = True
+    c, s = math.cos(yaw), math.sin(yaw)
+    pitch = math.atan((a[0] * c + a[1] * s) / a[2])
+    roll = math.asin(max(-1.0, min(1.0, (a[0] * s - a[1] * c) / norm)))
+    return mass * norm, roll, pitch, a - np.array([0.0, 0.0, gravity]), sat
+
+
+def test_virtual_control_is_its_array_form_to_the_bit():
+    rng = np.random.default_rng(11)
+    seen = set()
+    for k in range(4000):  # inside the limits, and past each of them
+        u1 = rng.normal(size=3) * rng.choice([0.5, 5.0, 30.0])
+        yaw, tmax, tilt = rng.uniform(-4, 4), rng.choice([math.inf, 40.0, 25.0]), rng.choice([1.2, 0.5])
+        vc = solve_virtual_control(u1, yaw, 2.33, 9.8, tmax, tilt)
+        want = _virtual_control_on_arrays(u1, yaw, 2.33, 9.8, tmax, tilt)
+        assert (vc.thrust, vc.roll, vc.pitch, vc.saturated) == (want[0], want[1], want[2], want[4]), k
+        assert np.array_equal(vc.u1_applied, want[3]), k
+        seen.add(vc.saturated)
+    assert seen == {False, True}
+
+
 def test_command_filter_is_the_exact_solution_of_its_ode():
     f = CommandFilter(omega=20.0, dt=0.01)
     f.reset(np.array([0.1, -0.2]))
