@@ -186,6 +186,19 @@ def pack_frames(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> list[
     return parts
 
 
+def pack_field_frames(mav: mavlink2.MAVLink, items: list[tuple[type, tuple]]) -> list[bytes]:
+    """:func:`pack_frames` of ``cls(*fields)`` for each ``(cls, fields)`` of ``items`` (the constructor's
+    order): the same bytes, the messages made only where pymavlink packs them (signing, other messages)."""
+    if mav.signing.sign_outgoing:
+        return pack_frames(mav, *[cls(*fields) for cls, fields in items])
+    parts = []
+    for cls, fields in items:
+        frame = hot_frames.pack_fields(mav, cls, *fields)
+        parts.append(frame if frame is not None else hot_frames.pack(mav, cls(*fields)))
+        mav.seq = (mav.seq + 1) & 0xFF
+    return parts
+
+
 def pack(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> bytes:
     """Frames of ``msgs`` back to back (one datagram)."""
     return b"".join(pack_frames(mav, *msgs))

@@ -45,6 +45,7 @@ class _Plan:
     get: Callable  # msg -> its fields' values in wire order (arrays as lists)
     arrays: tuple[tuple[int, int], ...]  # (position in get's tuple, length) of each array field, last first
     scalars: Callable | None  # unpacked tuple -> the constructor's arguments, where no field is an array
+    to_wire: Callable  # the constructor's arguments -> the fields in wire order (arrays as they are)
 
 
 def _plan(cls: type) -> _Plan:
@@ -59,7 +60,8 @@ def _plan(cls: type) -> _Plan:
     arrays = tuple((k, n) for k, (_, n) in reversed(list(enumerate(wire))) if n)
     get = operator.attrgetter(*(name for name, _ in wire))
     scalars = None if arrays else operator.itemgetter(*(start for start, _ in fields))
-    return _Plan(cls, cls.unpacker, bytes((cls.crc_extra,)), wire, tuple(fields), get, arrays, scalars)
+    to_wire = operator.itemgetter(*(cls.fieldnames.index(name) for name, _ in wire))
+    return _Plan(cls, cls.unpacker, bytes((cls.crc_extra,)), wire, tuple(fields), get, arrays, scalars, to_wire)
 
 
 HOT = (
@@ -73,6 +75,25 @@ HOT = (
 PLANS = {cls.id: _plan(cls) for cls in HOT}
 
 
+def _wire(p: _Plan, values: tuple) -> tuple | list:
+    """The wire-order values (arrays as they are) flattened for the payload's struct."""
+    if p.arrays:
+        values = list(values)
+        for k, n in p.arrays:  # (last first: the positions before stay valid)
+            values[k : k + 1] = values[k][:n]
+    return values
+
+
+def _frame(mav: mavlink2.MAVLink, p: _Plan, values: tuple | list) -> tuple[bytes, bytes, int]:
+    """(frame, payload, CRC) of one unsigned MAVLink 2 frame with the link's sequence number and ids."""
+    payload = p.body.pack(*values).rstrip(b"\x00") or b"\x00"  # MAVLink 2 trims trailing zeros, keeps one byte
+    mid = p.cls.id
+    head = _HEADER.pack(0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+    body = head + payload
+    crc = crc16(body[1:] + p.crc_extra, 0xFFFF)
+    return body + _CRC.pack(crc), payload, crc
+
+
 def pack(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
     """``msg.pack(mav)`` for an unsigned link: the same frame bytes and the same attributes left on the
     message (its header, payload, buffer and CRC). Other messages and signing links: pymavlink's pack."""
@@ -80,23 +101,21 @@ def pack(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
     p = PLANS.get(cls.id) if not mav.signing.sign_outgoing else None
     if p is None:
         return msg.pack(mav)
-    values = p.get(msg)  # the fields in wire order, arrays as they are
-    if p.arrays:
-        values = list(values)
-        for k, n in p.arrays:  # (last first: the positions before stay valid)
-            values[k : k + 1] = values[k][:n]
-    payload = p.body.pack(*values).rstrip(b"\x00") or b"\x00"  # MAVLink 2 trims trailing zeros, keeps one byte
-    plen = len(payload)
-    mid = cls.id
-    head = _HEADER.pack(0xFD, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
-    body = head + payload
-    crc = crc16(body[1:] + p.crc_extra, 0xFFFF)
-    frame = body + _CRC.pack(crc)
+    frame, payload, crc = _frame(mav, p, _wire(p, p.get(msg)))
     msg._payload = payload
-    msg._header = mavlink2.MAVLink_header(mid, 0, 0, plen, mav.seq, mav.srcSystem, mav.srcComponent)
+    msg._header = mavlink2.MAVLink_header(cls.id, 0, 0, len(payload), mav.seq, mav.srcSystem, mav.srcComponent)
     msg._msgbuf = bytearray(frame)
     msg._crc = crc
     return frame
+
+
+def pack_fields(mav: mavlink2.MAVLink, cls: type, *fields) -> bytes | None:  # noqa: ANN002
+    """``cls(*fields).pack(mav)`` (``fields`` in the constructor's order) without making the message, for
+    an unsigned link and a hot message; None otherwise (make the message and :func:`pack` it)."""
+    p = PLANS.get(cls.id) if not mav.signing.sign_outgoing else None
+    if p is None:
+        return None
+    return _frame(mav, p, _wire(p, p.to_wire(fields)))[0]
 
 
 class BadCrc(Exception):

@@ -212,6 +212,11 @@ def flu_to_frd_floats(x: float, y: float, z: float) -> tuple[float, float, float
     return float(x), -float(y), -float(z)
 
 
+def frd_to_flu_floats(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`frd_to_flu` of three numbers, as floats."""
+    return flu_to_frd_floats(x, y, z)
+
+
 def frd_to_flu(v: np.ndarray) -> np.ndarray:
     """Body vector FRD -> FLU (its own inverse)."""
     return flu_to_frd(v)

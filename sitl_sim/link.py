@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.framing import FrameStats, SigningKeyError, load_signing_key, make_mav, pack, parse_datagram, parse_stream
+from bridge.framing import (FrameStats, SigningKeyError, load_signing_key, make_mav, pack, pack_field_frames, parse_datagram,
+                            parse_stream)
 
 __all__ = ["LinkStats", "UdpEndpoint", "TcpServerEndpoint", "SigningKeyError", "load_signing_key", "parse_hostport", "free_udp_port", "free_tcp_port"]
 
@@ -103,8 +104,15 @@ class UdpEndpoint:
         Several frames in one datagram is how PX4 sends over UDP too; every MAVLink parser takes
         them. A full socket buffer drops the datagram (UDP semantics), counted as not sent.
         """
-        buf = pack(self.mav, *msgs)
-        nframes = len(msgs)
+        self.send_frames(pack(self.mav, *msgs), len(msgs))
+
+    def send_fields(self, items: list[tuple[type, tuple]]) -> None:
+        """:meth:`send` of ``cls(*fields)`` for each ``(cls, fields)``, the messages made only where
+        pymavlink packs them (:func:`bridge.framing.pack_field_frames`)."""
+        self.send_frames(b"".join(pack_field_frames(self.mav, items)), len(items))
+
+    def send_frames(self, buf: bytes, nframes: int) -> None:
+        """:meth:`send` of ``nframes`` frames already packed by this link's codec into ``buf``."""
         for dest in self.destinations():
             try:
                 self.sock.sendto(buf, dest)
@@ -197,11 +205,25 @@ class TcpServerEndpoint:
         if self.client is None:
             self.stats.frames_dropped += len(msgs)
             return
-        self._tx += pack(self.mav, *msgs)
-        self.stats.frames_sent += len(msgs)
+        self.send_frames(pack(self.mav, *msgs), len(msgs))
+
+    def send_fields(self, items: list[tuple[type, tuple]]) -> None:
+        """:meth:`send` of ``cls(*fields)`` for each ``(cls, fields)`` (nothing packed while no client)."""
+        if self.client is None:
+            self.stats.frames_dropped += len(items)
+            return
+        self.send_frames(b"".join(pack_field_frames(self.mav, items)), len(items))
+
+    def send_frames(self, buf: bytes, nframes: int) -> None:
+        """:meth:`send` of ``nframes`` frames already packed by this link's codec into ``buf``."""
+        if self.client is None:
+            self.stats.frames_dropped += nframes
+            return
+        self._tx += buf
+        self.stats.frames_sent += nframes
         self._flush()
         if len(self._tx) > MAX_TCP_BACKLOG:
-            self.stats.frames_dropped += len(msgs)
+            self.stats.frames_dropped += nframes
             self._drop()
 
     def poll(self) -> list[tuple[mavlink2.MAVLink_message, tuple[str, int]]]:

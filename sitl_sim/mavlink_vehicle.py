@@ -74,10 +74,10 @@ def decode_attitude_target(msg: mavlink2.MAVLink_set_attitude_target_message) ->
         if not all(map(math.isfinite, msg.q)):
             return "quaternion not finite"
         q = np.asarray(msg.q, dtype=float)
-        n = float(np.linalg.norm(q))
+        n = math.sqrt(q.dot(q))  # (np.linalg.norm's arithmetic without its checks)
         if not 0.9 <= n <= 1.1:
             return f"quaternion norm {n:.3g} is not 1"
-        attitude = frames.quat_ned_frd_to_enu_flu(q / n)
+        attitude = frames.quat_ned_frd_to_enu_flu([v / n for v in q.tolist()])  # (q / n, in floats)
     rates = None
     if (mask & 7) != 7:
         frd = np.array(
@@ -102,7 +102,7 @@ def decode_actuator_target(msg: mavlink2.MAVLink_set_actuator_control_target_mes
         return "actuator controls not finite"
     if max(abs(v) for v in c[:3]) > 1.0 or not 0.0 <= c[3] <= 1.0:
         return f"actuator controls {c} outside -1..1 / thrust 0..1"
-    torque = frames.frd_to_flu(np.array(c[:3]))
+    torque = np.array(frames.frd_to_flu_floats(*c[:3]))
     return OffboardSetpoint("actuator", int(msg.time_usec // 1000), thrust=c[3], torque=torque)
 
 
@@ -115,10 +115,10 @@ TELEMETRY = (
 )
 
 
-def telemetry(state: VehicleState, t_ms: int, gravity: float,
-              wanted: Collection[int] | None = None) -> list[mavlink2.MAVLink_message]:
-    """ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, HIGHRES_IMU for the truth ``state`` (those of
-    their ids in ``wanted`` only, in this order; None: all four)."""
+def telemetry_fields(state: VehicleState, t_ms: int, gravity: float,
+                     wanted: Collection[int] | None = None) -> list[tuple[type, tuple]]:
+    """(message class, its constructor's arguments) of ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and
+    HIGHRES_IMU for the truth ``state`` (those of their ids in ``wanted`` only, in this order; None: all)."""
     f = np.empty(19)
     kernels.ned_telemetry(state.quaternion, state.body_rates, state.position, state.velocity, state.acceleration,
                           gravity, f)
@@ -128,18 +128,23 @@ def telemetry(state: VehicleState, t_ms: int, gravity: float,
     out = []
     for mid in ids:
         if mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-            out.append(mavlink2.MAVLink_attitude_message(t_ms, v[0], v[1], v[2], p_, q_, r_))
+            out.append((mavlink2.MAVLink_attitude_message, (t_ms, v[0], v[1], v[2], p_, q_, r_)))
         elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            out.append(mavlink2.MAVLink_attitude_quaternion_message(t_ms, v[6], v[7], v[8], v[9], p_, q_, r_,
-                                                                     [0.0] * 4))
+            out.append((mavlink2.MAVLink_attitude_quaternion_message,
+                        (t_ms, v[6], v[7], v[8], v[9], p_, q_, r_, [0.0] * 4)))
         elif mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            out.append(mavlink2.MAVLink_local_position_ned_message(t_ms, v[10], v[11], v[12], v[13], v[14], v[15]))
+            out.append((mavlink2.MAVLink_local_position_ned_message, (t_ms, v[10], v[11], v[12], v[13], v[14], v[15])))
         else:
-            out.append(mavlink2.MAVLink_highres_imu_message(
+            out.append((mavlink2.MAVLink_highres_imu_message, (
                 t_ms * 1000, v[16], v[17], v[18], p_, q_, r_, 0.0, 0.0, 0.0,
-                0.0, 0.0, float(state.position[2]), 20.0, 0b111111, 0,
-            ))
+                0.0, 0.0, float(state.position[2]), 20.0, 0b111111, 0)))
     return out
+
+
+def telemetry(state: VehicleState, t_ms: int, gravity: float,
+              wanted: Collection[int] | None = None) -> list[mavlink2.MAVLink_message]:
+    """The messages of :func:`telemetry_fields`."""
+    return [cls(*fields) for cls, fields in telemetry_fields(state, t_ms, gravity, wanted)]
 
 
 def sys_status(errors_comm: int, load_permille: int, prearm_present: bool = False,

@@ -85,6 +85,19 @@ def test_pack_and_decode_are_pymavlinks_to_the_bit(cls, data, seq, sysid, compid
 
 
 @pytest.mark.parametrize("cls", hot_frames.HOT, ids=lambda c: c.msgname)
+@settings(max_examples=100, deadline=None)
+@given(data=st.data(), seq=st.integers(0, 255), sysid=st.integers(1, 255), compid=st.integers(0, 255))
+def test_a_frame_from_the_fields_is_pymavlinks(cls, data, seq, sysid, compid):  # noqa: ANN001
+    """pack_fields: the frame of the message those fields make, without making it; signing links refuse."""
+    msg = data.draw(_message(cls))
+    ours, theirs = make_mav(sysid, compid), make_mav(sysid, compid)
+    ours.seq = theirs.seq = seq
+    fields = [getattr(msg, f) for f in cls.fieldnames]
+    assert hot_frames.pack_fields(ours, cls, *fields) == msg.pack(theirs)
+    assert hot_frames.pack_fields(make_mav(sysid, compid, bytes(32)), cls, *fields) is None
+
+
+@pytest.mark.parametrize("cls", hot_frames.HOT, ids=lambda c: c.msgname)
 def test_a_flipped_bit_is_refused_as_pymavlink_refuses_it(cls):  # noqa: ANN001
     msg = cls(*[[0.5] * n if n else 1 for n in (
         dict(zip(cls.ordered_fieldnames, cls.array_lengths))[f] for f in cls.fieldnames)])

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -21,6 +22,18 @@ from tools.intruder import Intruder
 
 BIN = Path(sys.executable).parent
 
+
+
+def _wait_bound(port: int, timeout: float = 60.0) -> None:
+    """Until a process has bound UDP 127.0.0.1:``port`` (read from /proc/net/udp: a probing bind could
+    take the port from it)."""
+    want = f"0100007F:{port:04X}"
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if any(line.split()[1] == want for line in Path("/proc/net/udp").read_text().splitlines()[1:]):
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"nothing bound UDP port {port} within {timeout:g} s")
 
 
 def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=None, proxy: list[str] | None = None,
@@ -42,9 +55,13 @@ def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=
     procs.append(subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{remote}",
                                    "--lockstep", "--lockstep-timeout", "2", "--quiet", "--summary-json", str(sjson),
                                    *signing, *(sitl_extra or [])]))
-    intruder = Intruder(vport, cport if attack_companion else None, intruder_codecs) if intruder_codecs else None
+    # one intruding datagram every 2 ms of wall time, from when the vehicle has its port: the counts below
+    # depend on how fast the lockstep flight runs (a 12-s flight flies in under 0.3 s at 7 000 ticks/s)
+    intruder = Intruder(vport, cport if attack_companion else None, intruder_codecs, period=0.002) \
+        if intruder_codecs else None
     try:
         if intruder:
+            _wait_bound(vport)
             intruder.start()
         res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "12",
                               "--controller", "gare-hinf", "--quiet", "--no-zenoh", "--json", str(cjson), *signing,
@@ -113,7 +130,7 @@ def test_only_the_configured_ids_command_the_vehicle(tmp_path, clean):
     assert ctl["exit_reason"] == "duration reached"
     assert _flown(ctl) == _flown(clean)  # exactly the clean flight (lockstep)
     assert sitl["failsafes"] == 0 and sitl["armed"] and ctl["resumed"] == 0
-    # every intruding datagram (3 frames, 10-ms wall period: how many depends on the flight's speed) counted
+    # every intruding datagram (3 frames, 2-ms wall period: how many depends on the flight's speed) counted
     # as a disallowed sender; a few may land after the vehicle stopped
     assert sitl["intruder_datagrams"] > 50
     assert sitl["links"]["offboard"]["disallowed_sender"] > 2 * sitl["intruder_datagrams"]

@@ -301,6 +301,7 @@ def test_the_setpoints_float_paths_are_the_array_paths_to_the_bit(eul, v):
     assert np.allclose(fr.quaternion_to_rotation(np.array(q)), T @ R_enu @ T_B, atol=1e-12) and q[0] >= 0
     frd = fr.flu_to_frd_floats(*v)
     assert np.array_equal(np.array(frd), fr.flu_to_frd(v)) and all(type(x) is float for x in frd)
+    assert np.array_equal(np.array(fr.frd_to_flu_floats(*v)), fr.frd_to_flu(v))
 
 
 def test_level_attitudes_in_ned():
