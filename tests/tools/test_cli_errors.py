@@ -197,15 +197,19 @@ def _write_logs(d: Path, flight: Path) -> dict[str, str]:
 
     data = flight.read_bytes()
     truncated, damaged, foreign = d / "truncated.mcap", d / "damaged.mcap", d / "foreign.mcap"
-    truncated.write_bytes(data[: len(data) * 6 // 10])  # what a killed writer leaves behind
     with open(flight, "rb") as fh:
         summary = make_reader(fh).get_summary()
     # the first chunk that holds controller ticks (uav-replay info reads those; an earlier chunk, flushed
     # before the flight, may hold none and is then never read: the test passed or failed with the machine's
-    # load), damaged from its records' first byte (MCAP Chunk: opcode, length, start and end time,
-    # uncompressed size, CRC, compression string, records length, records)
+    # load and speed)
     tick = next(c.id for c in summary.channels.values() if c.topic == "/controller/tick")
     chunk = next(c for c in summary.chunk_indexes if tick in c.message_index_offsets)
+    # what a killed writer leaves behind: cut 7 bytes into the record after that chunk and its message
+    # indexes (a fixed 60 % of the file fell inside that chunk when the flight ran faster: nothing to recover)
+    cut = chunk.chunk_start_offset + chunk.chunk_length + chunk.message_index_length + 7
+    truncated.write_bytes(data[:cut])
+    # that chunk damaged from its records' first byte (MCAP Chunk: opcode, length, start and end time,
+    # uncompressed size, CRC, compression string, records length, records)
     at = chunk.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4
     at += 4 + int.from_bytes(data[at:at + 4], "little") + 8
     damaged.write_bytes(data[:at] + bytes(b ^ 0x5A for b in data[at:at + 64]) + data[at + 64:])
