@@ -171,7 +171,7 @@ class Companion:
         self._velocity: ConsistentVelocity | None = None  # made at the start of the flight (the dialect decides)
         self._bias_sq = np.zeros(3)  # Σ b² of the consistent-velocity filter over the flight's ticks [m²/s²]
         if cfg.log is not None:
-            link.tap = cfg.log.frame
+            link.tap = cfg.log.frames
 
     # ------------------------------------------------------------------ helpers
     def say(self, text: str) -> None:

@@ -65,7 +65,7 @@ class MavLink:
         self.mav = make_mav(sysid, compid, signing_key)
         self.vehicle: Vehicle | None = None
         self.want_sysid = want_sysid
-        self.tap = None  # callable(direction, msg, raw_frame, t_ns) for logs: every frame kept and sent
+        self.tap = None  # callable([(direction, msg, raw_frame, t_ns), ...]) for logs: every frame kept and sent
         self._tapped: list[tuple] = []  # frames for the tap, handed over by flush_taps (see there)
 
     def _filter(self, msg: mavlink2.MAVLink_message, addr: object) -> bool:
@@ -103,10 +103,8 @@ class MavLink:
         setpoints are out, so a log's work on the frames is off the path from telemetry to setpoint."""
         if self._tapped:
             tapped, self._tapped = self._tapped, []
-            tap = self.tap
-            if tap is not None:
-                for direction, msg, raw, t_ns in tapped:
-                    tap(direction, msg, raw, t_ns)
+            if self.tap is not None:
+                self.tap(tapped)
 
     def close(self) -> None: ...
 

@@ -44,6 +44,8 @@ from controller import frames
 _JSON_SCHEMA = "jsonschema"
 _LENGTH = struct.Struct("<Q")  # the byte length of each pickled batch on the writer's pipe
 _F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
+_HEAD3, _HEAD2 = struct.Struct("<3d"), struct.Struct("<2d")  # a packed tick's scalars (ProcessFlightLog.tick)
+_NAN3 = np.full(3, np.nan)
 
 _FRAME_TRANSFORM = {
     "title": "foxglove.FrameTransform", "type": "object",
@@ -216,6 +218,11 @@ class FlightLog:
         raw = loggable_frame(raw)
         if not self.closed and raw is not None:
             self._submit(self._frame, direction, msg, raw, time.time_ns() if t_ns is None else t_ns)
+
+    def frames(self, tapped: list[tuple]) -> None:
+        """:meth:`frame` of each ``(direction, msg, raw, t_ns)`` (a link's tap hands them over so)."""
+        for direction, msg, raw, t_ns in tapped:
+            self.frame(direction, msg, raw, t_ns)
 
     def _frame(self, direction: str, msg, raw: bytes, now: int) -> None:  # noqa: ANN001
         """``msg``: the frame decoded, or None to decode it here (a period's frames need not be)."""
@@ -521,12 +528,28 @@ class ProcessFlightLog:
         if raw is not None:
             self._put(("frame", direction, raw, time.time_ns() if t_ns is None else t_ns))
 
+    def frames(self, tapped: list[tuple]) -> None:
+        """:meth:`frame` of each ``(direction, msg, raw, t_ns)`` (a link's tap hands them over so)."""
+        if self.closed:
+            return
+        batch = self._batch
+        for direction, _, raw, t_ns in tapped:
+            raw = loggable_frame(raw)  # no key material or signatures cross into the writer process
+            if raw is not None:
+                batch.append(("frame", direction, raw, t_ns))
+        if len(batch) >= self.BATCH:
+            self._flush()
+
     def tick(self, out, time_boot_ms: int, position, quaternion_enu, euler=None) -> None:  # noqa: ANN001
         r = out.reference
-        packed = np.concatenate([[out.t, time_boot_ms, out.thrust], r.pos, r.vel, out.xi1, out.xi2, out.u1, out.u2,
-                                 out.attitude_ref, [float(out.learned[0]), float(out.learned[1])], position,
-                                 quaternion_enu, euler if euler is not None else np.full(3, np.nan)])
-        self._put(("tick", packed.tobytes(), time.time_ns()))
+        # log_json.TICK_VALUES float64s, as np.concatenate of these would lay them out (each part's bytes joined)
+        parts = [_HEAD3.pack(out.t, time_boot_ms, out.thrust)]
+        for a in (r.pos, r.vel, out.xi1, out.xi2, out.u1, out.u2, out.attitude_ref):
+            parts.append(np.asarray(a, dtype=np.float64).tobytes())
+        parts.append(_HEAD2.pack(float(out.learned[0]), float(out.learned[1])))
+        for a in (position, quaternion_enu, euler if euler is not None else _NAN3):
+            parts.append(np.asarray(a, dtype=np.float64).tobytes())
+        self._put(("tick", b"".join(parts), time.time_ns()))
         self._flush()
 
     def iteration(self, game: str, it, bases) -> None:  # noqa: ANN001

@@ -131,3 +131,42 @@ def test_the_per_period_estimate_is_lumped_disturbance(make):  # noqa: ANN001
         xi0, xi1, u = rng.normal(size=6), rng.normal(size=6), rng.normal(size=3)
         want = lumped_disturbance(np.array([t0, t1]), np.array([xi0, xi1]), u[None], game)[0]
         np.testing.assert_allclose(est(t0, t1, xi0, xi1, u), want, rtol=1e-14, atol=1e-14)
+
+
+def test_a_tick_packed_by_the_companion_reads_back_as_its_fields(tmp_path):
+    """ProcessFlightLog.tick's bytes through the writer's path (mcap_log._write_item) into a log, and back:
+    every field as it was given (the Euler angles null where none were given)."""
+    from types import SimpleNamespace as NS
+
+    from mcap.reader import make_reader
+
+    from bridge import mcap_log
+
+    items = []
+    packer = mcap_log.ProcessFlightLog.__new__(mcap_log.ProcessFlightLog)  # its packing alone: no writer process
+    packer.closed, packer._put, packer._flush = False, items.append, lambda: None
+    rng = np.random.default_rng(5)
+    given = []
+    for k in range(20):
+        r = NS(pos=rng.normal(size=3), vel=rng.normal(size=3))
+        out = NS(t=0.01 * k, thrust=float(rng.uniform(5, 30)), reference=r, xi1=rng.normal(size=6),
+                 xi2=rng.normal(size=6), u1=rng.normal(size=3), u2=rng.normal(size=3),
+                 attitude_ref=rng.normal(size=3), learned=(k > 10, k > 15))
+        pos, q, e = rng.normal(size=3), rng.normal(size=4), None if k % 4 == 0 else rng.normal(size=3)
+        packer.tick(out, 10 * k, pos, q, e)
+        given.append((out, pos, e))
+    log = mcap_log.FlightLog(tmp_path / "t.mcap", {}, None, threaded=False)
+    prev = None
+    for item in items:
+        prev = mcap_log._write_item(log, None, prev, item)
+    log.close()
+    with open(tmp_path / "t.mcap", "rb") as fh:
+        got = [json.loads(m.data) for _, ch, m in make_reader(fh).iter_messages() if ch.topic == "/controller/tick"]
+    assert len(got) == len(given)
+    for rec, (out, pos, e) in zip(got, given):
+        assert rec["t"] == out.t and rec["thrust"] == out.thrust and rec["learned"] == list(out.learned)
+        for name, want in (("ref_pos", out.reference.pos), ("ref_vel", out.reference.vel), ("xi1", out.xi1),
+                           ("xi2", out.xi2), ("u1", out.u1), ("u2", out.u2), ("attitude_ref", out.attitude_ref),
+                           ("position", pos)):
+            assert rec[name] == want.tolist(), name
+        assert rec["euler"] == (None if e is None else e.tolist())
