@@ -42,6 +42,9 @@ from controller.gain_monitor import stage_cost
 from controller.metrics import flight_metrics
 
 
+#: period messages a vehicle sends whose fields the companion never reads (PX4's ATTITUDE_QUATERNION and
+#: HIGHRES_IMU: attitude and position come from ATTITUDE and LOCAL_POSITION_NED; the log keeps their bytes)
+UNREAD = frozenset({mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU})
 #: the telemetry fields the control loop reads, each message's in one step
 _ATTITUDE_FIELDS = attrgetter("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
 _POSITION_FIELDS = attrgetter("x", "y", "z", "vx", "vy", "vz")
@@ -172,6 +175,8 @@ class Companion:
         self._bias_sq = np.zeros(3)  # Σ b² of the consistent-velocity filter over the flight's ticks [m²/s²]
         if cfg.log is not None:
             link.tap = cfg.log.frames
+        if hasattr(link, "unread"):  # the vehicle's telemetry this companion never reads: checked, not decoded
+            link.unread = UNREAD
 
     # ------------------------------------------------------------------ helpers
     def say(self, text: str) -> None:

@@ -204,10 +204,13 @@ def pack(mav: mavlink2.MAVLink, *msgs: mavlink2.MAVLink_message) -> bytes:
     return b"".join(pack_frames(mav, *msgs))
 
 
-def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st) -> list[mavlink2.MAVLink_message]:  # noqa: ANN001
+def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st,  # noqa: ANN001
+                   unread: frozenset[int] = frozenset()) -> list[mavlink2.MAVLink_message]:
     """Every valid frame in one datagram; everything else is counted in ``st`` (a stats object with
-    garbage_bytes, bad_crc, bad_signature, bad_frames, unknown_messages, frames) and skipped."""
-    return _parse(mav, data, st, stream=False)[0]
+    garbage_bytes, bad_crc, bad_signature, bad_frames, unknown_messages, frames) and skipped. Frames of
+    the period messages whose ids are in ``unread`` are checked, counted and returned as
+    :class:`bridge.hot_frames.Unread` (their fields undecoded)."""
+    return _parse(mav, data, st, stream=False, unread=unread)[0]
 
 
 def parse_stream(mav: mavlink2.MAVLink, data: bytes, st) -> tuple[list[mavlink2.MAVLink_message], bytes]:  # noqa: ANN001
@@ -216,7 +219,8 @@ def parse_stream(mav: mavlink2.MAVLink, data: bytes, st) -> tuple[list[mavlink2.
     return _parse(mav, data, st, stream=True)
 
 
-def _parse(mav: mavlink2.MAVLink, data: bytes, st, stream: bool) -> tuple[list[mavlink2.MAVLink_message], bytes]:  # noqa: ANN001
+def _parse(mav: mavlink2.MAVLink, data: bytes, st, stream: bool,  # noqa: ANN001
+           unread: frozenset[int] = frozenset()) -> tuple[list[mavlink2.MAVLink_message], bytes]:
     msgs: list[mavlink2.MAVLink_message] = []
     n = len(data)
     i = 0
@@ -250,7 +254,12 @@ def _parse(mav: mavlink2.MAVLink, data: bytes, st, stream: bool) -> tuple[list[m
         mav.reject_reason = None
         try:
             frame = data[i : i + total]
-            msg = hot_frames.decode(mav, frame)  # the period's telemetry and setpoints; None: pymavlink's decode
+            if unread and b == MAGIC_V2 and (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in unread:
+                msg = hot_frames.check(mav, frame)  # nobody reads its fields: checked, not decoded
+                if msg is None:
+                    msg = hot_frames.decode(mav, frame)
+            else:
+                msg = hot_frames.decode(mav, frame)  # the period's telemetry and setpoints; None: pymavlink's decode
             if msg is None:
                 msg = mav.decode(bytearray(frame))
         except hot_frames.BadCrc:

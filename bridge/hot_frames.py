@@ -122,6 +122,55 @@ class BadCrc(Exception):
     """The frame's CRC does not match its contents."""
 
 
+class Unread:
+    """A checked frame of a period message its receiver never reads (e.g. a companion's HIGHRES_IMU): its
+    header and bytes as a message gives them, its fields decoded only if :meth:`decoded` is called."""
+
+    __slots__ = ("_frame", "_name")
+
+    def __init__(self, frame: bytes, name: str) -> None:
+        self._frame, self._name = frame, name
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's names
+        f = self._frame
+        return f[7] | f[8] << 8 | f[9] << 16
+
+    def get_type(self) -> str:
+        return self._name
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return self._frame[5]
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self._frame[6]
+
+    def get_seq(self) -> int:
+        return self._frame[4]
+
+    def get_msgbuf(self) -> bytearray:
+        return bytearray(self._frame)
+
+    def decoded(self) -> mavlink2.MAVLink_message:
+        """The message pymavlink's decode gives for the frame."""
+        return decode(mavlink2.MAVLink(None), self._frame)
+
+
+def check(mav: mavlink2.MAVLink, frame: bytes) -> Unread | None:
+    """:func:`decode` without the fields: an :class:`Unread` for one whole unsigned MAVLink 2 frame of a
+    hot message whose CRC holds (raises :class:`BadCrc` as decode does); None where decode would give
+    None (pymavlink must decode it)."""
+    if frame[0] != 0xFD or frame[2] != 0 or mav.signing.secret_key is not None:
+        return None
+    mid = frame[7] | frame[8] << 8 | frame[9] << 16
+    p = PLANS.get(mid)
+    if p is None:
+        return None
+    mlen = frame[1]
+    if crc16(bytes(frame[1 : 10 + mlen]) + p.crc_extra, 0xFFFF) != (frame[10 + mlen] | frame[11 + mlen] << 8):
+        raise BadCrc(f"invalid MAVLink CRC in msgID {mid}")
+    return Unread(bytes(frame), p.cls.msgname)
+
+
 def decode(mav: mavlink2.MAVLink, frame: bytes) -> mavlink2.MAVLink_message | None:
     """``mav.decode(bytearray(frame))`` for one whole unsigned MAVLink 2 frame of a hot message (the same
     message, fields and attributes); None where pymavlink must decode it (signing, MAVLink 1, flags,

@@ -67,6 +67,9 @@ class MavLink:
         self.want_sysid = want_sysid
         self.tap = None  # callable([(direction, msg, raw_frame, t_ns), ...]) for logs: every frame kept and sent
         self._tapped: list[tuple] = []  # frames for the tap, handed over by flush_taps (see there)
+        #: ids of period messages whose fields the receiver never reads: a UDP link checks their frames and
+        #: returns them undecoded (bridge.hot_frames.Unread; the log still gets every byte)
+        self.unread: frozenset[int] = frozenset()
 
     def _filter(self, msg: mavlink2.MAVLink_message, addr: object) -> bool:
         """Keep only the locked vehicle's frames; lock on the first autopilot heartbeat."""
@@ -155,7 +158,7 @@ class UdpLink(MavLink):
                 continue
             self.stats.datagrams += 1
             self.stats.bytes += len(data)
-            for msg in parse_datagram(self.mav, data, self.stats):
+            for msg in parse_datagram(self.mav, data, self.stats, self.unread):
                 if self.remote is not None and self.vehicle is None and addr != self.remote:
                     self.stats.foreign += 1
                     continue

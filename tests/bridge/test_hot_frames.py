@@ -146,6 +146,33 @@ def test_a_datagram_of_the_period_parses_as_before():
     assert stats.bad_crc == 1 and stats.frames == 3
 
 
+def test_frames_nobody_reads_are_checked_counted_and_kept_whole():
+    """``unread``: those period messages come back undecoded, with the header and bytes pymavlink's message
+    has, counted as the decoded path counts them (a corrupt one refused alike); decoded() is pymavlink's."""
+    mav = make_mav(1, 1)
+    msgs = [m2.MAVLink_attitude_message(10, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03),
+            m2.MAVLink_attitude_quaternion_message(10, 1.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03, [0.0] * 4),
+            m2.MAVLink_local_position_ned_message(10, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3),
+            m2.MAVLink_highres_imu_message(10_000, 0.0, 0.0, -9.8, 0.01, 0.02, 0.03, 0, 0, 0, 0, 0, 0, 0, 0xFFFF, 0)]
+    data = pack(mav, *msgs) * 2
+    unread = frozenset({m2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, m2.MAVLINK_MSG_ID_HIGHRES_IMU})
+    a, b = FrameStats(), FrameStats()
+    full, lazy = parse_datagram(make_mav(2, 2), data, a), parse_datagram(make_mav(2, 2), data, b, unread)
+    assert vars(a) == vars(b) and len(full) == len(lazy) == 8
+    for f, z in zip(full, lazy):
+        assert (z.get_msgId(), z.get_type(), z.get_srcSystem(), z.get_srcComponent(), z.get_seq(), z.get_msgbuf()) == \
+            (f.get_msgId(), f.get_type(), f.get_srcSystem(), f.get_srcComponent(), f.get_seq(), f.get_msgbuf())
+        assert isinstance(z, hot_frames.Unread) == (f.get_msgId() in unread)
+        if isinstance(z, hot_frames.Unread):
+            _attrs_equal(z.decoded(), make_mav(3, 3).decode(bytearray(f.get_msgbuf())))
+    bad = bytearray(data)
+    n0 = len(msgs[0].pack(make_mav(1, 1)))
+    bad[n0 + 12] ^= 0x40  # a payload byte of the first ATTITUDE_QUATERNION
+    a, b = FrameStats(), FrameStats()
+    full, lazy = parse_datagram(make_mav(2, 2), bytes(bad), a), parse_datagram(make_mav(2, 2), bytes(bad), b, unread)
+    assert vars(a) == vars(b) and a.bad_crc == 1 and [m.get_type() for m in full] == [m.get_type() for m in lazy]
+
+
 def test_a_field_named_id_is_not_the_message_id():
     """HIGHRES_IMU has a field ``id`` (the IMU's): with the ATTITUDE's message id in it, still HIGHRES_IMU's frame."""
     imu = m2.MAVLink_highres_imu_message(10_000, 0.5, 0.0, -9.8, 0.01, 0.02, 0.03, 0, 0, 0, 0, 0, 0, 0, 0xFFFF,
