@@ -336,11 +336,11 @@ class FlightLog:
         if self._queue is not None and self._thread is not None:
             self._queue.put(None)
             self._thread.join()
+        self._commit()
         if summary is not None:
             flat = {k: json.dumps(v) if not isinstance(v, str) else v for k, v in summary.items()
                     if k not in ("position", "attitude")}
             self._w.add_metadata("summary", flat)
-        self._commit()
         self._w.finish()
         self._fh.close()
 

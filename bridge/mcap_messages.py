@@ -1,12 +1,13 @@
 """MCAP Message records appended in one step: what ``mcap.writer.Writer.add_message`` does for a chunked
 writer (the file's statistics, the chunk's time range and message index, the record itself), with the
-record packed by one ``struct`` call instead of the library's field-by-field writes.
+record packed by one ``struct`` call instead of the library's field-by-field writes; :func:`batch_appender`
+takes a list of records at a time and writes each chunk's share of them in one step.
 
 A log writes about twenty records per control tick, and the library's per-record Python was a large
 share of the writer process's work. The file is the library's to the byte:
 tests/bridge/test_mcap_messages.py writes the same records both ways and compares the files. This
 depends on the library's internals (mcap 1.x's ``Writer``); where they are not as expected,
-:func:`appender` returns the library's own ``add_message``.
+both fall back to the library's own ``add_message``.
 """
 
 from __future__ import annotations
