@@ -22,6 +22,7 @@ import numpy as np
 
 from controller.bases import critic_weights_to_P
 from controller.games import Costs, Game
+from controller.finite import all_finite
 from controller.frames import wrap_pi
 from controller.irl import (GAUSS_NODES, GAUSS_WEIGHTS, REGULAR, Bases, WindowMoments, bellman_rows, retime_nodes,
                             unpack_weights)
@@ -452,8 +453,7 @@ class OnlineLearner(PolicyIterationLearner):
         y = np.asarray(y, dtype=float)
         yd = np.asarray(yd, dtype=float)
         ref = np.asarray(ref, dtype=float)
-        if not (np.isfinite(t) and np.all(np.isfinite(y)) and np.all(np.isfinite(yd)) and np.all(np.isfinite(u))
-                and np.all(np.isfinite(ref)) and np.all(np.isfinite(ref_nodes))):
+        if not all_finite(t, y, yd, u, ref, ref_nodes):
             # a sample that is not finite would poison every moment after it: refuse it, drop the
             # window it falls in, and start a new one at the next good sample
             self.rejected_samples += 1

@@ -21,6 +21,7 @@ import numpy as np
 from controller import known_terms
 from controller.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, quadratic_basis
 from controller.calm_gate import CalmGate
+from controller.finite import all_finite
 from controller.frames import wrap_pi
 from controller.games import Costs
 from controller.irl import GAUSS_NODES, REGULAR, retime_nodes
@@ -448,8 +449,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         yd = np.asarray(yd, dtype=float)
         ref = np.asarray(ref, dtype=float)
         ref_nodes = np.asarray(ref_nodes, dtype=float)
-        finite = (np.isfinite(t) and np.all(np.isfinite(y)) and np.all(np.isfinite(yd)) and np.all(np.isfinite(ref))
-                  and np.all(np.isfinite(ref_nodes)) and (u_nodes is None or np.all(np.isfinite(u_nodes))))
+        finite = all_finite(t, y, yd, ref, ref_nodes, *(() if u_nodes is None else (u_nodes,)))
         if not finite:
             # a sample that is not finite would poison every moment after it: refuse it and restart
             self.rejected_samples += 1
