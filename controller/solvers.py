@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 
 class Solver(Protocol):
@@ -30,6 +31,17 @@ class Solver(Protocol):
 
     @property
     def weights(self) -> np.ndarray: ...
+
+
+@njit(cache=True)
+def _downdate(P, Pr, sigma, rho):  # noqa: ANN001, ANN202 - compiled
+    """P ← (P - Pr Prᵀ / σ) / ρ in place, each element as numpy's ``(P - np.outer(Pr, Pr) / sigma) / rho``
+    computes it (one product, one quotient, one difference, one quotient: the same bits, no temporaries)."""
+    n = Pr.shape[0]
+    for i in range(n):
+        a = Pr[i]
+        for j in range(n):
+            P[i, j] = (P[i, j] - a * Pr[j] / sigma) / rho
 
 
 @dataclass
@@ -64,7 +76,7 @@ class R3F2:
         sigma = self.rho + row @ Pr
         e = c - row @ w
         self._w = w + Pr * (e / sigma)
-        self._P = (P - np.outer(Pr, Pr) / sigma) / self.rho
+        _downdate(P, Pr, float(sigma), self.rho)  # P ← (P - Pr Prᵀ / σ) / ρ
         self.k += 1
 
     def fit(self, Xi: np.ndarray, C: np.ndarray) -> None:
