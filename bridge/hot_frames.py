@@ -155,26 +155,10 @@ class Unread:
         return decode(mavlink2.MAVLink(None), self._frame)
 
 
-def check(mav: mavlink2.MAVLink, frame: bytes) -> Unread | None:
-    """:func:`decode` without the fields: an :class:`Unread` for one whole unsigned MAVLink 2 frame of a
-    hot message whose CRC holds (raises :class:`BadCrc` as decode does); None where decode would give
-    None (pymavlink must decode it)."""
-    if frame[0] != 0xFD or frame[2] != 0 or mav.signing.secret_key is not None:
-        return None
-    mid = frame[7] | frame[8] << 8 | frame[9] << 16
-    p = PLANS.get(mid)
-    if p is None:
-        return None
-    mlen = frame[1]
-    if crc16(bytes(frame[1 : 10 + mlen]) + p.crc_extra, 0xFFFF) != (frame[10 + mlen] | frame[11 + mlen] << 8):
-        raise BadCrc(f"invalid MAVLink CRC in msgID {mid}")
-    return Unread(bytes(frame), p.cls.msgname)
-
-
-def decode(mav: mavlink2.MAVLink, frame: bytes) -> mavlink2.MAVLink_message | None:
-    """``mav.decode(bytearray(frame))`` for one whole unsigned MAVLink 2 frame of a hot message (the same
-    message, fields and attributes); None where pymavlink must decode it (signing, MAVLink 1, flags,
-    another message). Raises :class:`BadCrc` as pymavlink raises its CRC error."""
+def _checked(mav: mavlink2.MAVLink, frame: bytes) -> tuple[_Plan, int, int] | None:
+    """(plan, message id, CRC) of one whole unsigned MAVLink 2 frame of a hot message whose CRC holds
+    (:class:`BadCrc` otherwise); None where pymavlink must decode it (signing, MAVLink 1, flags, another
+    message)."""
     if frame[0] != 0xFD or frame[2] != 0 or mav.signing.secret_key is not None:
         return None
     mid = frame[7] | frame[8] << 8 | frame[9] << 16
@@ -185,6 +169,26 @@ def decode(mav: mavlink2.MAVLink, frame: bytes) -> mavlink2.MAVLink_message | No
     crc = frame[10 + mlen] | frame[11 + mlen] << 8
     if crc16(bytes(frame[1 : 10 + mlen]) + p.crc_extra, 0xFFFF) != crc:
         raise BadCrc(f"invalid MAVLink CRC in msgID {mid}")
+    return p, mid, crc
+
+
+def check(mav: mavlink2.MAVLink, frame: bytes) -> Unread | None:
+    """:func:`decode` without the fields: an :class:`Unread` for one whole unsigned MAVLink 2 frame of a
+    hot message whose CRC holds (raises :class:`BadCrc` as decode does); None where decode would give
+    None (pymavlink must decode it)."""
+    checked = _checked(mav, frame)
+    return None if checked is None else Unread(bytes(frame), checked[0].cls.msgname)
+
+
+def decode(mav: mavlink2.MAVLink, frame: bytes) -> mavlink2.MAVLink_message | None:
+    """``mav.decode(bytearray(frame))`` for one whole unsigned MAVLink 2 frame of a hot message (the same
+    message, fields and attributes); None where pymavlink must decode it (signing, MAVLink 1, flags,
+    another message). Raises :class:`BadCrc` as pymavlink raises its CRC error."""
+    checked = _checked(mav, frame)
+    if checked is None:
+        return None
+    p, mid, crc = checked
+    mlen = frame[1]
     size = p.body.size
     payload = frame[10 : 10 + mlen]
     if mlen < size:

@@ -1,7 +1,7 @@
 """The hot messages' fast path against pymavlink, the codec of record: for every message of every
-control period (SPEC §8) and any field values, the same frame bytes, and the same message back (every
-field, every attribute pymavlink leaves on it); bad CRCs are refused alike; signing, MAVLink 1 and
-other messages are left to pymavlink."""
+control period (SPEC §8) and any field values, the same frame bytes (from the message and from its
+fields), and the same message back (every field, every attribute pymavlink leaves on it); bad CRCs are
+refused alike; signing, MAVLink 1 and other messages are left to pymavlink."""
 
 from __future__ import annotations
 
@@ -77,24 +77,14 @@ def test_pack_and_decode_are_pymavlinks_to_the_bit(cls, data, seq, sysid, compid
     frame = hot_frames.pack(ours, msg)
     assert frame == twin.pack(theirs)  # pymavlink's bytes
     _attrs_equal(msg, twin)  # and what pymavlink's pack leaves on the message
+    fields = [getattr(twin, f) for f in cls.fieldnames]  # pack_fields: the same frame without the message
+    assert hot_frames.pack_fields(ours, cls, *fields) == frame
+    assert hot_frames.pack_fields(make_mav(sysid, compid, bytes(32)), cls, *fields) is None  # signing: pymavlink's
     rx = make_mav(9, 9)
     got = hot_frames.decode(rx, frame)
     want = rx.decode(bytearray(frame))
     assert type(got) is type(want)
     _attrs_equal(got, want)
-
-
-@pytest.mark.parametrize("cls", hot_frames.HOT, ids=lambda c: c.msgname)
-@settings(max_examples=100, deadline=None)
-@given(data=st.data(), seq=st.integers(0, 255), sysid=st.integers(1, 255), compid=st.integers(0, 255))
-def test_a_frame_from_the_fields_is_pymavlinks(cls, data, seq, sysid, compid):  # noqa: ANN001
-    """pack_fields: the frame of the message those fields make, without making it; signing links refuse."""
-    msg = data.draw(_message(cls))
-    ours, theirs = make_mav(sysid, compid), make_mav(sysid, compid)
-    ours.seq = theirs.seq = seq
-    fields = [getattr(msg, f) for f in cls.fieldnames]
-    assert hot_frames.pack_fields(ours, cls, *fields) == msg.pack(theirs)
-    assert hot_frames.pack_fields(make_mav(sysid, compid, bytes(32)), cls, *fields) is None
 
 
 @pytest.mark.parametrize("cls", hot_frames.HOT, ids=lambda c: c.msgname)
