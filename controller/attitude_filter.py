@@ -38,7 +38,7 @@ class CommandFilter:
         self._Phi = M[:2, :2]
         self._Gam = M[:2, 2]
         self._aug = aug
-        self._node_cache: dict[tuple[float, ...], np.ndarray] = {}
+        self._node_cache: dict[tuple[float, ...], list] = {}
         self._ahead: tuple | None = None  # (x, xdot, command, next x, next xdot): see prepare()
         self.x = np.zeros(self.dim)
         self.xdot = np.zeros(self.dim)
@@ -86,11 +86,16 @@ class CommandFilter:
         """
         key = tuple(float(o) for o in offsets)
         maps = self._node_cache.get(key)
-        if maps is None:
-            maps = np.array([sla.expm(self._aug * o)[:2, :] for o in key])  # (G, 2, 3)
+        if maps is None:  # each node's two rows of the map, as floats
+            maps = [sla.expm(self._aug * o)[:2, :].tolist() for o in key]  # (G, 2, 3)
             self._node_cache[key] = maps
-        w = self.omega
-        x = maps[:, 0, 0, None] * self.x + maps[:, 0, 1, None] * self.xdot + maps[:, 0, 2, None] * self.command
-        xd = maps[:, 1, 0, None] * self.x + maps[:, 1, 1, None] * self.xdot + maps[:, 1, 2, None] * self.command
-        xdd = w * w * (self.command - x) - 2.0 * w * xd
-        return np.stack([x, xd, xdd], axis=1)
+        # in floats, each element as the array form computes it: x = Φ₀₀ x + Φ₀₁ ẋ + Γ₀ c (left to right),
+        # ẍ = ω² (c - x) - 2ω ẋ
+        X, Xd, C = self.x.tolist(), self.xdot.tolist(), self.command.tolist()
+        ww, w2 = self.omega * self.omega, 2.0 * self.omega
+        out = []
+        for (a0, a1, a2), (b0, b1, b2) in maps:
+            x = [a0 * p + a1 * q + a2 * c for p, q, c in zip(X, Xd, C)]
+            xd = [b0 * p + b1 * q + b2 * c for p, q, c in zip(X, Xd, C)]
+            out.append([x, xd, [ww * (c - xk) - w2 * xdk for c, xk, xdk in zip(C, x, xd)]])
+        return np.array(out)

@@ -77,6 +77,25 @@ def test_virtual_control_is_its_array_form_to_the_bit():
     assert seen == {False, True}
 
 
+def test_the_filters_values_inside_a_tick_are_its_array_form_to_the_bit():
+    """CommandFilter.inside in floats against the array form it replaced (the learners' reference nodes)."""
+    import scipy.linalg as sla
+
+    rng = np.random.default_rng(4)
+    f = CommandFilter(omega=20.0, dt=0.01)
+    f.reset(np.array([0.1, -0.2]))
+    offsets = 0.01 * GAUSS_NODES
+    maps = np.array([sla.expm(f._aug * o)[:2, :] for o in offsets])
+    for _ in range(300):
+        f.advance()
+        f.set(rng.normal(size=2) * rng.choice([1e-3, 0.3, 3.0]))
+        w = f.omega
+        x = maps[:, 0, 0, None] * f.x + maps[:, 0, 1, None] * f.xdot + maps[:, 0, 2, None] * f.command
+        xd = maps[:, 1, 0, None] * f.x + maps[:, 1, 1, None] * f.xdot + maps[:, 1, 2, None] * f.command
+        want = np.stack([x, xd, w * w * (f.command - x) - 2.0 * w * xd], axis=1)
+        assert np.array_equal(f.inside(offsets), want)
+
+
 def test_command_filter_is_the_exact_solution_of_its_ode():
     f = CommandFilter(omega=20.0, dt=0.01)
     f.reset(np.array([0.1, -0.2]))
