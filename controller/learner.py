@@ -491,7 +491,7 @@ class OnlineLearner(PolicyIterationLearner):
             accumulate_interval(t - prev[0], prev[1], prev[2], y, yd, prev[3], nodes, Fl, Gli, Q, wmask,
                                 GAUSS_NODES, GAUSS_WEIGHTS, acc["Maa"], acc["Mua"], acc["Mvd"], acc["q"])
             acc["k"] += 1
-            if wrap and np.any(np.abs(xi[list(wrap)]) > 3.0):
+            if wrap and any(abs(xi[i]) > 3.0 for i in wrap):
                 acc["wrapped"] = True  # the angle error is near ±π: V is not periodic, drop the window
             full = acc["k"] == self.cfg.window_ticks
             if self.stamped:  # by time: the window spans at least T (the same ticks when they are regular)

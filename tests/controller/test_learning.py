@@ -226,6 +226,23 @@ def test_compiled_tick_by_tick_windows_equal_the_numpy_window_quadrature():
             assert getattr(got, f) == pytest.approx(getattr(ref_mom, f), rel=1e-9, abs=1e-12), f
 
 
+def test_a_window_whose_wrapped_angle_error_nears_pi_is_dropped():
+    """An angle error beyond 3 rad (near ±π, where V is not periodic) at any tick of a window drops that
+    window, counted; the windows before and after it are kept."""
+    from controller.irl import GAUSS_NODES
+    from controller.learner import LearnerConfig, OnlineLearner
+
+    game = GAMES["attitude"]
+    M, h = 10, 0.01
+    lr = OnlineLearner(game, B, np.zeros((3, 6)), LearnerConfig(window_ticks=M))
+    zeros = np.zeros(3)
+    for k in range(3 * M + 1):
+        y = np.array([0.0, 0.0, 3.05 if k == M + 4 else 0.1])  # one tick of the second window near π
+        lr.ingest_tick(k * h, y, zeros, zeros, np.zeros((2, 3)), np.zeros((len(GAUSS_NODES), 3, 3)), wrap=(2,))
+    assert (lr.windows, lr.dropped_windows) == (2, 1)
+    assert [p.t0[0] for p in lr._parts] == pytest.approx([0.0, 2 * M * h])
+
+
 def test_sub_tick_quadrature_matches_the_exact_integrals_of_a_known_flight():
     """From 100-Hz samples and held inputs only, the window integrals ∫ξξᵀ, ∫uξᵀ, ∫vξᵀ, ∫ξᵀQξ match
     those of the true continuous trajectory (integrated at 10 kHz with the true v) to ~1e-5."""
