@@ -422,9 +422,9 @@ def _write_item(log: FlightLog, estimates, prev, item: tuple):  # noqa: ANN001, 
             data = log_json.v_estimate(prev[0], v[0], e1, e2)
             if data is not None:
                 log._write(log._channel("/controller/v_estimate", _V_ESTIMATE), data, item[2])
-            else:
-                log._record("/controller/v_estimate", "uav.controller.VEstimate",
-                            {"t0": prev[0], "t1": v[0], "v1": e1, "v2": e2}, item[2])
+            else:  # (a value not finite: json's own encoding)
+                log._json("/controller/v_estimate", _V_ESTIMATE, {"t0": prev[0], "t1": v[0], "v1": e1, "v2": e2},
+                          item[2])
         return (v[0], a[9:15], a[15:21], a[21:24], a[24:27])
     elif kind == "status":
         log._record("/controller/status", "uav.controller.Status", item[1], item[2])
@@ -524,9 +524,7 @@ class ProcessFlightLog:
             del self._backlog[:n]
 
     def frame(self, direction: str, msg, raw: bytes, t_ns: int | None = None) -> None:  # noqa: ANN001
-        raw = loggable_frame(raw)  # no key material or signatures cross into the writer process
-        if raw is not None:
-            self._put(("frame", direction, raw, time.time_ns() if t_ns is None else t_ns))
+        self.frames([(direction, msg, raw, time.time_ns() if t_ns is None else t_ns)])
 
     def frames(self, tapped: list[tuple]) -> None:
         """:meth:`frame` of each ``(direction, msg, raw, t_ns)`` (a link's tap hands them over so)."""
