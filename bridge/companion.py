@@ -218,16 +218,16 @@ class Companion:
     def _setpoints(self, stamp_ms: int, thrust_norm: float, euler_enu: np.ndarray, torque: np.ndarray | None) -> None:
         q = frames.euler_enu_flu_to_quat_ned_frd(*euler_enu)  # (floats: no array in between, the same bits)
         sys_, comp = self._target()
-        msgs = []
+        items = []  # (message class, its constructor's arguments): packed without making the messages
         if torque is not None:
             tmax = self.cfg.torque_max or (1.0, 1.0, 1.0)
             # FLU -> FRD, normalised and clipped to -1..1, in floats (as numpy would, to the bit: a finite output)
             ctl = [min(max(v / float(m), -1.0), 1.0) for v, m in zip(frames.flu_to_frd_floats(*torque), tmax)]
-            msgs.append(mavlink2.MAVLink_set_actuator_control_target_message(
-                stamp_ms * 1000, 0, sys_, comp, [ctl[0], ctl[1], ctl[2], thrust_norm, 0, 0, 0, 0]))
-        msgs.append(mavlink2.MAVLink_set_attitude_target_message(
-            stamp_ms, sys_, comp, 0b00000111, q, 0.0, 0.0, 0.0, thrust_norm))
-        self.link.send(*msgs)
+            items.append((mavlink2.MAVLink_set_actuator_control_target_message,
+                          (stamp_ms * 1000, 0, sys_, comp, [ctl[0], ctl[1], ctl[2], thrust_norm, 0, 0, 0, 0])))
+        items.append((mavlink2.MAVLink_set_attitude_target_message,
+                      (stamp_ms, sys_, comp, 0b00000111, q, 0.0, 0.0, 0.0, thrust_norm)))
+        self.link.send_fields(items)
 
     def _neutral(self, stamp_ms: int, euler_enu: np.ndarray) -> None:
         hover = self.cfg.hover_thrust if self.cfg.hover_thrust is not None else 0.5
@@ -608,6 +608,9 @@ class Companion:
         self._last_tel = now
         self._last_tick_ms = stamp
         self._used = (att.time_boot_ms, pos.time_boot_ms)
+        if self.phase is Phase.FLY:
+            self._fly_tick(stamp, att, pos, now)
+            return
         euler = frames.euler_ned_frd_to_enu_flu(np.array([att.roll, att.pitch, att.yaw]))
         if self.phase is Phase.STREAM:
             self._stream_start_ms = stamp if self._stream_start_ms is None else self._stream_start_ms
@@ -628,8 +631,6 @@ class Companion:
                 self._command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
             else:
                 self._neutral(stamp, euler)
-        elif self.phase is Phase.FLY:
-            self._fly_tick(stamp, att, pos, now)
 
     def prearm_state(self) -> str:
         """What the vehicle says stands in the way of arming: its latest pre-arm STATUSTEXT (ArduPilot's

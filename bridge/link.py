@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.framing import FrameStats, make_mav, pack_frames, parse_datagram
+from bridge.framing import FrameStats, make_mav, pack_field_frames, pack_frames, parse_datagram
 
 ONBOARD_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -100,6 +100,11 @@ class MavLink:
             now = time.time_ns()
             self._tapped.extend(("out", msg, raw, now) for msg, raw in zip(msgs, parts))
 
+    def send_fields(self, items: list[tuple[type, tuple]]) -> None:
+        """:meth:`send` of ``cls(*fields)`` for each ``(cls, fields)`` (the constructor's order). A UDP link
+        packs them without making the messages (the same bytes; a tap gets None for each message)."""
+        self.send(*[cls(*fields) for cls, fields in items])
+
     def flush_taps(self) -> None:
         """Hand the frames kept and sent since the last call to the tap, in their order, each with the
         time it arrived or left [ns]. Every ``recv`` starts with it; the companion calls it after a tick's
@@ -174,6 +179,21 @@ class UdpLink(MavLink):
         if dest is None:
             return  # udpin before the vehicle is known: nowhere to send yet
         self._send(msgs, lambda buf: self.sock.sendto(buf, dest))
+
+    def send_fields(self, items: list[tuple[type, tuple]]) -> None:
+        dest = self.vehicle.address if self.vehicle is not None else self.remote
+        if dest is None:
+            return
+        parts = pack_field_frames(self.mav, items)
+        try:
+            self.sock.sendto(b"".join(parts), dest)
+            self.stats.frames_sent += len(parts)
+        except OSError:
+            self.stats.send_errors += 1
+            return
+        if self.tap is not None:
+            now = time.time_ns()
+            self._tapped.extend(("out", None, raw, now) for raw in parts)
 
     def close(self) -> None:
         self.flush_taps()

@@ -107,6 +107,49 @@ def test_the_link_follows_only_the_vehicle_it_locked_onto():
             s.close()
 
 
+@pytest.mark.parametrize("key", [None, bytes(range(32))], ids=["unsigned", "signed"])
+def test_send_fields_sends_and_taps_what_send_of_the_messages_would(key):
+    """The companion's setpoints go out through send_fields (no messages made on an unsigned link): the
+    datagram and the frames a log's tap gets are those of send() of the same messages, sequence numbers
+    (and signatures) included."""
+    items = [(m2.MAVLink_set_actuator_control_target_message, (123_000, 0, 1, 1, [0.25, -1.0, 1e-3, 0.5, 0, 0, 0, 0])),
+             (m2.MAVLink_set_attitude_target_message, (123, 1, 1, 7, [0.9, 0.1, -0.3, 0.2], 0.0, 0.0, 0.0, 0.5))]
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    datagrams, taps = [], []
+    try:
+        for how in ("send", "send_fields"):
+            link = UdpLink(("127.0.0.1", 0), rx.getsockname(), 245, 191, signing_key=key)
+            if key is not None:
+                link.mav.signing.timestamp = 1  # both links sign at the same clock
+                link.mav.signing.sign_outgoing = True
+            tapped = []
+            link.tap = tapped.extend
+            try:
+                if how == "send":
+                    link.send(*[cls(*fields) for cls, fields in items])
+                else:
+                    link.send_fields(items)
+                link.flush_taps()
+                datagrams.append(rx.recvfrom(1000)[0])
+                taps.append([raw for _, _, raw, _ in tapped])
+                assert link.stats.frames_sent == 2 and link.mav.seq == 2
+            finally:
+                link.close()
+    finally:
+        rx.close()
+    assert b"".join(taps[1]) == datagrams[1] and b"".join(taps[0]) == datagrams[0]
+    if key is None:
+        assert datagrams[1] == datagrams[0]
+    else:  # signed at the wall clock's timestamp: the same frames under their signatures, each one valid
+        from bridge.framing import FrameStats, loggable_frame, make_mav, parse_datagram
+
+        assert [loggable_frame(r) for r in taps[1]] == [loggable_frame(r) for r in taps[0]]
+        for d in datagrams:
+            st = FrameStats()
+            got = parse_datagram(make_mav(1, 1, key), d, st)
+            assert [m.get_type() for m in got] == ["SET_ACTUATOR_CONTROL_TARGET", "SET_ATTITUDE_TARGET"], st
 
 
 def test_weights_out_then_in_and_a_named_reference(tmp_path):

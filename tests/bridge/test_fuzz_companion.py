@@ -104,6 +104,9 @@ class FakeLink:
                         name.encode(), self.answers[name], m2.MAV_PARAM_TYPE_REAL32, len(PARAMS), 0)))
         self.sent.extend(msgs)
 
+    def send_fields(self, items: list[tuple[type, tuple]]) -> None:
+        self.send(*[cls(*fields) for cls, fields in items])
+
     def recv(self, timeout: float) -> list[m2.MAVLink_message]:
         out, self.inbox = self.inbox, []
         return out
