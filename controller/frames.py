@@ -89,7 +89,7 @@ def rotation_to_euler(R: np.ndarray) -> np.ndarray:
 
 def euler_to_quaternion(eul: np.ndarray) -> np.ndarray:
     """ZYX Euler angles [rad] -> unit quaternion [w, x, y, z] (body -> world)."""
-    return np.array(euler_to_quaternion_floats(*eul))
+    return np.array(euler_to_quaternion_floats(*np.asarray(eul, dtype=float).tolist()))  # (the same floats)
 
 
 def euler_to_quaternion_floats(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:

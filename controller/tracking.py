@@ -284,8 +284,9 @@ class GameTheoreticController:
             self._started = True
         else:
             self.filter.advance()
-        att_ref = np.array([self.filter.x[0], self.filter.x[1], ref.yaw])
-        att_rate_ref = np.array([self.filter.xdot[0], self.filter.xdot[1], ref.yaw_rate])
+        (r0, r1), (rd0, rd1) = self.filter.x.tolist(), self.filter.xdot.tolist()
+        att_ref = np.array([r0, r1, ref.yaw])
+        att_rate_ref = np.array([rd0, rd1, ref.yaw_rate])
         self.filter.set(np.array([vc.roll, vc.pitch]))
         # ---- attitude game
         e_att = tel.euler - att_ref
@@ -293,7 +294,7 @@ class GameTheoreticController:
         euler_rates = tel.euler_rates
         xi2 = np.concatenate([e_att, euler_rates - att_rate_ref])
         u2 = -self.K[1] @ xi2 + self.exploration[1](tel.t)
-        att_acc_ref = np.array([*self.filter.xddot, ref.yaw_acc])
+        att_acc_ref = np.array([*self.filter.xddot.tolist(), ref.yaw_acc])
         extra2 = np.zeros(3)
         if c.feedforward:  # cancel the reference part of v₂ = -K_ϑ ϑ̇_r - J ϑ̈_r + d_ϑ
             extra2 += self._Kt * att_rate_ref + self._J * att_acc_ref

@@ -143,6 +143,7 @@ class _KernelPlant:
         self.aux = np.zeros(6)
         self._cmd = np.zeros(12)
         self._zero_dist: dict[int, np.ndarray] = {}  # physics steps -> d = 0 at their stage times (read only)
+        self._stage_offsets: dict[int, np.ndarray] = {}  # physics steps -> the RK4 stage times after t [s]
         self.t = 0.0
         self.reset(InitialState())
 
@@ -179,7 +180,10 @@ class _KernelPlant:
             if dist is None:
                 dist = self._zero_dist[n] = np.zeros((2 * n + 1, 6))
         else:
-            dist = disturbance.sample(t_scenario + np.arange(2 * n + 1) * (0.5 * self.h))
+            offsets = self._stage_offsets.get(n)
+            if offsets is None:
+                offsets = self._stage_offsets[n] = np.arange(2 * n + 1) * (0.5 * self.h)
+            dist = disturbance.sample(t_scenario + offsets)
         self._kernel(self.x, command.pack(self._cmd), self.integ, dist, self.prm, self.h, n, self.aux)
         self.t += n * self.h
 
