@@ -210,6 +210,10 @@ def parse_datagram(mav: mavlink2.MAVLink, data: bytes, st,  # noqa: ANN001
     garbage_bytes, bad_crc, bad_signature, bad_frames, unknown_messages, frames) and skipped. Frames of
     the period messages whose ids are in ``unread`` are checked, counted and returned as
     :class:`bridge.hot_frames.Unread` (their fields undecoded)."""
+    fast = hot_frames.parse(mav, data, unread)  # a period's datagram: every frame hot, whole and sound
+    if fast is not None:
+        st.frames += len(fast)
+        return fast
     return _parse(mav, data, st, stream=False, unread=unread)[0]
 
 

@@ -118,6 +118,31 @@ def pack_fields(mav: mavlink2.MAVLink, cls: type, *fields) -> bytes | None:  # n
     return _frame(mav, p, _wire(p, p.to_wire(fields)))[0]
 
 
+def parse(mav: mavlink2.MAVLink, data: bytes, unread: frozenset[int] = frozenset()) -> list | None:
+    """:func:`bridge.framing.parse_datagram`'s messages for a datagram made only of whole unsigned MAVLink 2
+    frames of hot messages whose CRCs hold (those whose ids are in ``unread`` as :class:`Unread`), in one
+    pass; None for any other datagram, which the general parser then reads from its start."""
+    if mav.signing.secret_key is not None:
+        return None
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] != 0xFD or n - i < 12 or data[i + 2] != 0:
+            return None
+        end = i + 12 + data[i + 1]
+        mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        p = PLANS.get(mid)
+        if p is None or end > n:
+            return None
+        crc = data[end - 2] | data[end - 1] << 8
+        if crc16(data[i + 1 : end - 2] + p.crc_extra, 0xFFFF) != crc:
+            return None
+        frame = data[i:end]
+        out.append(Unread(bytes(frame), p.cls.msgname) if mid in unread else _message(p, mid, crc, frame))
+        i = end
+    return out
+
+
 class BadCrc(Exception):
     """The frame's CRC does not match its contents."""
 
@@ -187,7 +212,11 @@ def decode(mav: mavlink2.MAVLink, frame: bytes) -> mavlink2.MAVLink_message | No
     checked = _checked(mav, frame)
     if checked is None:
         return None
-    p, mid, crc = checked
+    return _message(*checked, frame)
+
+
+def _message(p: _Plan, mid: int, crc: int, frame: bytes) -> mavlink2.MAVLink_message:
+    """The message of one checked frame (see :func:`decode`)."""
     mlen = frame[1]
     size = p.body.size
     payload = frame[10 : 10 + mlen]

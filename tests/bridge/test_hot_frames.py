@@ -170,3 +170,42 @@ def test_a_field_named_id_is_not_the_message_id():
     frame = hot_frames.pack(make_mav(1, 1), imu)
     assert frame == m2.MAVLink_highres_imu_message(*[getattr(imu, f) for f in imu.fieldnames]).pack(make_mav(1, 1))
     assert hot_frames.decode(make_mav(2, 2), frame).get_type() == "HIGHRES_IMU"
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data(), n=st.integers(1, 6), damage=st.sampled_from(["none", "flip", "cut", "garbage", "heartbeat"]),
+       lazy=st.booleans())
+def test_a_whole_datagram_in_one_pass_is_the_framers_reading_of_it(data, n, damage, lazy):  # noqa: ANN001
+    """hot_frames.parse (the one-pass reading of a datagram of hot frames) gives what the framer's frame-by-frame
+    path gives, messages and counts; a datagram it cannot take whole (a flipped bit, a cut, garbage, another
+    message) is left to the framer (None)."""
+    from bridge import framing
+
+    msgs = [data.draw(_message(data.draw(st.sampled_from(hot_frames.HOT)))) for _ in range(n)]
+    raw = bytearray(pack(make_mav(1, 1), *msgs))
+    if damage == "flip":
+        k = data.draw(st.integers(0, len(raw) - 1))
+        raw[k] ^= 1 << data.draw(st.integers(0, 7))
+    elif damage == "cut":
+        del raw[data.draw(st.integers(1, len(raw) - 1)):]
+    elif damage == "garbage":
+        raw += b"\x00\xfd\x01"
+    elif damage == "heartbeat":
+        raw += m2.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3).pack(make_mav(1, 1))
+    raw = bytes(raw)
+    unread = frozenset({m2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, m2.MAVLINK_MSG_ID_HIGHRES_IMU}) if lazy else frozenset()
+    fast = hot_frames.parse(make_mav(2, 2), raw, unread)
+    if damage == "none":
+        assert fast is not None and len(fast) == n
+    elif damage in ("garbage", "heartbeat"):
+        assert fast is None
+    a, b = FrameStats(), FrameStats()
+    got = parse_datagram(make_mav(2, 2), raw, a, unread)
+    want = framing._parse(make_mav(2, 2), raw, b, stream=False, unread=unread)[0]
+    assert vars(a) == vars(b)
+    assert [type(m) for m in got] == [type(m) for m in want]
+    for g, w in zip(got, want):
+        if isinstance(w, hot_frames.Unread):
+            assert (g._frame, g._name) == (w._frame, w._name)
+        else:
+            _attrs_equal(g, w)
