@@ -37,6 +37,15 @@ class PolynomialBasis:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """φ(x) for x of shape (dim,) -> (size,), or (k, dim) -> (k, size)."""
         x = np.asarray(x, dtype=float)
+        if x.ndim == 1:  # one point: the same products in floats (a float64 product is IEEE's in both)
+            v = x.tolist()
+            out = []
+            for t in self.terms:
+                p = v[t[0]]
+                for i in t[1:]:
+                    p = p * v[i]
+                out.append(p)
+            return np.array(out)
         cols = []
         for t in self.terms:
             v = x[..., t[0]]

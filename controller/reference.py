@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -29,9 +29,28 @@ class ReferenceSample:
 
 class Trajectory(Protocol):
     """Template: ``sample(t)`` at scenario time t [s], a function of t alone (the controller may sample
-    a period ahead, and samples the nodes inside each period for its learners)."""
+    a period ahead, and samples the nodes inside each period for its learners). A trajectory may also
+    have ``nodes(times) -> NodeSamples``, the same numbers in one step (see :func:`at_nodes`)."""
 
     def sample(self, t: float) -> ReferenceSample: ...
+
+
+class NodeSamples(NamedTuple):
+    """A trajectory at a few instants (the learners' quadrature nodes inside a period): ``translation``
+    (k, 3, 3) rows pos [m], vel [m/s], acc [m/s²] (ENU); ``yaw`` (k, 3): ψ [rad], ψ̇ [rad/s], ψ̈ [rad/s²]."""
+
+    translation: np.ndarray
+    yaw: np.ndarray
+
+
+def at_nodes(trajectory: Trajectory, times: list[float]) -> NodeSamples:
+    """``trajectory`` at each of ``times`` [s]: its own ``nodes(times)`` where it has one (the numbers of its
+    ``sample``, computed in one step), else from ``sample`` at each."""
+    own = getattr(trajectory, "nodes", None)
+    if own is not None:
+        return own(times)
+    s = [trajectory.sample(t) for t in times]
+    return NodeSamples(np.array([[r.pos, r.vel, r.acc] for r in s]), np.array([[r.yaw, r.yaw_rate, r.yaw_acc] for r in s]))
 
 
 @dataclass(frozen=True)
@@ -57,6 +76,18 @@ class FigureEight:
             yaw_rate=-w * math.sin(w * t),
             yaw_acc=-w * w * math.cos(w * t),
         )
+
+    def nodes(self, times: list[float]) -> NodeSamples:
+        """:meth:`sample` at each of ``times`` [s] as :class:`NodeSamples` (the same arithmetic, in floats)."""
+        a, b, tx, ty, h, w = self.a, self.b, self.tx, self.ty, self.height, self.yaw_freq
+        translation, yaw = [], []
+        for t in times:
+            sx, cx = math.sin(t / tx), math.cos(t / tx)
+            sy, cy = math.sin(t / ty), math.cos(t / ty)
+            translation.append([[a * sx, b * sy, h], [a * cx / tx, b * cy / ty, 0.0],
+                                [-a * sx / tx**2, -b * sy / ty**2, 0.0]])
+            yaw.append([math.cos(w * t), -w * math.sin(w * t), -w * w * math.cos(w * t)])
+        return NodeSamples(np.array(translation, dtype=float), np.array(yaw, dtype=float))
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.linalg as sla
 
-from controller import frames, known_terms
+from controller import frames, known_terms, reference
 from controller.attitude_filter import CommandFilter
 from controller.calm_gate import CalmGate
 from controller.bases import linear_basis, quadratic_basis
@@ -345,7 +345,7 @@ class GameTheoreticController:
         self.learner_restarts = []
         if c.learn and not all(lr.done for lr in self.learners):
             offsets = c.dt * GAUSS_NODES
-            nodes = [self.trajectory.sample(tel.t + o) for o in offsets]
+            nodes = reference.at_nodes(self.trajectory, [tel.t + o for o in offsets.tolist()])
             for i, lr in enumerate(self.learners):
                 if lr.done:
                     self.exploration[i].stop(tel.t)  # learned, or gave up: exploring further is only cost
@@ -353,17 +353,16 @@ class GameTheoreticController:
                         self.gate.retire(i)  # the other game's windows must not wait for its blocks
                     continue
                 if i == 0:
-                    ref_t = np.stack([ref.pos, ref.vel])
-                    ref_n = np.array([[r.pos, r.vel, r.acc] for r in nodes])
+                    ref_t = np.array([ref.pos, ref.vel])
+                    ref_n = nodes.translation
                     if self.model_free:  # the input the plant got over the last tick, everything included
                         args = (tel.t, tel.position, tel.velocity, self._realised_u1(tel, euler_rates, i), ref_t, ref_n, ())
                     else:  # feedforward and compensation are booked on v
                         args = (tel.t, tel.position, tel.velocity, vc.u1_applied - extra1, ref_t, ref_n, ())
                 else:
                     inside = self.filter.inside(offsets)  # (G, 3, 2): roll/pitch, their rates and accelerations
-                    yaw_n = np.array([[r.yaw, r.yaw_rate, r.yaw_acc] for r in nodes])  # (G, 3)
-                    ref_n = np.concatenate([inside, yaw_n[:, :, None]], axis=2)
-                    ref_t = np.stack([att_ref, att_rate_ref])
+                    ref_n = np.concatenate([inside, nodes.yaw[:, :, None]], axis=2)
+                    ref_t = np.array([att_ref, att_rate_ref])
                     if self.model_free:
                         args = (tel.t, tel.euler, euler_rates, self._realised_u2(tel, euler_rates, i), ref_t, ref_n, (2,))
                     else:

@@ -96,6 +96,37 @@ def test_the_filters_values_inside_a_tick_are_its_array_form_to_the_bit():
         assert np.array_equal(f.inside(offsets), want)
 
 
+@pytest.mark.parametrize("traj", [FigureEight(), FigureEight(a=3, b=7.5, tx=4, ty=9.5, height=2, yaw_freq=1.3)],
+                         ids=["paper", "other"])
+def test_a_figure_eights_nodes_are_its_samples_to_the_bit(traj):
+    """FigureEight.nodes (the learners' quadrature nodes in one step, in floats) against sample() at each
+    node, which the generic path of reference.at_nodes stacks; and a trajectory without nodes() takes it."""
+    from controller.reference import at_nodes
+
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        times = (rng.uniform(-5.0, 400.0) + 0.01 * GAUSS_NODES).tolist()
+        got, want = traj.nodes(times), at_nodes(Circle(), times)  # (Circle: no nodes(), the generic path)
+        s = [traj.sample(t) for t in times]
+        assert np.array_equal(got.translation, np.array([[r.pos, r.vel, r.acc] for r in s]))
+        assert np.array_equal(got.yaw, np.array([[r.yaw, r.yaw_rate, r.yaw_acc] for r in s]))
+        c = [Circle().sample(t) for t in times]
+        assert np.array_equal(want.translation, np.array([[r.pos, r.vel, r.acc] for r in c]))
+        assert got.translation.shape == (3, 3, 3) and got.yaw.shape == (3, 3)
+
+
+def test_a_basis_at_one_point_is_its_row_of_many_points_to_the_bit():
+    """A basis evaluated at one point (in floats) equals its numpy evaluation of that point as a row."""
+    from controller.bases import PolynomialBasis
+
+    rng = np.random.default_rng(9)
+    for basis in (PolynomialBasis(6, (2,)), PolynomialBasis(6, (1,)), PolynomialBasis(3, (1, 2, 3))):
+        for _ in range(500):
+            x = rng.normal(size=basis.dim) * rng.choice([1e-3, 1.0, 1e3])
+            assert np.array_equal(basis(x), basis(x[None, :])[0])
+            assert basis(x).shape == (basis.size,) and basis(x).dtype == np.float64
+
+
 def test_command_filter_is_the_exact_solution_of_its_ode():
     f = CommandFilter(omega=20.0, dt=0.01)
     f.reset(np.array([0.1, -0.2]))
