@@ -89,10 +89,13 @@ class MavLink:
 
     def _send(self, msgs: tuple, write) -> None:  # noqa: ANN001 - write(bytes) of the transport
         """Pack (one write for all frames), count, and hand every frame sent to the tap."""
-        parts = pack_frames(self.mav, *msgs)
+        self._write(pack_frames(self.mav, *msgs), msgs, write)
+
+    def _write(self, parts: list[bytes], msgs, write) -> None:  # noqa: ANN001 - msgs: the messages or Nones
+        """Write packed frames in one call, count them, and hand each (with its message) to the tap."""
         try:
             write(b"".join(parts))
-            self.stats.frames_sent += len(msgs)
+            self.stats.frames_sent += len(parts)
         except OSError:
             self.stats.send_errors += 1
             return
@@ -184,16 +187,7 @@ class UdpLink(MavLink):
         dest = self.vehicle.address if self.vehicle is not None else self.remote
         if dest is None:
             return
-        parts = pack_field_frames(self.mav, items)
-        try:
-            self.sock.sendto(b"".join(parts), dest)
-            self.stats.frames_sent += len(parts)
-        except OSError:
-            self.stats.send_errors += 1
-            return
-        if self.tap is not None:
-            now = time.time_ns()
-            self._tapped.extend(("out", None, raw, now) for raw in parts)
+        self._write(pack_field_frames(self.mav, items), [None] * len(items), lambda buf: self.sock.sendto(buf, dest))
 
     def close(self) -> None:
         self.flush_taps()
