@@ -49,7 +49,8 @@ UNREAD = frozenset({mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLIN
 _ATTITUDE_FIELDS = attrgetter("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
 _POSITION_FIELDS = attrgetter("x", "y", "z", "vx", "vy", "vz")
 #: ATTITUDE angles are -pi..pi (pitch -pi/2..pi/2); a yaw of 0..2pi is taken too (it is wrapped)
-_ATTITUDE_LIMITS = {"roll": math.pi, "pitch": math.pi / 2, "yaw": 2 * math.pi}
+#: (position in _ATTITUDE_FIELDS, |limit| [rad]) of the angles: their MAVLink ranges, float32 rounding allowed
+_ATTITUDE_LIMITS = ((0, math.pi + 1e-3), (1, math.pi / 2 + 1e-3), (2, 2 * math.pi + 1e-3))
 
 
 class Phase(Enum):
@@ -235,12 +236,11 @@ class Companion:
 
     # ------------------------------------------------------------------ input
     def _fresh(self, last, msg, fields: attrgetter,  # noqa: ANN001
-               limits: dict[str, float] | None = None) -> bool:
-        """A telemetry sample is used only if finite, within ``limits`` (|field| <= limit, e.g. the
-        MAVLink range of an angle, with float32 rounding allowed) and not older than the last one
-        (counted)."""
-        if not all(map(math.isfinite, fields(msg))) or (limits and any(
-                abs(getattr(msg, f)) > lim + 1e-3 for f, lim in limits.items())):
+               limits: tuple[tuple[int, float], ...] = ()) -> bool:
+        """A telemetry sample is used only if finite, within ``limits`` (|the k-th field| <= limit for each
+        (k, limit), e.g. the MAVLink range of an angle) and not older than the last one (counted)."""
+        values = fields(msg)
+        if not all(map(math.isfinite, values)) or any(abs(values[k]) > lim for k, lim in limits):
             self.telemetry_dropped += 1
             return False
         if last is not None and msg.time_boot_ms < last.time_boot_ms:
@@ -256,6 +256,8 @@ class Companion:
         v = self.link.vehicle
         if v is not None and msg.get_srcComponent() != v.compid:
             return  # a camera, gimbal or companion of the same system: not the autopilot
+        if mid in UNREAD:
+            return  # (their fields are never read; the log has their bytes)
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             self.hb = msg
             self._check_mode(msg)

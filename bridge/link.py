@@ -166,15 +166,22 @@ class UdpLink(MavLink):
                 continue
             self.stats.datagrams += 1
             self.stats.bytes += len(data)
+            v = self.vehicle
+            locked = v is not None and addr == v.address  # from the locked vehicle's address: _filter is its sysid
             for msg in parse_datagram(self.mav, data, self.stats, self.unread):
-                if self.remote is not None and self.vehicle is None and addr != self.remote:
+                if locked:
+                    if msg.get_srcSystem() != v.sysid:
+                        self.stats.foreign += 1
+                        continue
+                elif self.remote is not None and self.vehicle is None and addr != self.remote:
                     self.stats.foreign += 1
                     continue
-                if self._filter(msg, addr):
-                    out.append(msg)
-                    self.stats.accepted += 1
-                    if self.tap is not None:
-                        self._tapped.append(("in", msg, msg.get_msgbuf(), time.time_ns()))
+                elif not self._filter(msg, addr):
+                    continue
+                out.append(msg)
+                self.stats.accepted += 1
+                if self.tap is not None:
+                    self._tapped.append(("in", msg, msg.get_msgbuf(), time.time_ns()))
         return out
 
     def send(self, *msgs: mavlink2.MAVLink_message) -> None:

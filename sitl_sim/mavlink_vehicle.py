@@ -100,7 +100,7 @@ def decode_actuator_target(msg: mavlink2.MAVLink_set_actuator_control_target_mes
     c = [float(v) for v in msg.controls[:4]]
     if not finite(*c):
         return "actuator controls not finite"
-    if max(abs(v) for v in c[:3]) > 1.0 or not 0.0 <= c[3] <= 1.0:
+    if max(abs(c[0]), abs(c[1]), abs(c[2])) > 1.0 or not 0.0 <= c[3] <= 1.0:
         return f"actuator controls {c} outside -1..1 / thrust 0..1"
     torque = np.array(frames.frd_to_flu_floats(*c[:3]))
     return OffboardSetpoint("actuator", int(msg.time_usec // 1000), thrust=c[3], torque=torque)

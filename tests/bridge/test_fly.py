@@ -94,6 +94,9 @@ def test_the_link_follows_only_the_vehicle_it_locked_onto():
         intruder.sendto(hb.pack(mav_i), ("127.0.0.1", port))
         assert link.recv(0.5) == []
         assert link.stats.foreign == 2 and link.stats.garbage_bytes > 0
+        # from the vehicle's own address, another system's frame (a bridge forwarding it) is foreign too
+        vehicle.sendto(hb.pack(m2.MAVLink(None, 7, 1)) + hb.pack(mav_v), ("127.0.0.1", port))
+        assert [m.get_srcSystem() for m in link.recv(1.0)] == [1] and link.stats.foreign == 3
         link.send(m2.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5))
         vehicle.settimeout(1.0)
         data, src = vehicle.recvfrom(1000)
