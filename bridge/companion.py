@@ -48,8 +48,8 @@ UNREAD = frozenset({mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLIN
 #: the telemetry fields the control loop reads, each message's in one step
 _ATTITUDE_FIELDS = attrgetter("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
 _POSITION_FIELDS = attrgetter("x", "y", "z", "vx", "vy", "vz")
-#: ATTITUDE angles are -pi..pi (pitch -pi/2..pi/2); a yaw of 0..2pi is taken too (it is wrapped)
-#: (position in _ATTITUDE_FIELDS, |limit| [rad]) of the angles: their MAVLink ranges, float32 rounding allowed
+#: (position in _ATTITUDE_FIELDS, |limit| [rad]) of the angles: their MAVLink ranges (pitch ±pi/2, roll ±pi,
+#: yaw ±pi or 0..2pi, which is wrapped), float32 rounding allowed
 _ATTITUDE_LIMITS = ((0, math.pi + 1e-3), (1, math.pi / 2 + 1e-3), (2, 2 * math.pi + 1e-3))
 
 

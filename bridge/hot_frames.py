@@ -122,22 +122,20 @@ def parse(mav: mavlink2.MAVLink, data: bytes, unread: frozenset[int] = frozenset
     """:func:`bridge.framing.parse_datagram`'s messages for a datagram made only of whole unsigned MAVLink 2
     frames of hot messages whose CRCs hold (those whose ids are in ``unread`` as :class:`Unread`), in one
     pass; None for any other datagram, which the general parser then reads from its start."""
-    if mav.signing.secret_key is not None:
-        return None
     out = []
     i, n = 0, len(data)
     while i < n:
-        if data[i] != 0xFD or n - i < 12 or data[i + 2] != 0:
-            return None
-        end = i + 12 + data[i + 1]
-        mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        p = PLANS.get(mid)
-        if p is None or end > n:
-            return None
-        crc = data[end - 2] | data[end - 1] << 8
-        if crc16(data[i + 1 : end - 2] + p.crc_extra, 0xFFFF) != crc:
+        end = i + 12 + data[i + 1] if n - i >= 12 else n + 1
+        if end > n:
             return None
         frame = data[i:end]
+        try:
+            checked = _checked(mav, frame)
+        except BadCrc:
+            return None
+        if checked is None:
+            return None
+        p, mid, crc = checked
         out.append(Unread(bytes(frame), p.cls.msgname) if mid in unread else _message(p, mid, crc, frame))
         i = end
     return out

@@ -87,6 +87,24 @@ class MavLink:
             return False
         return True
 
+    def _keep(self, msgs: list, addr: object, out: list) -> None:
+        """Append to ``out`` the frames of ``msgs`` (one read, from ``addr``; None: a stream's) that
+        :meth:`_filter` keeps, counted and handed to the tap. From the locked vehicle's own address only
+        the sysid is left to test, so that is all that is tested."""
+        v = self.vehicle
+        locked = v is not None and (addr is None or addr == v.address)
+        for msg in msgs:
+            if locked:
+                if msg.get_srcSystem() != v.sysid:
+                    self.stats.foreign += 1
+                    continue
+            elif not self._filter(msg, addr):
+                continue
+            out.append(msg)
+            self.stats.accepted += 1
+            if self.tap is not None:
+                self._tapped.append(("in", msg, msg.get_msgbuf(), time.time_ns()))
+
     def _send(self, msgs: tuple, write) -> None:  # noqa: ANN001 - write(bytes) of the transport
         """Pack (one write for all frames), count, and hand every frame sent to the tap."""
         self._write(pack_frames(self.mav, *msgs), msgs, write)
@@ -166,35 +184,28 @@ class UdpLink(MavLink):
                 continue
             self.stats.datagrams += 1
             self.stats.bytes += len(data)
-            v = self.vehicle
-            locked = v is not None and addr == v.address  # from the locked vehicle's address: _filter is its sysid
-            for msg in parse_datagram(self.mav, data, self.stats, self.unread):
-                if locked:
-                    if msg.get_srcSystem() != v.sysid:
-                        self.stats.foreign += 1
-                        continue
-                elif self.remote is not None and self.vehicle is None and addr != self.remote:
-                    self.stats.foreign += 1
-                    continue
-                elif not self._filter(msg, addr):
-                    continue
-                out.append(msg)
-                self.stats.accepted += 1
-                if self.tap is not None:
-                    self._tapped.append(("in", msg, msg.get_msgbuf(), time.time_ns()))
+            msgs = parse_datagram(self.mav, data, self.stats, self.unread)
+            if self.remote is not None and self.vehicle is None and addr != self.remote:
+                self.stats.foreign += len(msgs)  # udpout: only the address we send to may become the vehicle
+                continue
+            self._keep(msgs, addr, out)
         return out
 
-    def send(self, *msgs: mavlink2.MAVLink_message) -> None:
+    def _to(self):  # noqa: ANN202
+        """The write of one datagram to the vehicle (or the remote udpout sends to); None before either is known
+        (udpin: nowhere to send yet)."""
         dest = self.vehicle.address if self.vehicle is not None else self.remote
-        if dest is None:
-            return  # udpin before the vehicle is known: nowhere to send yet
-        self._send(msgs, lambda buf: self.sock.sendto(buf, dest))
+        return None if dest is None else (lambda buf: self.sock.sendto(buf, dest))
+
+    def send(self, *msgs: mavlink2.MAVLink_message) -> None:
+        write = self._to()
+        if write is not None:
+            self._send(msgs, write)
 
     def send_fields(self, items: list[tuple[type, tuple]]) -> None:
-        dest = self.vehicle.address if self.vehicle is not None else self.remote
-        if dest is None:
-            return
-        self._write(pack_field_frames(self.mav, items), [None] * len(items), lambda buf: self.sock.sendto(buf, dest))
+        write = self._to()
+        if write is not None:
+            self._write(pack_field_frames(self.mav, items), [None] * len(items), write)
 
     def close(self) -> None:
         self.flush_taps()
@@ -233,11 +244,7 @@ class MavutilLink(MavLink):
                 self.stats.bad_frames += 1
                 continue
             self.stats.frames += 1
-            if self._filter(msg, None):
-                out.append(msg)
-                self.stats.accepted += 1
-                if self.tap is not None:
-                    self._tapped.append(("in", msg, msg.get_msgbuf(), time.time_ns()))
+            self._keep([msg], None, out)
         return out
 
     def send(self, *msgs: mavlink2.MAVLink_message) -> None:

@@ -119,6 +119,8 @@ def telemetry_fields(state: VehicleState, t_ms: int, gravity: float,
                      wanted: Collection[int] | None = None) -> list[tuple[type, tuple]]:
     """(message class, its constructor's arguments) of ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and
     HIGHRES_IMU for the truth ``state`` (those of their ids in ``wanted`` only, in this order; None: all)."""
+    if wanted is not None and not wanted:
+        return []  # (none due: nothing computed)
     f = np.empty(19)
     kernels.ned_telemetry(state.quaternion, state.body_rates, state.position, state.velocity, state.acceleration,
                           gravity, f)

@@ -392,16 +392,15 @@ class SitlServer:
             position = self.firmware.has_local_position(self.t)
             due = [mid for mid in mv.TELEMETRY if streams.due(mid, meas.time_ms)
                    and (position or mid != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
-        items = mv.telemetry_fields(meas.state, meas.time_ms, self.vehicle.body.gravity, due) if due != [] else []
+        items = mv.telemetry_fields(meas.state, meas.time_ms, self.vehicle.body.gravity, due)
         self._unstreamed = not items
         if not items:
             return
         self._sent_ms = meas.time_ms
         self.main.send_fields(items)  # one datagram per step
         if len(self.links) > 1 and self.steps % self.cfg.gcs_decimation == 0:
-            msgs = [cls(*fields) for cls, fields in items]
             for link in self.links[1:]:
-                link.send(*msgs)
+                link.send_fields(items)
 
     def _send_heartbeat(self) -> None:
         if self.zenoh is not None:

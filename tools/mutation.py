@@ -98,8 +98,8 @@ MUTATIONS: tuple[Mutation, ...] = (
               "everything_else",)),
     Mutation("accepted-count", "the link's count of accepted frames is off by one per frame",
              "bridge/link.py",
-             "                    continue\n                out.append(msg)\n                self.stats.accepted += 1\n",
-             "                    continue\n                out.append(msg)\n                self.stats.accepted += 2\n",
+             "            out.append(msg)\n            self.stats.accepted += 1\n",
+             "            out.append(msg)\n            self.stats.accepted += 2\n",
              ("tests/bridge/test_fuzz_companion.py::test_the_link_returns_only_the_locked_vehicle_and_counts_"
               "everything_else", "tests/bridge/test_logs.py")),
     Mutation("log-drop", "the flight log drops one record of each channel (its 50th)",
