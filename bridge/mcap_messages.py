@@ -1,13 +1,13 @@
-"""MCAP Message records appended in one step: what ``mcap.writer.Writer.add_message`` does for a chunked
-writer (the file's statistics, the chunk's time range and message index, the record itself), with the
-record packed by one ``struct`` call instead of the library's field-by-field writes; :func:`batch_appender`
-takes a list of records at a time and writes each chunk's share of them in one step.
+"""MCAP Message records appended a batch at a time: what ``mcap.writer.Writer.add_message`` does for a
+chunked writer (the file's statistics, the chunk's time range and message index, the record itself), with
+each record packed by one ``struct`` call instead of the library's field-by-field writes and each chunk's
+share of a batch written in one step (:func:`batch_appender`).
 
 A log writes about twenty records per control tick, and the library's per-record Python was a large
 share of the writer process's work. The file is the library's to the byte:
 tests/bridge/test_mcap_messages.py writes the same records both ways and compares the files. This
-depends on the library's internals (mcap 1.x's ``Writer``); where they are not as expected,
-both fall back to the library's own ``add_message``.
+depends on the library's internals (mcap 1.x's ``Writer``); where they are not as expected, it
+falls back to the library's own ``add_message``.
 """
 
 from __future__ import annotations
@@ -39,15 +39,6 @@ class _Index(MessageIndex):
         stream.finish_record()
 
 
-def _widen(rec, first: bool, t: int) -> None:  # noqa: ANN001 - the library's Statistics or ChunkBuilder
-    """The time range [ns] of ``rec`` (the file's statistics, a chunk) to include ``t``, as the library does:
-    the first message sets its start."""
-    if first or t < rec.message_start_time:
-        rec.message_start_time = t
-    if t > rec.message_end_time:
-        rec.message_end_time = t
-
-
 def _internals(w: Writer):  # noqa: ANN202
     """The library's statistics, chunk builder, chunk check and chunk size, or None where not as expected."""
     st = getattr(w, "_Writer__statistics", None)
@@ -61,45 +52,19 @@ def _internals(w: Writer):  # noqa: ANN202
     return st, cb, finish, size
 
 
-def appender(w: Writer) -> Callable[[int, int, bytes, int, int], None]:
-    """``add(channel_id, log_time, data, publish_time, sequence)`` for the started, chunked writer ``w``."""
-    parts = _internals(w)
-    if parts is None:
-        return lambda channel_id, log_time, data, publish_time, sequence: w.add_message(
-            channel_id=channel_id, log_time=log_time, data=data, publish_time=publish_time, sequence=sequence)
-    st, cb, finish, _ = parts
-
-    def add(channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
-        _widen(st, st.message_count == 0, log_time)
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-        _widen(cb, cb.num_messages == 0, log_time)
-        records = cb.message_indices.get(channel_id)
-        if not records:
-            records = cb.message_indices[channel_id] = _Index(channel_id=channel_id, records=[])
-        b = cb.record_writer._buffer  # (a new buffer after every chunk)
-        records.records.append((log_time, b.tell()))
-        cb.num_messages += 1
-        b.write(_HEAD.pack(_MESSAGE, _FIXED + len(data), channel_id, sequence, log_time, publish_time))
-        b.write(data)
-        finish()
-
-    return add
-
-
 Record = tuple[int, int, bytes, int, int]  # channel id, log time [ns], data, publish time [ns], sequence
 
 
 def batch_appender(w: Writer) -> Callable[[list[Record]], None]:
-    """``add_many(records)``: :func:`appender`'s ``add`` for each record in order, with the bookkeeping
-    kept in locals and each chunk's records written in one step (the same file to the byte)."""
+    """``add_many(records)``: the library's ``add_message`` of each record in order (the file's statistics, the
+    chunk's time range and message index, the record), with the bookkeeping kept in locals and each chunk's
+    records written in one step (the same file to the byte)."""
     parts = _internals(w)
     if parts is None:
-        add = appender(w)
-
         def add_each(records: list[Record]) -> None:
-            for r in records:
-                add(*r)
+            for channel_id, log_time, data, publish_time, sequence in records:
+                w.add_message(channel_id=channel_id, log_time=log_time, data=data, publish_time=publish_time,
+                              sequence=sequence)
 
         return add_each
     st, cb, finish, chunk_size = parts

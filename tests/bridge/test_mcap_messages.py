@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from bridge.mcap_messages import appender, batch_appender
+from bridge.mcap_messages import batch_appender
 
 
 def _file(fast: bool | str, compression: CompressionType, records: list[tuple]) -> bytes:
@@ -20,17 +20,17 @@ def _file(fast: bool | str, compression: CompressionType, records: list[tuple]) 
     w.start(profile="", library="test")
     sid = w.register_schema("s", "jsonschema", b"{}")
     chans = [w.register_channel(f"/c{k}", "json", sid) for k in range(3)]
-    add = appender(w)
+    add_many = batch_appender(w)
     if fast == "batches":  # the same records handed over in batches of 0-40
-        add_many, rng, i = batch_appender(w), random.Random(3), 0
+        rng, i = random.Random(3), 0
         while i < len(records):
             k = rng.randrange(0, 41)
             add_many([(chans[c], t, data, t + 1, seq) for c, t, data, seq in records[i:i + k]])
             i += k
         records = []
     for c, t, data, seq in records:
-        if fast:
-            add(chans[c], t, data, t + 1, seq)
+        if fast:  # one record at a time
+            add_many([(chans[c], t, data, t + 1, seq)])
         else:
             w.add_message(channel_id=chans[c], log_time=t, data=data, publish_time=t + 1, sequence=seq)
     w.finish()
