@@ -3,7 +3,8 @@
 ``uav-bench sitl``: physics in process for both plants (compiled RK4 at 1 kHz, and a plain numpy
 RK4 of the paper model as the reference), and lockstep control periods per second over UDP between
 a ``uav-sitl`` process and a minimal pymavlink client, with where the time goes, each run beside the
-bare pymavlink ping-pong measured just before and after it (``tools/mavlink_ceiling.py``).
+bare pymavlink ping-pong measured just before and after it (``tools/mavlink_ceiling.py``): the loop
+issue's ceiling (both sides sleeping while they wait), and beside it the same ping-pong busy-polling.
 """
 
 from __future__ import annotations
@@ -163,20 +164,31 @@ def _median_of(runs: list[dict], key: str) -> dict:
 
 
 def _flanked(run):  # noqa: ANN001, ANN202 - run() -> its result
-    """``run()`` between two bare pymavlink ping-pongs (tools/mavlink_ceiling.py): its result and the
-    round trips per second just before and just after it."""
+    """``run()`` between bare pymavlink ping-pongs (tools/mavlink_ceiling.py): its result, and the round
+    trips per second just before and just after it, sleeping (the ceiling) and busy-polling."""
     from tools.mavlink_ceiling import ping_pong
 
-    before = ping_pong()["round_trips_per_s"]
+    def both() -> tuple[float, float]:
+        return ping_pong()["round_trips_per_s"], ping_pong(busy_poll=True)["round_trips_per_s"]
+
+    before = both()
     result = run()
-    return result, [before, ping_pong()["round_trips_per_s"]]
+    after = both()
+    return result, {"sleep": [before[0], after[0]], "busy_poll": [before[1], after[1]]}
+
+
+def _beside(rate: float, pongs: dict) -> dict:
+    """``rate`` [per s] beside the ping-pongs around it: each pair and the fraction of its mean."""
+    return {"ceiling_round_trips_per_s": pongs["sleep"], "fraction_of_ceiling": rate / float(np.mean(pongs["sleep"])),
+            "busy_poll_round_trips_per_s": pongs["busy_poll"],
+            "fraction_of_busy_poll_ping_pong": rate / float(np.mean(pongs["busy_poll"]))}
 
 
 def _beside_the_ceiling(model: str, steps: int) -> dict:
     """One lockstep run beside the ceiling; its control periods per second as a fraction of the mean of
-    the two ping-pongs around it."""
-    r, ceiling = _flanked(lambda: _lockstep(model, steps))
-    return dict(r, ceiling_round_trips_per_s=ceiling, fraction_of_ceiling=r["control_periods_per_s"] / np.mean(ceiling))
+    the two ping-pongs around it (and of the two busy-polling ones)."""
+    r, pongs = _flanked(lambda: _lockstep(model, steps))
+    return dict(r, **_beside(r["control_periods_per_s"], pongs))
 
 
 def bench_sitl(seconds: float, steps: int, repeat: int) -> dict:
@@ -271,7 +283,8 @@ def bench_loop(duration: float, repeat: int) -> dict:
     telemetry-to-setpoint latency over loopback — without logs and Zenoh, and with both (the default).
     Each flight is flanked by the bare pymavlink ping-pong (``tools/mavlink_ceiling.py``) measured just
     before and just after it, and reported as a fraction of their mean: the machine's speed drifts
-    within minutes, a ratio of neighbours does not."""
+    within minutes, a ratio of neighbours does not. The targets are the loop issue's, on its ceiling (the
+    ping-pong sleeping while it waits); the same ping-pong busy-polling is reported beside it."""
     out = {}
     for variant, extra in (("bare", ["--no-log", "--no-zenoh"]), ("mcap+zenoh", [])):
         out[variant] = _loop_runs(duration, repeat, extra)
@@ -301,23 +314,24 @@ def _loop_runs(duration: float, repeat: int, extra: list[str]) -> dict:
                 "--quiet", "--duration", f"{duration:g}", "--json", str(out), *extra]
             if not extra:
                 cmd += ["--log", str(Path(tmp) / "flight.mcap")]
-            wall, (before, after) = _flanked(lambda: _timed_run(cmd))
+            wall, pongs = _flanked(lambda: _timed_run(cmd))
             d = json.loads(out.read_text())
         ticks_per_s = d["ticks"] / d["flight_wall_s"]  # from the armed tick to the summary
-        ceiling = (before + after) / 2
         runs.append({"wall_s_launch_to_summary": wall, "realtime_factor_user_view": duration / wall,
                      "controller_realtime_factor": d["realtime_factor"], "ticks": d["ticks"],
-                     "ticks_per_s": ticks_per_s, "ceiling_round_trips_per_s": [before, after],
-                     "fraction_of_ceiling": ticks_per_s / ceiling,
+                     "ticks_per_s": ticks_per_s, **_beside(ticks_per_s, pongs),
                      "latency_median_ms": d["tick_latency_ms"]["median"], "latency_p99_ms": d["tick_latency_ms"]["p99"],
                      "J1": d["J1"], "J2": d["J2"]})
+        r = runs[-1]
         print(f"  {duration:g}-s flight {' '.join(extra) or '(log + zenoh)'}: {wall:.1f} s wall, {ticks_per_s:.0f} ticks/s "
-              f"= {runs[-1]['fraction_of_ceiling']:.2f} of the ceiling ({before:.0f} / {after:.0f} round trips/s before / "
-              f"after), latency median {runs[-1]['latency_median_ms']:.3f} ms, p99 {runs[-1]['latency_p99_ms']:.3f} ms",
-              file=sys.stderr)
+              f"= {r['fraction_of_ceiling']:.2f} of the ceiling ({'/'.join(f'{v:.0f}' for v in pongs['sleep'])} round trips/s "
+              f"before/after), {r['fraction_of_busy_poll_ping_pong']:.2f} of a busy-polling ping-pong "
+              f"({'/'.join(f'{v:.0f}' for v in pongs['busy_poll'])}), latency median {r['latency_median_ms']:.3f} ms, "
+              f"p99 {r['latency_p99_ms']:.3f} ms", file=sys.stderr)
     runs.sort(key=lambda r: r["wall_s_launch_to_summary"])
     return dict(runs[len(runs) // 2], all_runs_wall_s=[r["wall_s_launch_to_summary"] for r in runs],
-                all_runs_fraction_of_ceiling=[r["fraction_of_ceiling"] for r in runs])
+                all_runs_fraction_of_ceiling=[r["fraction_of_ceiling"] for r in runs],
+                all_runs_fraction_of_busy_poll_ping_pong=[r["fraction_of_busy_poll_ping_pong"] for r in runs])
 
 
 def bench_telemetry(duration: float) -> dict:
