@@ -176,8 +176,7 @@ class Companion:
         self._bias_sq = np.zeros(3)  # Σ b² of the consistent-velocity filter over the flight's ticks [m²/s²]
         if cfg.log is not None:
             link.tap = cfg.log.frames
-        if hasattr(link, "unread"):  # the vehicle's telemetry this companion never reads: checked, not decoded
-            link.unread = UNREAD
+        link.unread = UNREAD  # the vehicle's telemetry this companion never reads: checked, not decoded
 
     # ------------------------------------------------------------------ helpers
     def say(self, text: str) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from controller.factory import CONTROLLERS
 from tools.cli_errors import INPUT_ERRORS, check_writable, count, fail, positive
-from tools.flight_case import LEARNING, MF, FlightCase, build, fly_case  # noqa: F401 - build: uav-plot's
+from tools.flight_case import LEARNING, MF, FlightCase, fly_case
 
 PAPER_TABLE2 = {"gd-rl": {"J1": 10.20, "J2": 0.0576}, "r3f2-irl": {"J1": 7.6775, "J2": 0.0582}}
 

@@ -15,7 +15,7 @@ from tools.compare_cli import CONTROLLERS
 
 def _fly(name: str, duration: float, seed: int):  # noqa: ANN202
     from sitl_sim.vehicle import load_vehicle
-    from tools.compare_cli import build
+    from tools.flight_case import build
     from tools.harness import fly
 
     v = load_vehicle()

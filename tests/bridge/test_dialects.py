@@ -3,6 +3,8 @@ differently for it (here: whether its estimator's velocity is made consistent wi
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 from pymavlink.dialects.v20 import common as m2
 
 from bridge.companion import Companion, CompanionConfig
@@ -21,7 +23,7 @@ def test_the_dialect_comes_from_the_heartbeat_and_our_sitls_parameters():
 
 def test_the_real_autopilots_velocity_is_made_consistent_and_ours_is_flown_as_sent():
     def bandwidth(dialect, setting):  # noqa: ANN001
-        c = Companion(None, None, CompanionConfig(velocity_bandwidth=setting))
+        c = Companion(SimpleNamespace(), None, CompanionConfig(velocity_bandwidth=setting))  # a link never used
         c.dialect = dialect
         return c.velocity_bandwidth()
 

@@ -25,7 +25,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import pytest
 from pymavlink.dialects.v20 import common as m2
 
 from sitl_sim.link import free_udp_port
