@@ -80,16 +80,18 @@ class Exploration:
             fade = max(0.0, 1.0 - (t - self._stop_t) / self.fade_time) if self.fade_time > 0 else 0.0
         return fade * self.scale_at(t)
 
-    def _sines(self, t: float) -> np.ndarray:
-        """Σ_j sin(ω_j t + φ_j) per channel at t [s] (what prepare(t) computed, if it was for t)."""
-        ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead[0] == t:
-            return ahead[1]
+    def _sum_of_sines(self, t: float) -> np.ndarray:
+        """Σ_j sin(ω_j t + φ_j) per channel at t [s]."""
         return np.sin(self._w * t + self._phi).sum(axis=1)
+
+    def _sines(self, t: float) -> np.ndarray:
+        """:meth:`_sum_of_sines` at t [s]: what prepare(t) computed, if it was for t."""
+        ahead, self._ahead = self._ahead, None
+        return ahead[1] if ahead is not None and ahead[0] == t else self._sum_of_sines(t)
 
     def prepare(self, t: float) -> None:
         """The sinusoids at t [s] ahead of the call for t (they depend on t alone; the scale is applied then)."""
-        self._ahead = (t, np.sin(self._w * t + self._phi).sum(axis=1))
+        self._ahead = (t, self._sum_of_sines(t))
 
     def __call__(self, t: float) -> np.ndarray:
         k = self.multiple(t)

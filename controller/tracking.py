@@ -261,11 +261,8 @@ class GameTheoreticController:
             raise RuntimeError("command() twice without learn(): call learn() after each command()")
         c, m = self.cfg, self.model
         ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead[0] == tel.t:  # prepare(t) did this period's reference part
-            _, ref, ff1 = ahead
-        else:
-            ref = self.trajectory.sample(tel.t)
-            ff1 = ref.acc + self._Kz * ref.vel if c.feedforward else None
+        # the reference and its feedforward: prepare(t)'s if it was for this period's t
+        _, ref, ff1 = ahead if ahead is not None and ahead[0] == tel.t else self._reference_part(tel.t)
         # ---- position game
         xi1 = np.concatenate([tel.position - ref.pos, tel.velocity - ref.vel])
         u1_cmd = -self.K[0] @ xi1 + self.exploration[0](tel.t)
@@ -312,12 +309,16 @@ class GameTheoreticController:
         companion calls it after :meth:`learn`, while it waits for the vehicle; :meth:`command` takes it if
         its telemetry is at t and computes the same numbers itself otherwise (the trajectory is a function
         of t alone)."""
-        ref = self.trajectory.sample(t)
-        self._ahead = (t, ref, ref.acc + self._Kz * ref.vel if self.cfg.feedforward else None)
+        self._ahead = self._reference_part(t)
         for e in self.exploration:
             e.prepare(t)
         if self._started:
             self.filter.prepare()
+
+    def _reference_part(self, t: float) -> tuple:
+        """(t, the reference at t [s], its feedforward on u₁ or None): the part of command that needs no telemetry."""
+        ref = self.trajectory.sample(t)
+        return t, ref, ref.acc + self._Kz * ref.vel if self.cfg.feedforward else None
 
     def learn(self) -> ControlOutput:
         """The rest of the period :meth:`command` began: the observers, the gain monitors and the
