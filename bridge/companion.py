@@ -741,8 +741,11 @@ class Companion:
             for i, args, worked in getattr(self.ctrl, "learner_inputs", ()):
                 log.learner_input(names[i], args, worked)
             for i, lr in enumerate(getattr(self.ctrl, "learners", ())):
-                while self._logged_iterations[i] < len(lr.history):
-                    log.iteration(lr.name, lr.history[self._logged_iterations[i]], self.ctrl.bases)
+                # every iteration once, those of an attempt whose data a restart dropped included
+                done = getattr(lr, "discarded_history", [])
+                while self._logged_iterations[i] < len(done) + len(lr.history):
+                    k = self._logged_iterations[i]
+                    log.iteration(lr.name, done[k] if k < len(done) else lr.history[k - len(done)], self.ctrl.bases)
                     self._logged_iterations[i] += 1
         r = self.record
         r.t.append(t)

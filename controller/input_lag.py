@@ -15,6 +15,11 @@ that fit's residual is computed, and the τ with the smallest one is taken if it
 clear margin (else 0: nothing changes). No model, no vehicle file: a, b, c are fitted and thrown
 away; only τ is kept. The learner then sees the command filtered by τ. Pure computation.
 
+The unknown input c may vary (the paper's disturbance comes, varies and goes inside the fit's 15 s):
+each block of ``block`` seconds has a c and a trend of its own, eliminated from the block's runs
+(as the learner does, controller/unknown_input.py), and a block that even those do not explain (a
+disturbance switching on inside it) is left out of the choice.
+
 Filtering: the command a is held over each interval of h [s]; the filter state s (the actuator's
 output) obeys τ ṡ = a - s exactly, so at a node θh of the interval s = a + (s₀ - a) e^(-θh/τ).
 """
@@ -42,6 +47,7 @@ class LagSettings:
     chunk: int = 10
     max_interval: float = 0.06
     min_gain: float = 0.2
+    block: float = 1.0  # [s] runs over which the unknown input is a constant and a trend
 
     def __post_init__(self) -> None:
         if not (self.step > 0 and self.max >= self.step):
@@ -70,12 +76,14 @@ class InputLag:
         c = len(self.taus)
         self.state: np.ndarray | None = None  # (c, k): each candidate's actuator output now
         p = 3 + int(extra)  # regressors per axis: ∫ẏ, ∫u, h and the caller's known signals (shared by the axes)
-        self._A = np.zeros((c, d, p, p))  # per candidate and axis: XᵀX of the chunked fit
-        self._b = np.zeros((c, d, p))
-        self._yy = np.zeros(d)
         self._run = np.zeros((c, d, p + 1))  # the chunk being summed: the regressors, then ΣΔẏ
+        self._run_t = 0.0  # [s] Σ h·t of the chunk's intervals (their mid times, weighted)
         self._n = 0
+        self._block: int | None = None  # the block the chunks being collected belong to
+        self._rows: list[tuple[np.ndarray, float]] = []  # its chunks: (c, d, p + 1) sums, mid time [s]
+        self._blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per block: XᵀX, Xᵀy, yᵀy
         self.chunks = 0
+        self.blocks_left_out = 0  # blocks of runs the fit did not explain, at the decision
         self.index: int | None = None  # the chosen candidate, once decided
         self.residuals: np.ndarray | None = None  # each candidate's relative residual at the decision
         self.reason = ""
@@ -138,11 +146,16 @@ class InputLag:
             self._decide()
             return True
         if t0 < s.start or not 0 < h <= s.max_interval:
-            self._n = 0
+            self._n, self._run_t = 0, 0.0
             self._run[:] = 0.0
             return False
+        block = int(np.floor(t0 / s.block))
+        if self._block is not None and block != self._block:
+            self._close_block()
+        self._block = block
         yd0, yd1 = np.asarray(yd0, dtype=float), np.asarray(yd1, dtype=float)
         r = self._run
+        self._run_t += h * (t0 + 0.5 * h)
         r[:, :, 0] += 0.5 * (yd0 + yd1) * h
         r[:, :, 1] += u_int
         r[:, :, 2] += h
@@ -151,26 +164,85 @@ class InputLag:
         r[:, :, -1] += yd1 - yd0
         self._n += 1
         if self._n == s.chunk:
-            X = r[:, :, :-1]
-            self._A += X[:, :, :, None] * X[:, :, None, :]
-            self._b += X * r[:, :, -1:]
-            self._yy += r[0, :, -1] ** 2
+            self._rows.append((r.copy(), self._run_t / r[0, 0, 2]))
             self.chunks += 1
             self._n = 0
+            self._run_t = 0.0
             r[:] = 0.0
         return False
 
+    def _close_block(self) -> None:
+        """The block's runs with its own constant input and trend projected out, as normal equations."""
+        rows, self._rows = self._rows, []
+        self._n, self._run_t = 0, 0.0
+        self._run[:] = 0.0
+        if len(rows) < 4:  # too few runs to say anything beyond their own input
+            return
+        R = np.stack([r for r, _ in rows])  # (k, c, d, p + 1)
+        t = np.array([tm for _, tm in rows])
+        h = R[:, 0, 0, 2]  # (k,): each run's Σh, the same for every candidate and axis
+        E = np.stack([h, h * (t - t.mean())], axis=1)  # the block's input: a constant and a trend
+        q, _ = np.linalg.qr(E)
+        R = R - np.einsum("ki,ji,j...->k...", q, q, R)  # every column and ΣΔẏ, within the block
+        R[..., 2] = 0.0  # exactly: what remains of the constant is rounding
+        X, y = R[..., :-1], R[..., -1]
+        self._blocks.append((np.einsum("kcdi,kcdj->cdij", X, X), np.einsum("kcdi,kcd->cdi", X, y),
+                             np.einsum("kd,kd->d", y[:, 0], y[:, 0])))
+
+    def _fit(self, use: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fit of the blocks ``use``: per candidate and axis θ, and the per-block residuals (blocks, c, d)
+        relative to each block's ΣΔẏ², and the pooled yᵀy (d,)."""
+        A = sum(a for (a, _, _), u in zip(self._blocks, use) if u)
+        bb = sum(b for (_, b, _), u in zip(self._blocks, use) if u)
+        yy = sum(y for (_, _, y), u in zip(self._blocks, use) if u)
+        p = A.shape[-1]
+        th = np.linalg.solve(A + 1e-12 * np.eye(p) * np.trace(A, axis1=2, axis2=3)[..., None, None] / p, bb[..., None])[..., 0]
+        per = np.array([(y[None] - 2 * np.einsum("cdi,cdi->cd", th, b) + np.einsum("cdi,cdij,cdj->cd", th, a, th))
+                        / np.maximum(y[None], 1e-300) for a, b, y in self._blocks])
+        return th, per, yy
+
+    def _explained(self, nb: int) -> np.ndarray:
+        """The blocks the fit explains (bool, nb): a block that no candidate explains (an input that jumps
+        inside it, a disturbance that is not an input) is left out. Judged robustly, as the learner's blocks
+        (controller/unknown_input.py): fits of overlapping stretches of blocks, the best by its better half of
+        block residuals, refitted on that half until it stays; then a block is out if its residual (its best
+        candidate's worst axis) is over 20 times the kept half's median."""
+        def judge(use: np.ndarray) -> np.ndarray:
+            return np.max(np.min(self._fit(use)[1], axis=1), axis=1)
+
+        h = max(3, (nb + 1) // 2)
+        length = min(nb, max(3, nb // 3))
+        best = None
+        for first in range(0, nb - length + 1, max(1, length // 2)):
+            use = np.zeros(nb, dtype=bool)
+            use[first:first + length] = True
+            worst = judge(use)
+            if best is None or np.sort(worst)[:h].mean() < np.sort(best)[:h].mean():
+                best = worst
+        worst, use = best, np.zeros(nb, dtype=bool)
+        for _ in range(8):
+            new = np.zeros(nb, dtype=bool)
+            new[np.argsort(worst, kind="stable")[:h]] = True
+            if np.array_equal(new, use):
+                break
+            use = new
+            worst = judge(use)
+        return worst <= 20.0 * np.median(worst[use])
+
     def _decide(self) -> None:
         s = self.settings
-        if self.chunks < 10 or not np.all(self._yy > 0):
+        if self._block is not None:
+            self._close_block()
+        nb = len(self._blocks)
+        if self.chunks < 10 or nb < 3 or not np.all(sum(y for _, _, y in self._blocks) > 0):
             self.index = 0
             self.reason = f"input lag not estimated ({self.chunks} runs of {s.chunk} intervals): taken as 0"
             return
-        p = self._A.shape[-1]
-        th = np.linalg.solve(self._A + 1e-12 * np.eye(p) * np.trace(self._A, axis1=2, axis2=3)[..., None, None] / p,
-                             self._b[..., None])[..., 0]
-        rss = self._yy[None] - np.einsum("cdi,cdi->cd", th, self._b)
-        rel = np.sum(np.maximum(rss, 0.0) / self._yy[None], axis=1)  # (c,): every axis weighs alike
+        use = self._explained(nb)
+        th, per, yy = self._fit(use)
+        self.blocks_left_out = int(nb - use.sum())
+        rss = np.sum(per[use] * np.array([y for _, _, y in self._blocks])[use][:, None, :], axis=0)  # (c, d)
+        rel = np.sum(np.maximum(rss, 0.0) / yy[None], axis=1)  # (c,): every axis weighs alike
         self.residuals = rel
         best = int(np.argmin(rel))
         if best > 0 and rel[best] < (1.0 - s.min_gain) * rel[0]:

@@ -59,6 +59,13 @@ class ModelFreeSettings:
     calm_z: float = 3.0  # a block whose mean error is beyond this many robust σ is not calm
     calm_margin_s: float = 6.0  # [s] windows this close to a block that is not calm are not used
     calm_min_blocks: int = 10  # blocks seen before the gate decides anything
+    #: what is done about an external disturbance that comes and goes (controller/unknown_input.py):
+    #: "blocks": an unknown input of its own in every block of input_block_s, eliminated, and the windows
+    #: it does not explain (a jump inside them) left out; "gate": only calm windows are used (calm_gate.py)
+    disturbance: str = "blocks"
+    input_block_s: float = 2.0  # [s] blocks over which the unknown input is taken as constant (or linear)
+    input_trend: bool = True  # and with a trend of its own in each block: c(t) = c₀ + c₁(t - t_block)
+    outlier_z: float = 5.0  # rows whose residual is beyond this many robust σ are left out ("blocks")
     max_residual: float = 0.2  # validation: relative Bellman residual
     max_uncertainty: float = 0.02  # validation: P as learned from either half of the data within this of P
     max_retries: int = 3  # collect half as much data again, this often, while the halves disagree
@@ -78,6 +85,17 @@ class ModelFreeSettings:
     estimator: str = "ls"  # "ls": least squares on the rows; "iv": instrumental variables from the probe
     #   and the reference (removes the bias of slow sensor noise; see controller/instruments.py);
     #   "iv-position": the controller's, IV for the position game and least squares for the attitude game
+
+    def __post_init__(self) -> None:
+        if self.disturbance not in ("blocks", "gate"):
+            raise ValueError(f"model-free disturbance must be 'blocks' or 'gate', got {self.disturbance!r}")
+        if not self.input_block_s > 0 or not self.outlier_z > 0:
+            raise ValueError(f"model-free input_block_s and outlier_z must be > 0, got {self.input_block_s}, "
+                             f"{self.outlier_z}")
+        if not self.calm_block_s > 0 or not self.calm_z > 0 or self.calm_margin_s < 0 or self.calm_min_blocks < 3:
+            raise ValueError("model-free calm gate needs calm_block_s > 0, calm_z > 0, calm_margin_s >= 0 and "
+                             f"calm_min_blocks >= 3, got {self.calm_block_s}, {self.calm_z}, {self.calm_margin_s}, "
+                             f"{self.calm_min_blocks}")
 
 
 @dataclass(frozen=True)

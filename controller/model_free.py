@@ -83,7 +83,8 @@ class MFMoments(Stacked):
 
     critic (N, nc): -∫k'φ_c(ξ); Sxx (N, n, n): ∫kξξᵀ; Sux (N, m, n): ∫kuξᵀ; Sx (N, n): ∫kξ;
     Sxa (N, n, d): ∫kξÿ_rᵀ; Sxv (N, n, d): ∫kξẏ_rᵀ; t0, t1 (N,) [s]; Sxs (N, n, q): ∫kξsᵀ of the
-    known signals s (controller/known_terms.py), or None without them.
+    known signals s (controller/known_terms.py), or None without them; Sxt (N, n): ∫kξτ with τ [s] since
+    the window began (controller/unknown_input.py), or None.
     """
 
     critic: np.ndarray
@@ -95,6 +96,7 @@ class MFMoments(Stacked):
     t0: np.ndarray
     t1: np.ndarray
     Sxs: np.ndarray | None = None
+    Sxt: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t0)

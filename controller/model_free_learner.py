@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller import known_terms
+from controller import known_terms, unknown_input
 from controller.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, quadratic_basis
 from controller.calm_gate import CalmGate
 from controller.finite import all_finite
@@ -27,7 +27,7 @@ from controller.games import Costs
 from controller.irl import GAUSS_NODES, REGULAR, retime_nodes
 from controller.instruments import InstrumentRecord, project
 from controller.irl_kernels import accumulate_weak, interpolate
-from controller.learner import (LearnerConfig, PolicyIterationLearner, Validation, excitation)
+from controller.learner import (LearnerConfig, ModelFreeSettings, PolicyIterationLearner, Validation, excitation)
 from controller.model_free import AxesLayout, Layout, MFMoments, NoiseBias, WeakWindow, noise_bias
 from controller.policy_iteration import Iteration, relative_residual
 from controller.sample_clock import SampleClock
@@ -49,17 +49,27 @@ class _Active:
     wrapped: np.ndarray
     used: np.ndarray
     Sxs: np.ndarray  # (cap, n, q): the known signals' moments (q = 0: none)
+    Sxt: np.ndarray  # (cap, n): ∫kξτ, τ [s] since the window began (the unknown input's trend)
 
     @staticmethod
     def empty(cap: int, nc: int, n: int, m: int, d: int, q: int = 0) -> "_Active":
         z = np.zeros
         return _Active(z(cap, dtype=np.int64), z(cap), z((cap, nc)), z((cap, n, n)), z((cap, m, n)), z((cap, n)),
-                       z((cap, n, d)), z((cap, n, d)), z(cap, dtype=bool), z(cap, dtype=bool), z((cap, n, q)))
+                       z((cap, n, d)), z((cap, n, d)), z(cap, dtype=bool), z(cap, dtype=bool), z((cap, n, q)),
+                       z((cap, n)))
 
     def open(self, slot: int, start: int, t0: float) -> None:
         self.start[slot], self.t0[slot], self.wrapped[slot], self.used[slot] = start, t0, False, True
-        for a in (self.crit, self.Sxx, self.Sux, self.Sx, self.Sxa, self.Sxv, self.Sxs):
+        for a in (self.crit, self.Sxx, self.Sux, self.Sx, self.Sxa, self.Sxv, self.Sxs, self.Sxt):
             a[slot] = 0.0
+
+
+def calm_gate(mf: ModelFreeSettings) -> CalmGate | None:
+    """The calm-phase gate both games share, where the settings ask for one (``disturbance = "gate"``);
+    None where the unknown input's blocks judge the windows instead (``"blocks"``)."""
+    if mf.disturbance != "gate":
+        return None
+    return CalmGate(2, mf.calm_block_s, mf.calm_z, mf.calm_margin_s, mf.calm_min_blocks)
 
 
 NOT_POSITIVE_DEFINITE = "critic not positive definite"
@@ -98,7 +108,8 @@ def validate_model_free(it: Iteration, Xi: np.ndarray, C: np.ndarray, costs: Cos
 
 
 def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, costs: Costs, bias: NoiseBias,
-                      P: np.ndarray, scales: np.ndarray | None = None, inst: MFMoments | None = None) -> float:
+                      P: np.ndarray, scales: np.ndarray | None = None, inst: MFMoments | None = None,
+                      transform=None) -> float:  # noqa: ANN001 - (Ξ, C, Z, moments, slice) -> (Ξ, C, Z)
     """Half the relative distance between the P learned from the earlier and from the later part of
     the windows at the converged gains: a data-based estimate of how well the data determine P.
 
@@ -108,6 +119,8 @@ def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, cost
     window's exploration multiple; equal halves of the windows when it never changed): after the
     exploration was raised, the weakly excited start would otherwise be weighed against the rest.
     ``inst``: the instruments' moments of the same windows (the halves are then solved by IV).
+    ``transform``: what the learner does to its rows before solving (the unknown input's elimination),
+    given the part's windows and their slice of all windows.
     """
     n = len(mom)
     if n < 20:
@@ -119,8 +132,11 @@ def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, cost
     Ps = []
     for sl in (slice(None, k), slice(k, None)):
         Xi, C = layout.rows(mom[sl], K, L, costs, bias)
-        if inst is not None:
-            Xi, C = project(layout.rows(inst[sl], K, L, costs, None)[0], Xi, C)
+        Z = None if inst is None else layout.rows(inst[sl], K, L, costs, None)[0]
+        if transform is not None:
+            Xi, C, Z = transform(Xi, C, Z, mom[sl], sl)
+        if Z is not None:
+            Xi, C = project(Z, Xi, C)
         cs = np.sqrt(np.mean(Xi * Xi, axis=0))
         cs = np.where(cs > 1e-12 * max(float(cs.max()), 1e-300), cs, 1.0)
         w = np.linalg.lstsq(Xi / cs, C, rcond=1e-12)[0] / cs
@@ -206,7 +222,11 @@ class ModelFreeLearner(PolicyIterationLearner):
         self.rejected_samples = 0  # ticks refused because an input was not finite
         self.gated_windows = 0  # complete windows the calm-phase gate refused
         self.bridged_samples = 0  # lost samples integrated over instead of dropping every open window
+        self.own_input_rows = 0  # rows whose block has an unknown input of its own (last set of windows judged)
+        self.outlier_rows = 0  # rows left out: not even an input of their block's own explains them
+        self._blocks: tuple | None = None  # (windows' key, each row's block code) of the last set of windows
         self.restarts: list[str] = []  # why the data were started afresh (discard_data)
+        self.discarded_history: list[Iteration] = []  # the iterations on data a restart dropped, in order
         self._init_iteration(K0)
         self.max_retries = mf.max_retries
         if mf.estimator not in ("ls", "iv"):
@@ -281,14 +301,60 @@ class ModelFreeLearner(PolicyIterationLearner):
             # with known terms, the windows held when this attempt began (their many nuisance columns make
             # each iteration's answer move with every new window, and the steps would not settle)
             mom = self.moments()[:self._frozen] if self.layout_q else self.moments()
-            return self.layout.rows(mom, K, L, self.costs, self.bias())
+            Xi, C = self.layout.rows(mom, K, L, self.costs, self.bias())
+            return self._transform(Xi, C, None, mom)[:2]
         # IV: the windows held when this attempt began, for all its iterations (the instruments' first
         # stage is refitted whenever the data change, and its noise would keep the steps from settling)
         n = self._frozen
-        Xi, C = self.layout.rows(self.moments()[:n], K, L, self.costs, self.bias())
-        self._plain = (Xi, C)
+        mom = self.moments()[:n]
+        Xi, C = self.layout.rows(mom, K, L, self.costs, self.bias())
         Z = self.layout.rows(self.instruments(n), K, L, self.costs, None)[0]
+        Xi, C, Z = self._transform(Xi, C, Z, mom)
+        self._plain = (Xi, C)
         return project(Z, Xi, C)
+
+    def _transform(self, Xi: np.ndarray, C: np.ndarray, Z: np.ndarray | None, mom: MFMoments,
+                   code: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The rows as the unknown input's blocks say (``disturbance = "blocks"``; controller/unknown_input.py):
+        a block with an input of its own has it eliminated, a block that not even that explains is left
+        out; the instruments' rows Z are transformed alike. As they are otherwise. ``code``: what each row's
+        block is (None: as :meth:`blocks_of` finds in these windows)."""
+        mf = self.cfg.model_free
+        if mf.disturbance != "blocks":
+            return Xi, C, Z
+        if code is None:
+            code = self.blocks_of(mom)
+        return unknown_input.eliminate(Xi, C, Z, mom, self.layout, mf.input_block_s, mf.input_trend, code)
+
+    def blocks_of(self, mom: MFMoments) -> np.ndarray:
+        """What each block of windows ``mom`` is for the unknown input, per row (window-major; shared,
+        own input or left out: :func:`controller.unknown_input.classify`). Judged once per set of windows,
+        on the rows of the behaviour gain (a block's equations fail for every target gain alike), so every
+        iteration and both halves of the check treat the same blocks the same way."""
+        key = (len(mom), float(mom.t0[0]), float(mom.t1[-1]))
+        if self._blocks is None or self._blocks[0] != key:
+            mf = self.cfg.model_free
+            Xi, C = self.layout.rows(mom, self._K_start, np.zeros_like(self._K_start), self.costs, self.bias())
+            code = unknown_input.classify_windows(Xi, C, mom, self.layout, mf.input_block_s, mf.input_trend,
+                                                  mf.outlier_z)
+            self._blocks = (key, code)
+            self.own_input_rows = int(np.count_nonzero(code == unknown_input.OWN))
+            self.outlier_rows = int(np.count_nonzero(code == unknown_input.LEFT_OUT))
+        return self._blocks[1]
+
+    def _part_transform(self, n: int):  # noqa: ANN202
+        """The transform of a part of the first n windows (the halves check): each row's block as all n
+        windows judge it, for the part's windows (rows are window-major)."""
+        if self.cfg.model_free.disturbance != "blocks":
+            return None
+        code = self.blocks_of(self.moments()[:n])
+        per = len(code) // n
+
+        def part(Xi: np.ndarray, C: np.ndarray, Z: np.ndarray | None, m: MFMoments, sl: slice):  # noqa: ANN202
+            lo, hi, _ = sl.indices(n)
+            return self._transform(Xi, C, Z, m, code[lo * per:hi * per])
+
+        return part
 
     def _work(self) -> Iteration | None:
         if (self.iv and self._solver is None and self._attempt_iterations == 0
@@ -379,7 +445,8 @@ class ModelFreeLearner(PolicyIterationLearner):
             return v
         mom = self.moments()[: it.windows]
         u = split_uncertainty(self.layout, mom, it.K, it.L, self.costs, self.bias(), it.P(_Critic(self.basis)),
-                              np.array(self._scales[: it.windows]), self.instruments(it.windows) if self.iv else None)
+                              np.array(self._scales[: it.windows]), self.instruments(it.windows) if self.iv else None,
+                              self._part_transform(it.windows))
         v.uncertainty = u
         limit = self.cfg.model_free.max_uncertainty
         if not u <= limit:
@@ -421,6 +488,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             self._inst_job = None
         self._frozen = None
         retries = self.max_retries
+        self.discarded_history += self.history  # what was iterated on the data now dropped (logged, replayed)
         self._init_iteration(self._K_start)
         self.max_retries = retries
         self.restarts.append(why)
@@ -532,6 +600,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             accumulate_weak(self._xi, u_nodes, refn, idx, local_t, Wk, Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
             self._add_terms(idx, Wk, refn, u_nodes)
+            self._add_trend(idx, Wk, tau0, h)
             done = idx[tau0 + h >= self.window.T - REGULAR]
         elif ticks > 1:
             # an interval of several periods (a lost sample): the test function at its own nodes
@@ -539,6 +608,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             accumulate_weak(self._xi, u_nodes, refn, idx, np.arange(len(idx), dtype=np.int64), Wk, Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
             self._add_terms(idx, Wk, refn, u_nodes)
+            self._add_trend(idx, Wk, local * self.dt, h)
             # a window that ends inside the interval is dropped: k' does not vanish at T, and Gauss
             # nodes over that kink would mis-integrate it
             over = idx[local + ticks > M]
@@ -555,6 +625,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             accumulate_weak(self._xi, u_nodes, refn, idx, local, self._Wk, self._Wd, self._terms,
                             a.crit, a.Sxx, a.Sux, a.Sx, a.Sxa, a.Sxv)
             self._add_terms(idx, self._Wk[local], refn, u_nodes)
+            self._add_trend(idx, self._Wk[local], local * self.dt, h)
             done = idx[local == M - 1]
             if self.iv:  # the interval for the instruments: its reference, and the first stage's samples
                 self.record.add(prev[0], refn, np.concatenate([self._xi, u_nodes], axis=1), self._scale_prev)
@@ -567,7 +638,8 @@ class ModelFreeLearner(PolicyIterationLearner):
             w = MFMoments(a.crit[slot][None].copy(), a.Sxx[slot][None].copy(), a.Sux[slot][None].copy(),
                           a.Sx[slot][None].copy(), a.Sxa[slot][None].copy(), a.Sxv[slot][None].copy(),
                           np.array([a.t0[slot]]), np.array([prev[0] + h]),
-                          a.Sxs[slot][None].copy() if self.layout_q else None)
+                          a.Sxs[slot][None].copy() if self.layout_q else None,
+                          a.Sxt[slot][None].copy() if self._trend else None)
             self._pending.append((w, self.gate_scale, int(self._act_first[slot]) if self.iv else 0))
 
     @property
@@ -584,6 +656,19 @@ class ModelFreeLearner(PolicyIterationLearner):
         y, yd = self._xi[:, :d] + refn[:, 0, :], self._xi[:, d:] + refn[:, 1, :]
         sig = known_terms.signals(self.terms, y, yd, u_nodes)  # (G, q)
         self._act.Sxs[idx] += np.einsum("wg,gn,gq->wnq", Wk, self._xi, sig)
+
+    @property
+    def _trend(self) -> bool:
+        """Whether the windows carry ∫kξτ (the slowly varying unknown input's trend in each block)."""
+        mf = self.cfg.model_free
+        return mf.disturbance == "blocks" and mf.input_trend
+
+    def _add_trend(self, idx: np.ndarray, Wk: np.ndarray, tau0: np.ndarray, h: float) -> None:
+        """∫kξτ of this interval into the open windows idx: weights Wk (nw, G), the interval starting
+        tau0 (nw,) [s] into each window, h [s] long."""
+        if self._trend:
+            tau = np.asarray(tau0, dtype=float)[:, None] + h * GAUSS_NODES[None, :]
+            self._act.Sxt[idx] += (Wk * tau) @ self._xi
 
     def _decide(self) -> None:
         """Move complete windows the gate has judged: accepted ones into the data, the others counted."""

@@ -25,10 +25,11 @@ def game_report(ctrl, i: int, truth: Game | None = None) -> dict:  # noqa: ANN00
         "status": lr.status.name.lower(),
         "status_text": lr.describe(),
         "v_estimate": lr.cfg.v_estimate,
-        "iterations": len(lr.history),
+        "iterations": len(lr.history),  # of the data held now
         "windows": lr.windows,
         "learning_s": lr.seconds,
-        "history": [it.as_dict(ctrl.bases) for it in lr.history],
+        # every iteration, those on data a restart dropped first (as the log has them)
+        "history": [it.as_dict(ctrl.bases) for it in getattr(lr, "discarded_history", []) + lr.history],
     }
     if sol is not None:
         out["gare" if truth is not None else "nominal_gare"] = {"P": sol.P.tolist(), "K": sol.K.tolist(), "L": sol.L.tolist()}

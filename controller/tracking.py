@@ -30,7 +30,6 @@ import scipy.linalg as sla
 
 from controller import frames, known_terms, reference
 from controller.attitude_filter import CommandFilter
-from controller.calm_gate import CalmGate
 from controller.bases import linear_basis, quadratic_basis
 from controller.disturbance_estimate import DisturbanceObserver, coupling_term
 from controller.exploration import Exploration
@@ -39,7 +38,7 @@ from controller.games import Game, NominalModel, attitude_game, position_game
 from controller.input_lag import InputLag, interval_integral
 from controller.irl import GAUSS_NODES, Bases
 from controller.learner import LearnerConfig, LearnerStatus, OnlineLearner
-from controller.model_free_learner import ModelFreeLearner
+from controller.model_free_learner import ModelFreeLearner, calm_gate
 from controller.reference import ReferenceSample, Trajectory
 from controller.virtual_control import solve_virtual_control
 
@@ -199,7 +198,7 @@ class GameTheoreticController:
         )
         if self.model_free:
             mf = lc.model_free
-            self.gate = CalmGate(2, mf.calm_block_s, mf.calm_z, mf.calm_margin_s, mf.calm_min_blocks)
+            self.gate = calm_gate(mf)
             # every tone the controller injects, both games': the attitude game's probe moves the position too
             probes = [e.frequencies.ravel() for e in self.exploration]
             self.learners = tuple(

@@ -12,11 +12,11 @@ from __future__ import annotations
 import time
 import traceback
 
-from tools.campaign_spec import Flight
+from tools.campaign_spec import AXIS_SCALES, Flight
 from tools.flight_case import GAMES, fly_case
 
 FACTOR_COLUMNS = ("controller", "model", "scenario", "sensors", "mass_scale", "inertia_scale", "drag_rot_scale",
-                  "disturbance_scale", "seed")
+                  *AXIS_SCALES, "disturbance_scale", "seed")
 GAME_COLUMNS = ("status", "iterations", "P_error", "K_error", "P_error_vs_nominal", "nominal_vs_flown_P",
                 "switched_at_s", "reason")
 TIMING_COLUMNS = ("compute_per_tick_us", "wall_s", "worker")  # depend on the machine, not on the flight

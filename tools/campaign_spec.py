@@ -12,6 +12,7 @@ A campaign file has two tables::
     [factors]
     controller = ["r3f2-irl", "r3f2-irl-ff", "pid"]   # a list: a grid; one value: fixed
     mass_scale = {uniform = [0.6, 1.4]}              # a table: drawn for each flight
+    inertia_scale_x = {uniform = [0.6, 1.4]}         # each axis apart (x, y, z; times inertia_scale)
     sensors = ["none", "ekf-good", "ekf-typical"]
     disturbance_scale = [0.0, 1.0, 2.0]              # the paper scenario's a(t) times this
     seed = {first = 0, count = 20}                   # or a list of whole numbers
@@ -44,13 +45,16 @@ METRICS = tuple(f.name for f in fields(FlightMetrics))
 MODELS = ("paper", "rigid")
 SCENARIOS = ("paper", "calm")  # the harness's scenarios with the figure eight: with and without disturbance
 CONTROLLER_NAMES = CONTROLLERS + tuple(n + MF for n in LEARNING)
-SCALES = ("mass_scale", "inertia_scale", "drag_rot_scale", "disturbance_scale")
+#: each axis' inertia and rotational drag over the whole body's scale (x, y, z of FLU body): drawn apart, they
+#: make plants whose axes differ, as real vehicles' do
+AXIS_SCALES = tuple(f"{q}_scale_{a}" for q in ("inertia", "drag_rot") for a in "xyz")
+SCALES = ("mass_scale", "inertia_scale", "drag_rot_scale", *AXIS_SCALES, "disturbance_scale")
 ZERO_SCALES = ("disturbance_scale",)  # scales that may be 0 (no disturbance); the plant's must be > 0
 FACTORS = ("controller", "model", "scenario", "sensors", *SCALES, "seed")  # the order of the grid
 DEFAULTS = {"model": "paper", "scenario": "paper", "sensors": "none", "mass_scale": 1.0, "inertia_scale": 1.0,
-            "drag_rot_scale": 1.0, "disturbance_scale": 1.0, "seed": [0]}
+            "drag_rot_scale": 1.0, **{f: 1.0 for f in AXIS_SCALES}, "disturbance_scale": 1.0, "seed": [0]}
 # added after campaigns were run: left out of a flight's id at their default, so those flights keep their ids
-LATER_FIELDS = {"disturbance_scale": 1.0}
+LATER_FIELDS = {"disturbance_scale": 1.0, **{f: 1.0 for f in AXIS_SCALES}}
 ID_LENGTH = 12  # hex digits of the flight id (48 bits: a collision among 10⁵ flights has odds ~2e-5)
 # factors people reach for that the in-process flight does not have, and what to use instead
 NOT_FACTORS = {
@@ -97,7 +101,7 @@ class Flight:
         c = self.case
         return {"controller": c.controller, "model": c.model, "scenario": c.scenario, "sensors": c.sensors,
                 "mass_scale": c.mass_scale, "inertia_scale": c.inertia_scale, "drag_rot_scale": c.drag_rot_scale,
-                "disturbance_scale": c.disturbance_scale, "seed": c.seed}
+                **{f: getattr(c, f) for f in AXIS_SCALES}, "disturbance_scale": c.disturbance_scale, "seed": c.seed}
 
 
 @dataclass(frozen=True)

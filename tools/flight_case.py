@@ -26,7 +26,7 @@ class FlightCase:
     ``controller``: a name of :data:`controller.factory.CONTROLLERS` (``NAME/mf``: the model-free learner);
     ``duration`` [s] simulated; ``seed``: exploration and sensor noise; ``mass_scale``,
     ``inertia_scale``, ``drag_rot_scale``: the plant's body mass, inertia and rotational drag over the
-    nominal file's (dimensionless); ``model``: plant ``paper`` or ``rigid``; ``scenario``: ``paper`` or
+    nominal file's (dimensionless), ``inertia_scale_x`` … ``drag_rot_scale_z`` each FLU axis' on top; ``model``: plant ``paper`` or ``rigid``; ``scenario``: ``paper`` or
     ``calm`` (no disturbance windows); ``disturbance_scale``: the paper scenario's a(t) times this
     (dimensionless); ``sensors``: a preset or sensor file; ``vehicle_file``: the nominal
     vehicle file (None: the paper's)."""
@@ -37,6 +37,12 @@ class FlightCase:
     mass_scale: float = 1.0
     inertia_scale: float = 1.0
     drag_rot_scale: float = 1.0
+    inertia_scale_x: float = 1.0
+    inertia_scale_y: float = 1.0
+    inertia_scale_z: float = 1.0
+    drag_rot_scale_x: float = 1.0
+    drag_rot_scale_y: float = 1.0
+    drag_rot_scale_z: float = 1.0
     model: str = "paper"
     scenario: str = "paper"
     sensors: str = "none"
@@ -76,9 +82,12 @@ def fly_case(case: FlightCase) -> FlownCase:
     from tools.harness import fly
 
     nominal = load_vehicle(case.vehicle_file)
+    inertia = (case.inertia_scale_x, case.inertia_scale_y, case.inertia_scale_z)
+    drag = (case.drag_rot_scale_x, case.drag_rot_scale_y, case.drag_rot_scale_z)
     body = dataclasses.replace(nominal.body, mass=nominal.body.mass * case.mass_scale,
-                               inertia=tuple(j * case.inertia_scale for j in nominal.body.inertia),
-                               drag_rotational=tuple(d * case.drag_rot_scale for d in nominal.body.drag_rotational))
+                               inertia=tuple(j * case.inertia_scale * a for j, a in zip(nominal.body.inertia, inertia)),
+                               drag_rotational=tuple(d * case.drag_rot_scale * a
+                                                     for d, a in zip(nominal.body.drag_rotational, drag)))
     vehicle = dataclasses.replace(nominal, body=body)
     ctrl = build(case.controller, vehicle, nominal, case.seed)
     log = fly(ctrl, model=case.model, scenario=case.scenario, duration=case.duration, vehicle=vehicle,

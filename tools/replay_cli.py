@@ -161,11 +161,10 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
     games = (position_game(model), attitude_game(model))
     if cfg.v_estimate == "model-free":  # the same learners the controller built, and nothing of the vehicle file
-        from controller.calm_gate import CalmGate
-        from controller.model_free_learner import ModelFreeLearner
+        from controller.model_free_learner import ModelFreeLearner, calm_gate
 
         mf = cfg.model_free
-        gate = CalmGate(2, mf.calm_block_s, mf.calm_z, mf.calm_margin_s, mf.calm_min_blocks)
+        gate = calm_gate(mf)
         learners = [ModelFreeLearner(g.name, g.costs, k, cfg, float(flight.get("control_period", 0.01)), w, gate, i,
                                      terms=mf.attitude_terms if g.name == "attitude" else "none")
                     for i, (g, k, w) in enumerate(zip(games, K0, ((), (2,))))]
@@ -196,7 +195,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
             continue
         if lr.done:
             continue
-        if gate is not None:
+        if cfg.v_estimate == "model-free":
             lr.ingest(d["t"], np.array(d["y"]), np.array(d["yd"]), np.array(d["u"]) if d["u"] else None,
                       np.array(d["ref"]), np.array(d["ref_nodes"]))
         else:
@@ -211,7 +210,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     out: dict = {"log": path, "solver": cfg.solver, "inputs": inputs}
     for name, i in index.items():
         rep = game_report(ctrl, i)
-        hist = [it.as_dict(bases) for it in learners[i].history]
+        hist = rep["history"]  # every iteration the flight logged, those on data a restart dropped first
         same = solver is None or solver == json.loads(flight["learner_config"]).get("solver")
         rep["identical_to_flight"] = len(hist) == len(flown[name]) and all(
             _same_iteration(a, b) for a, b in zip(hist, flown[name])) if same else None

@@ -54,8 +54,12 @@ def test_both_games_are_learned_to_the_flown_plants_gare_not_the_nominal_one(hea
         assert relative_error(it.P(ctrl.bases), sol.P) < 2e-3
         assert relative_error(it.K, sol.K) < 2e-3
         assert np.allclose(ctrl.K[i], it.K)
-    # the disturbance windows were left out, not learned from
-    assert all(lr.gated_windows > 100 for lr in ctrl.learners)
+    # learned through the disturbance windows, not waiting them out: the blocks the disturbance switched in
+    # were left out, the blocks it acted over steadily kept with an input of their own, and both games were
+    # validated before the second window (37.5 s; the calm gate's learner took 81 s here)
+    assert all(lr.gated_windows == 0 and lr.outlier_rows > 0 for lr in ctrl.learners)
+    assert any(lr.own_input_rows > 0 for lr in ctrl.learners)
+    assert all(log.learned[:, i].any() and log.t[np.argmax(log.learned[:, i])] < 37.5 for i in range(2))
 
 
 def test_the_identified_linearisation_agrees_with_the_derived_game(heavy_inertia):
