@@ -736,8 +736,8 @@ class Companion:
         if log is not None:
             log.tick(out, stamp, tel.position, frames.euler_to_quaternion(tel.euler), tel.euler)
             names = ("position", "attitude")
-            for i, why in getattr(self.ctrl, "learner_restarts", ()):  # before the input they precede
-                log.learner_restart(names[i], t, why)
+            for i, why, terms in getattr(self.ctrl, "learner_restarts", ()):  # before the input they precede
+                log.learner_restart(names[i], t, why, terms)
             for i, args, worked in getattr(self.ctrl, "learner_inputs", ()):
                 log.learner_input(names[i], args, worked)
             for i, lr in enumerate(getattr(self.ctrl, "learners", ())):

@@ -108,6 +108,11 @@ def _jsonable(v):  # noqa: ANN001, ANN202
 _ENCODE = json.JSONEncoder(separators=(",", ":"), check_circular=False).encode  # one encoder, not one per record
 
 
+def _restart(t: float, why: str, terms: str | None) -> dict:
+    """A learner restart's record: t [s], why, and the known terms its data carry from then on if that changed."""
+    return {"t": t, "why": why} if terms is None else {"t": t, "why": why, "terms": terms}
+
+
 def _stamp(ns: int) -> dict:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
@@ -316,9 +321,10 @@ class FlightLog:
             "t": t, "y": _list(y), "yd": _list(yd), "u": [] if u is None else _list(u), "ref": _list(ref),
             "ref_nodes": _list(ref_nodes), "wrap": list(wrap), "work": worked}, now)
 
-    def learner_restart(self, game: str, t: float, why: str) -> None:
-        """A learner started its data afresh before this tick's input (``uav-replay relearn`` does the same)."""
-        self.record(f"/learner/{game}/restart", "uav.learner.Restart", {"t": t, "why": why})
+    def learner_restart(self, game: str, t: float, why: str, terms: str | None = None) -> None:
+        """A learner started its data afresh before this tick's input (``uav-replay relearn`` does the same);
+        ``terms``: the known signals its data carry from now on, where that changed."""
+        self.record(f"/learner/{game}/restart", "uav.learner.Restart", _restart(t, why, terms))
 
     def record(self, topic: str, schema_title: str, fields: dict[str, np.ndarray | float], t_ns: int | None = None) -> None:
         """Any JSON record (e.g. the SITL's ground truth); arrays are converted in the writer thread."""
@@ -559,8 +565,8 @@ class ProcessFlightLog:
     def cost(self, fields: dict) -> None:
         self._put(("cost", fields, time.time_ns()))
 
-    def learner_restart(self, game: str, t: float, why: str) -> None:
-        self._put(("record", f"/learner/{game}/restart", "uav.learner.Restart", {"t": t, "why": why}, time.time_ns()))
+    def learner_restart(self, game: str, t: float, why: str, terms: str | None = None) -> None:
+        self._put(("record", f"/learner/{game}/restart", "uav.learner.Restart", _restart(t, why, terms), time.time_ns()))
 
     def learner_input(self, game: str, args: tuple, worked: bool) -> None:
         t, y, yd, u, ref, ref_nodes, wrap = args

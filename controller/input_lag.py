@@ -33,6 +33,15 @@ import numpy as np
 from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS
 
 
+#: optional known signals are kept when the fit with them leaves at most this fraction of the linear fit's
+#: residual (measured: a rigid body flown in Euler angles, 0.006 in calm air and 0.023 in the paper scenario;
+#: a paper plant, which is linear, 0.91)
+TERMS_GAIN = 0.5
+#: and only where the linear fit leaves more than this (relative residual summed over the axes): a linear
+#: plant's fit is exact to ~1e-6, and more regressors always fit its rounding a little better
+TERMS_FLOOR = 1e-3
+
+
 @dataclass(frozen=True)
 class LagSettings:
     """Where and how finely to look: candidates 0, step, … max [s]; the intervals whose start lies in
@@ -70,8 +79,14 @@ class InputLag:
     ``tau`` [s] is 0 until :meth:`observe` has seen ``end``; then the chosen candidate's, for good.
     """
 
-    def __init__(self, k: int, d: int, settings: LagSettings | None = None, extra: int = 0) -> None:
+    def __init__(self, k: int, d: int, settings: LagSettings | None = None, extra: int = 0,
+                 optional: bool = False) -> None:
         self.settings = settings or LagSettings()
+        self.extra = int(extra)
+        #: the known signals are a question to the data, not a given: the fit is made with and without them,
+        #: and they are kept only if they explain most of what the linear fit leaves (``terms`` says which)
+        self.optional = bool(optional) and self.extra > 0
+        self.terms = self.extra > 0 and not self.optional  # whether the known signals are in the chosen fit
         self.taus = self.settings.taus
         c = len(self.taus)
         self.state: np.ndarray | None = None  # (c, k): each candidate's actuator output now
@@ -189,26 +204,35 @@ class InputLag:
         self._blocks.append((np.einsum("kcdi,kcdj->cdij", X, X), np.einsum("kcdi,kcd->cdi", X, y),
                              np.einsum("kd,kd->d", y[:, 0], y[:, 0])))
 
-    def _fit(self, use: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The fit of the blocks ``use``: per candidate and axis θ, and the per-block residuals (blocks, c, d)
-        relative to each block's ΣΔẏ², and the pooled yᵀy (d,)."""
-        A = sum(a for (a, _, _), u in zip(self._blocks, use) if u)
-        bb = sum(b for (_, b, _), u in zip(self._blocks, use) if u)
+    def _fit(self, use: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fit of the blocks ``use`` on the first ``p`` regressors: per candidate and axis θ, the
+        per-block residuals (blocks, c, d) relative to each block's ΣΔẏ², and the pooled yᵀy (d,)."""
+        A = sum(a for (a, _, _), u in zip(self._blocks, use) if u)[..., :p, :p]
+        bb = sum(b for (_, b, _), u in zip(self._blocks, use) if u)[..., :p]
         yy = sum(y for (_, _, y), u in zip(self._blocks, use) if u)
-        p = A.shape[-1]
         th = np.linalg.solve(A + 1e-12 * np.eye(p) * np.trace(A, axis1=2, axis2=3)[..., None, None] / p, bb[..., None])[..., 0]
-        per = np.array([(y[None] - 2 * np.einsum("cdi,cdi->cd", th, b) + np.einsum("cdi,cdij,cdj->cd", th, a, th))
-                        / np.maximum(y[None], 1e-300) for a, b, y in self._blocks])
+        per = np.array([(y[None] - 2 * np.einsum("cdi,cdi->cd", th, b[..., :p])
+                         + np.einsum("cdi,cdij,cdj->cd", th, a[..., :p, :p], th)) / np.maximum(y[None], 1e-300)
+                        for a, b, y in self._blocks])
         return th, per, yy
 
-    def _explained(self, nb: int) -> np.ndarray:
+    def _residuals(self, p: int) -> tuple[np.ndarray, int]:
+        """Each candidate's relative residual (c,) on the blocks the fit on ``p`` regressors explains, and
+        how many blocks it left out."""
+        nb = len(self._blocks)
+        use = self._explained(nb, p)
+        _, per, yy = self._fit(use, p)
+        rss = np.sum(per[use] * np.array([y for _, _, y in self._blocks])[use][:, None, :], axis=0)  # (c, d)
+        return np.sum(np.maximum(rss, 0.0) / yy[None], axis=1), int(nb - use.sum())  # every axis weighs alike
+
+    def _explained(self, nb: int, p: int) -> np.ndarray:
         """The blocks the fit explains (bool, nb): a block that no candidate explains (an input that jumps
         inside it, a disturbance that is not an input) is left out. Judged robustly, as the learner's blocks
         (controller/unknown_input.py): fits of overlapping stretches of blocks, the best by its better half of
         block residuals, refitted on that half until it stays; then a block is out if its residual (its best
         candidate's worst axis) is over 20 times the kept half's median."""
         def judge(use: np.ndarray) -> np.ndarray:
-            return np.max(np.min(self._fit(use)[1], axis=1), axis=1)
+            return np.max(np.min(self._fit(use, p)[1], axis=1), axis=1)
 
         h = max(3, (nb + 1) // 2)
         length = min(nb, max(3, nb // 3))
@@ -238,20 +262,25 @@ class InputLag:
             self.index = 0
             self.reason = f"input lag not estimated ({self.chunks} runs of {s.chunk} intervals): taken as 0"
             return
-        use = self._explained(nb)
-        th, per, yy = self._fit(use)
-        self.blocks_left_out = int(nb - use.sum())
-        rss = np.sum(per[use] * np.array([y for _, _, y in self._blocks])[use][:, None, :], axis=0)  # (c, d)
-        rel = np.sum(np.maximum(rss, 0.0) / yy[None], axis=1)  # (c,): every axis weighs alike
+        p = 3 + self.extra
+        rel, self.blocks_left_out = self._residuals(p)
+        terms = ""
+        if self.optional:
+            linear, out = self._residuals(3)
+            self.terms = bool(np.min(linear) > TERMS_FLOOR and np.min(rel) < TERMS_GAIN * np.min(linear))
+            terms = (f"; known terms {'kept' if self.terms else 'not kept'} (fit residual "
+                     f"{np.min(rel) / max(np.min(linear), 1e-300):.2g} of the linear fit's)")
+            if not self.terms:
+                rel, self.blocks_left_out = linear, out
         self.residuals = rel
         best = int(np.argmin(rel))
         if best > 0 and rel[best] < (1.0 - s.min_gain) * rel[0]:
             self.index, self._tau = best, float(self.taus[best])
             self.reason = (f"input lag {1e3 * self.taus[best]:.1f} ms estimated from the data (fit residual "
-                           f"{rel[best] / rel[0]:.2g} of no lag's, {self.chunks} runs)")
+                           f"{rel[best] / rel[0]:.2g} of no lag's, {self.chunks} runs){terms}")
         else:
             self.index = 0
-            self.reason = f"no input lag found in the data (best candidate {1e3 * self.taus[best]:.1f} ms)"
+            self.reason = f"no input lag found in the data (best candidate {1e3 * self.taus[best]:.1f} ms){terms}"
 
 
 def interval_integral(u_nodes: np.ndarray, h: float) -> np.ndarray:

@@ -16,6 +16,9 @@ import numpy as np
 
 #: name -> how many signals; "euler-rigid": the eight below
 TERMS = {"none": 0, "euler-rigid": 8}
+#: a setting, not a set of signals: "euler-rigid" if the data ask for them (the input-lag fit decides), else none
+AUTO = "auto"
+CANDIDATE = "euler-rigid"  # what AUTO may take
 
 
 def count(name: str) -> int:

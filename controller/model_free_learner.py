@@ -180,8 +180,10 @@ class ModelFreeLearner(PolicyIterationLearner):
         if n != 2 * m:
             raise ValueError(f"the model-free learner needs ξ = [y - y_r; ẏ - ẏ_r] (n = 2m), got n = {n}, m = {m}")
         self.basis = quadratic_basis(n)
-        self.terms = terms
-        q = known_terms.count(terms)
+        #: "auto": the learner starts without known terms and takes them if the data ask for them (the
+        #: controller's input-lag fit decides, controller/input_lag.py; then discard_data(..., terms=...))
+        self.terms = "none" if terms == known_terms.AUTO else terms
+        q = known_terms.count(self.terms)
         if mf.structure == "full":
             if q:
                 raise ValueError("known terms need structure = 'axes' (one game per axis)")
@@ -474,10 +476,11 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._init_iteration(self._K_start)
         self.max_retries = mf.max_retries
 
-    def discard_data(self, why: str) -> None:
+    def discard_data(self, why: str, terms: str | None = None) -> None:
         """Start the data afresh (e.g. its input is now seen through the actuator's lag): every window,
         open, pending or accepted, the noise statistics and the instruments' record are dropped, and policy
-        iteration starts again from the behaviour gain; the calm gate and the sample clock go on."""
+        iteration starts again from the behaviour gain; the calm gate and the sample clock go on. ``terms``:
+        the known signals the new data carry (controller/known_terms.py; None: as before)."""
         self._restart()  # the open windows, as after a gap
         self.dropped_windows += len(self._pending) + len(self._parts)
         self._parts, self._pending, self._scales = [], [], []
@@ -489,9 +492,22 @@ class ModelFreeLearner(PolicyIterationLearner):
         self._frozen = None
         retries = self.max_retries
         self.discarded_history += self.history  # what was iterated on the data now dropped (logged, replayed)
+        if terms is not None and terms != self.terms:
+            self._use_terms(terms)
         self._init_iteration(self._K_start)
         self.max_retries = retries
         self.restarts.append(why)
+
+    def _use_terms(self, terms: str) -> None:
+        """Carry these known signals from now on (no windows held: called by :meth:`discard_data`)."""
+        q = known_terms.count(terms)
+        if q and (not isinstance(self.layout, AxesLayout) or self.iv):
+            raise ValueError("known terms need structure = 'axes' and estimator = 'ls'")
+        self.terms = terms
+        self.layout = AxesLayout(self.layout.m, q)
+        m = self.layout.m
+        self._act = _Active.empty(len(self._act.start), self.basis.size, 2 * m, m, m, q)
+        self._w_prev = np.zeros(self.n_weights)
 
     # ------------------------------------------------------------------ data
     def moments(self) -> MFMoments:

@@ -229,9 +229,15 @@ class GameTheoreticController:
         self._last: _LastTick | None = None  # the model-free learners' view of the last tick
         #: the actuators' lag as the data show it (model-free): position's thrust magnitude, attitude's torque
         terms = lc.model_free.attitude_terms
-        self.lags = (InputLag(1, 3), InputLag(3, 3, extra=known_terms.count(terms))) \
+        # "auto" where the attitude learner can carry known terms (one game per axis, least squares)
+        auto = terms == known_terms.AUTO and lc.model_free.structure == "axes" \
+            and game_learner_config(lc, "attitude").model_free.estimator == "ls"
+        #: the known signals the attitude lag's fit carries: the learner's, or those it may take ("auto")
+        self._lag_terms = known_terms.CANDIDATE if auto else "none" if terms == known_terms.AUTO else terms
+        self.lags = (InputLag(1, 3), InputLag(3, 3, extra=known_terms.count(self._lag_terms), optional=auto)) \
             if self.model_free and lc.model_free.input_lag else None
-        self.learner_restarts: list[tuple[int, str]] = []  # this tick's (game, why) data restarts, for logs and replay
+        #: this tick's (game, why, known terms from now on or None) data restarts, for logs and replay
+        self.learner_restarts: list[tuple[int, str, str | None]] = []
         self._pending: _Pending | None = None  # what command() computed, for learn()
         self._ahead: tuple | None = None  # (t, reference, its feedforward) from prepare(t), for command()
 
@@ -447,9 +453,9 @@ class GameTheoreticController:
         h = tel.t - last.t
         every = self.lags[i].nodes(h, last.torque)  # (candidates, G, 3)
         extra = None
-        if self.learners[i].terms != "none" and not self.lags[i].decided:  # the known signals in the lag's fit
+        if self.lags[i].extra and not self.lags[i].decided:  # the known signals in the lag's fit
             eul, rates = angles_between(last.euler, last.rates, euler_rates, h)
-            extra = np.stack([interval_integral(known_terms.signals(self.learners[i].terms, eul, rates, u), h)
+            extra = np.stack([interval_integral(known_terms.signals(self._lag_terms, eul, rates, u), h)
                               for u in every])
         return self._through_lag(i, h, last.rates, euler_rates, every, last.torque, extra)
 
@@ -461,9 +467,10 @@ class GameTheoreticController:
         lag = self.lags[i]
         if not lag.decided and lag.observe(self._last.t, h, yd0, yd1, interval_integral(every, h), extra):
             self.events.append(f"{self.learners[i].name}: {lag.reason}")
-            if lag.tau > 0:
-                self.learners[i].discard_data(lag.reason)
-                self.learner_restarts.append((i, lag.reason))
+            terms = self._lag_terms if lag.optional and lag.terms else None
+            if lag.tau > 0 or terms is not None:
+                self.learners[i].discard_data(lag.reason, terms)
+                self.learner_restarts.append((i, lag.reason, terms))
         lag.advance(h, cmd)
         return lag.chosen(every)
 

@@ -191,7 +191,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
             continue
         lr = learners[index[game]]
         if kind == "restart":  # the flight's learner started its data afresh here (e.g. an input lag found)
-            lr.discard_data(d["why"])
+            lr.discard_data(d["why"], d.get("terms"))
             continue
         if lr.done:
             continue
