@@ -109,7 +109,8 @@ def validate_model_free(it: Iteration, Xi: np.ndarray, C: np.ndarray, costs: Cos
 
 def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, costs: Costs, bias: NoiseBias,
                       P: np.ndarray, scales: np.ndarray | None = None, inst: MFMoments | None = None,
-                      transform=None) -> float:  # noqa: ANN001 - (Ξ, C, Z, moments, slice) -> (Ξ, C, Z)
+                      transform=None, usable: np.ndarray | None = None) -> float:  # noqa: ANN001 - transform:
+    # (Ξ, C, Z, moments, slice) -> (Ξ, C, Z)
     """Half the relative distance between the P learned from the earlier and from the later part of
     the windows at the converged gains: a data-based estimate of how well the data determine P.
 
@@ -120,14 +121,20 @@ def split_uncertainty(layout, mom: MFMoments, K: np.ndarray, L: np.ndarray, cost
     exploration was raised, the weakly excited start would otherwise be weighed against the rest.
     ``inst``: the instruments' moments of the same windows (the halves are then solved by IV).
     ``transform``: what the learner does to its rows before solving (the unknown input's elimination),
-    given the part's windows and their slice of all windows.
+    given the part's windows and their slice of all windows; ``usable``: each window's share of rows it
+    keeps (0..1; the halves then hold equal shares of the rows used, not of the windows).
     """
     n = len(mom)
     if n < 20:
         return float("inf")
     k = n // 2
+    weight = np.ones(n)
     if scales is not None and len(scales) == n and np.ptp(scales) > 0:
-        energy = np.cumsum(np.asarray(scales, dtype=float) ** 2)
+        weight = np.asarray(scales, dtype=float) ** 2
+    if usable is not None and len(usable) == n:
+        weight = weight * np.asarray(usable, dtype=float)
+    if np.ptp(weight) > 0:
+        energy = np.cumsum(weight)
         k = int(np.clip(np.searchsorted(energy, 0.5 * energy[-1]), 10, n - 10))
     Ps = []
     for sl in (slice(None, k), slice(k, None)):
@@ -358,6 +365,14 @@ class ModelFreeLearner(PolicyIterationLearner):
 
         return part
 
+    def _usable(self, n: int) -> np.ndarray | None:
+        """Each of the first n windows' share of rows not left out by the unknown input's blocks (None
+        without them)."""
+        if self.cfg.model_free.disturbance != "blocks":
+            return None
+        code = self.blocks_of(self.moments()[:n])
+        return np.mean((code != unknown_input.LEFT_OUT).reshape(n, -1), axis=1)
+
     def _work(self) -> Iteration | None:
         if (self.iv and self._solver is None and self._attempt_iterations == 0
                 and self.windows >= max(self.min_windows, self._next_try) and not self._instruments_ready()):
@@ -448,7 +463,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         mom = self.moments()[: it.windows]
         u = split_uncertainty(self.layout, mom, it.K, it.L, self.costs, self.bias(), it.P(_Critic(self.basis)),
                               np.array(self._scales[: it.windows]), self.instruments(it.windows) if self.iv else None,
-                              self._part_transform(it.windows))
+                              self._part_transform(it.windows), self._usable(it.windows))
         v.uncertainty = u
         limit = self.cfg.model_free.max_uncertainty
         if not u <= limit:
