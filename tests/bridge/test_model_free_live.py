@@ -138,3 +138,29 @@ def test_the_rigid_body_over_mavlink_lag_found_both_games_learned_and_relearned_
         again = _relearned(log, tmp_path / "relearn.json", extra)
         for g in ("position", "attitude"):
             assert again[g]["identical_to_flight"] is True and same_iterations(again[g]["history"], flown[g]), (extra, g)
+
+
+def test_the_default_learner_learns_through_the_paper_disturbance_over_mavlink(tmp_path):
+    """The paper scenario, its first disturbance window (18.75-25 s) inside the data, on a plant whose axes
+    differ (inertia and rotational drag per axis, mass x1.2) while the companion believes the paper's file:
+    both games validated before the second window (37.5 s; 36 s flown) and within 0.1 % of the flown
+    plant's GARE (solved here; with the calm gate of before, `disturbance = "gate"`, both were still collecting)."""
+    base = load_vehicle()
+    plant = base.to_toml().replace("mass = 2.33", "mass = 2.796") \
+        .replace("inertia = [0.16, 0.16, 0.32]", "inertia = [0.12, 0.2, 0.38]") \
+        .replace("drag_rotational = [0.015, 0.015, 0.015]", "drag_rotational = [0.06, 0.03, 0.08]")
+    assert plant.count("0.12, 0.2, 0.38") == 1 and plant.count("0.06, 0.03, 0.08") == 1 and "2.796" in plant
+    (tmp_path / "plant.toml").write_text(plant)
+    out = tmp_path / "fly.json"
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--scenario", "paper", "--duration", "36",
+                          "--vehicle", str(tmp_path / "plant.toml"), "--nominal", str(NOMINAL),
+                          "--v-estimate", "model-free", "--json", str(out)],
+                         capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stderr
+    d = json.loads(out.read_text())
+    body = load_vehicle(tmp_path / "plant.toml").body
+    for g in ("position", "attitude"):
+        assert d[g]["status"] == "learned", d[g]["status_text"]
+        P, K, _ = gare(*matrices(body, g, beta=base.body.mass / body.mass))
+        err = {"P": relative_error(d[g]["P"], P), "K": relative_error(d[g]["K"], K)}
+        assert err["P"] < 1e-3 and err["K"] < 1e-3, (g, err)
