@@ -18,6 +18,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from tests.waiting import tcp_listening, wait_until
 from tools.processes import stop
 
 BIN = Path(sys.executable).parent
@@ -43,7 +44,9 @@ def main() -> int:
                             "--no-zenoh"], stderr=err, stdout=subprocess.DEVNULL)
     out: dict = {"kind": kind}
     try:
-        time.sleep(2.0)
+        if watch_ep.startswith("tcp:"):  # a SITL's second serial port: connect once it listens (udpin binds here)
+            port = int(watch_ep.rsplit(":", 1)[1])
+            wait_until(lambda: tcp_listening(port), f"the SITL listening on TCP {port}", procs=(sitl, ctl))
         watch = mavutil.mavlink_connection(watch_ep, source_system=250, source_component=190, dialect="common")
         if kind == "ardupilot":  # SERIAL1 sends nothing until asked
             watch.wait_heartbeat(timeout=30)

@@ -7,12 +7,12 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from mcap.reader import make_reader
 
 from sitl_sim.link import free_tcp_port, free_udp_port
+from tests.waiting import tcp_listening, wait_until
 
 BIN = Path(sys.executable).parent
 
@@ -25,7 +25,8 @@ def _status_records(path: Path) -> list[dict]:
 
 def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path):
     vport, cport, up, down = free_udp_port(), free_udp_port(), free_udp_port(), free_udp_port()
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    zport = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
     # the watcher is stopped after the flight (SIGINT below); its own limit is only a backstop. A wall-clock
     # limit shorter than the flight cut the watch before the revert on a loaded CI machine (2 cores)
     watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "300"],
@@ -36,7 +37,8 @@ def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{up}",
                              "--lockstep", "--quiet", "--summary-json", str(tmp_path / "sitl.json")])
     log, out = tmp_path / "flight.mcap", tmp_path / "ctl.json"
-    time.sleep(1.0)  # the watcher listens first; uav-ctl finds the port taken and connects to it
+    # the watcher listens first; uav-ctl finds the port taken and connects to it
+    wait_until(lambda: tcp_listening(zport), f"uav-watch listening on TCP {zport}", procs=(watch,))
     try:
         res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "30",
                               "--inject-gain-fault", "attitude:-1", "--log", str(log), "--zenoh-listen", endpoint,

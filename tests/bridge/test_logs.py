@@ -28,6 +28,7 @@ from tests.oracles import (
     relative_error,
     same_iterations,
 )
+from tests.waiting import wait_until
 
 BIN = Path(sys.executable).parent
 
@@ -121,7 +122,10 @@ def test_a_sigkilled_flight_is_recovered(tmp_path):
                             "--log", str(log), "--quiet", "--no-zenoh"])
     writers: list[int] = []
     try:
-        time.sleep(6.0)  # connect, stream, arm, then fly a while (at 4x real time)
+        # connect, stream, arm, then fly a while (at 4x real time): until the log's flushed chunks hold
+        # 300 control ticks
+        wait_until(lambda: _ticks_written(log) >= 300, "300 ticks in the log's flushed chunks", procs=(sitl, ctl),
+                   every=0.2)
         writers = _children(ctl.pid)
         assert writers  # the log's writer process
         os.kill(ctl.pid, signal.SIGKILL)
@@ -165,6 +169,29 @@ def test_a_sigkilled_flight_is_recovered(tmp_path):
     meta = _recover(cut_log, out, len(kept))
     assert meta["end"] != "complete" and "stopped at the first damaged or missing record" in meta["end"]
     assert _messages(out) == kept
+
+
+def _ticks_written(path: Path) -> int:
+    """How many /controller/tick messages the complete chunks of a log being written hold (read by the mcap
+    library's stream reader, up to where the file ends inside a record)."""
+    from mcap.reader import breakup_chunk
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader
+
+    if not path.exists():
+        return 0
+    topics, n = {}, 0
+    with open(path, "rb") as fh:
+        try:
+            for rec in StreamReader(fh, emit_chunks=True, validate_crcs=True).records:
+                for r in breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else [rec]:
+                    if isinstance(r, Channel):
+                        topics[r.id] = r.topic
+                    elif isinstance(r, Message) and topics.get(r.channel_id) == "/controller/tick":
+                        n += 1
+        except Exception:  # noqa: BLE001 - the file ends inside a record (being written): what came before counts
+            pass
+    return n
 
 
 def _chunks(path: Path) -> tuple:

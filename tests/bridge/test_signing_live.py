@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -18,22 +17,11 @@ from pymavlink.dialects.v20 import common as m2
 
 from bridge.framing import make_mav
 from sitl_sim.link import free_udp_port
+from tests.waiting import udp_bound, wait_until
 from tools.intruder import Intruder
 
 BIN = Path(sys.executable).parent
 
-
-
-def _wait_bound(port: int, timeout: float = 60.0) -> None:
-    """Until a process has bound UDP 127.0.0.1:``port`` (read from /proc/net/udp: a probing bind could
-    take the port from it)."""
-    want = f"0100007F:{port:04X}"
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if any(line.split()[1] == want for line in Path("/proc/net/udp").read_text().splitlines()[1:]):
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"nothing bound UDP port {port} within {timeout:g} s")
 
 
 def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=None, proxy: list[str] | None = None,
@@ -61,7 +49,7 @@ def _flight(tmp_path: Path, name: str, key: Path | None = None, intruder_codecs=
         if intruder_codecs else None
     try:
         if intruder:
-            _wait_bound(vport)
+            wait_until(lambda: udp_bound(vport), f"a process bound UDP port {vport}", timeout=60.0)
             intruder.start()
         res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "12",
                               "--controller", "gare-hinf", "--quiet", "--no-zenoh", "--json", str(cjson), *signing,

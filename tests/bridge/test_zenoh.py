@@ -15,6 +15,7 @@ import numpy as np
 from controller.games import NominalModel, attitude_game, position_game
 from controller.gare import relative_error, solve_gare
 from sitl_sim.link import free_tcp_port
+from tests.waiting import tcp_listening, wait_until
 
 BIN = Path(sys.executable).parent
 
@@ -28,7 +29,7 @@ def test_a_second_process_watches_the_weights_converge(tmp_path):
     # position game learned on a loaded machine; 300 s is only a backstop)
     watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "300"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)
+    wait_until(lambda: tcp_listening(zport), f"uav-watch listening on TCP {zport}", procs=(watch,))
     try:
         fly = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-log", "--duration", "25", "--zenoh-listen", endpoint,
                               "--json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
@@ -55,7 +56,7 @@ def test_the_sitl_publishes_its_status_when_asked(tmp_path):
     endpoint = f"tcp/127.0.0.1:{zport}"
     watch = subprocess.Popen([str(BIN / "uav-watch"), "--listen", endpoint, "--json-lines", "--duration", "4"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.0)
+    wait_until(lambda: tcp_listening(zport), f"uav-watch listening on TCP {zport}", procs=(watch,))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

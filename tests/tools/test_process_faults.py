@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as m2
 
 from sitl_sim.link import free_udp_port
+from tests.waiting import wait_until
 
 BIN = Path(sys.executable).parent
 
@@ -37,7 +38,15 @@ def test_killing_the_companion_makes_the_vehicle_fail_safe_and_land(tmp_path):
     mav = m2.MAVLink(None)
     mav.robust_parsing = True
     try:
-        time.sleep(7.0)  # connect, arm, climb towards the 2-m hover point
+        # connect, arm, climb towards the 2-m hover point: killed once the GCS link shows it above 1 m
+        def airborne() -> bool:
+            try:
+                data, _ = gcs.recvfrom(65535)
+            except socket.timeout:
+                return False
+            return any(m.get_type() == "LOCAL_POSITION_NED" and m.z < -1.0 for m in mav.parse_buffer(data) or [])
+
+        wait_until(airborne, "the vehicle climbed above 1 m", procs=(sitl, ctl), every=0.0)
         os.kill(ctl.pid, signal.SIGKILL)
         killed = time.monotonic()
         ctl.wait(timeout=10)
@@ -77,7 +86,8 @@ def test_killing_the_vehicle_is_reported_within_a_second(tmp_path):  # and given
     reader = threading.Thread(target=lambda: lines.extend((time.monotonic(), ln) for ln in ctl.stderr), daemon=True)
     reader.start()
     try:
-        time.sleep(5.0)
+        wait_until(lambda: any("scenario clock started" in ln for _, ln in lines), "uav-ctl flying (armed in offboard)",
+                   procs=(sitl, ctl))
         os.kill(sitl.pid, signal.SIGKILL)
         killed = time.monotonic()
         ctl.wait(timeout=20)
