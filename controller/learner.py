@@ -21,6 +21,7 @@ from enum import Enum
 import numpy as np
 
 from controller.bases import critic_weights_to_P
+from controller.calm_gate import CalmGate
 from controller.games import Costs, Game
 from controller.finite import all_finite
 from controller.frames import wrap_pi
@@ -94,10 +95,7 @@ class ModelFreeSettings:
         if not self.input_block_s > 0 or not self.outlier_z > 0:
             raise ValueError(f"model-free input_block_s and outlier_z must be > 0, got {self.input_block_s}, "
                              f"{self.outlier_z}")
-        if not self.calm_block_s > 0 or not self.calm_z > 0 or self.calm_margin_s < 0 or self.calm_min_blocks < 3:
-            raise ValueError("model-free calm gate needs calm_block_s > 0, calm_z > 0, calm_margin_s >= 0 and "
-                             f"calm_min_blocks >= 3, got {self.calm_block_s}, {self.calm_z}, {self.calm_margin_s}, "
-                             f"{self.calm_min_blocks}")
+        CalmGate(2, self.calm_block_s, self.calm_z, self.calm_margin_s, self.calm_min_blocks)  # its rules, checked
 
 
 @dataclass(frozen=True)

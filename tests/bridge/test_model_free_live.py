@@ -113,19 +113,11 @@ def test_the_rigid_body_over_mavlink_lag_found_both_games_learned_and_relearned_
     base = load_vehicle()
     plant = base.to_toml().replace("mass = 2.33", "mass = 3.029")
     assert plant != base.to_toml()
-    (tmp_path / "plant.toml").write_text(plant)
-    log, out = tmp_path / "rigid.mcap", tmp_path / "fly.json"
-    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--scenario", "calm", "--duration", "110",
-                          "--model", "rigid", "--vehicle", str(tmp_path / "plant.toml"), "--nominal", str(NOMINAL),
-                          "--learner", "model-free-rigid", "--log", str(log), "--json", str(out)],
-                         capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
-    d = json.loads(out.read_text())
-    body = load_vehicle(tmp_path / "plant.toml").body
-    for g in ("position", "attitude"):
-        assert d[g]["status"] == "learned", d[g]["status_text"]
-        P, _, _ = gare(*matrices(body, g, beta=base.body.mass / body.mass))
-        assert relative_error(d[g]["P"], P) < 0.01, (g, relative_error(d[g]["P"], P))
+    log = tmp_path / "rigid.mcap"
+    d, body = _fly_plant(tmp_path, plant, "--scenario", "calm", "--duration", "110", "--model", "rigid",
+                         "--learner", "model-free-rigid", "--log", str(log))
+    for g, err in _learned_against_flown(d, body, base).items():
+        assert err["P"] < 0.01, (g, err)
     from bridge.mcap_log import read_log
 
     with read_log(str(log)) as reader:
@@ -150,17 +142,29 @@ def test_the_default_learner_learns_through_the_paper_disturbance_over_mavlink(t
         .replace("inertia = [0.16, 0.16, 0.32]", "inertia = [0.12, 0.2, 0.38]") \
         .replace("drag_rotational = [0.015, 0.015, 0.015]", "drag_rotational = [0.06, 0.03, 0.08]")
     assert plant.count("0.12, 0.2, 0.38") == 1 and plant.count("0.06, 0.03, 0.08") == 1 and "2.796" in plant
+    d, body = _fly_plant(tmp_path, plant, "--scenario", "paper", "--duration", "36", "--v-estimate", "model-free")
+    for g, err in _learned_against_flown(d, body, base).items():
+        assert err["P"] < 1e-3 and err["K"] < 1e-3, (g, err)
+
+
+def _fly_plant(tmp_path: Path, plant: str, *args: str):  # noqa: ANN202 - (uav-fly's JSON, the plant's body)
+    """uav-fly (lockstep, two processes) of the vehicle file text ``plant`` while the companion believes the
+    paper's file, with ``args``; its JSON summary and the flown body."""
     (tmp_path / "plant.toml").write_text(plant)
     out = tmp_path / "fly.json"
-    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--scenario", "paper", "--duration", "36",
-                          "--vehicle", str(tmp_path / "plant.toml"), "--nominal", str(NOMINAL),
-                          "--v-estimate", "model-free", "--json", str(out)],
-                         capture_output=True, text=True, timeout=240)
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--vehicle", str(tmp_path / "plant.toml"),
+                          "--nominal", str(NOMINAL), *args, "--json", str(out)], capture_output=True, text=True,
+                         timeout=300)
     assert res.returncode == 0, res.stderr
-    d = json.loads(out.read_text())
-    body = load_vehicle(tmp_path / "plant.toml").body
+    return json.loads(out.read_text()), load_vehicle(tmp_path / "plant.toml").body
+
+
+def _learned_against_flown(d: dict, body, base) -> dict:  # noqa: ANN001
+    """Each game learned, and its P and K errors against the flown body's GARE, solved here (the companion's
+    thrust does base mass / body mass of what it believes)."""
+    out = {}
     for g in ("position", "attitude"):
         assert d[g]["status"] == "learned", d[g]["status_text"]
         P, K, _ = gare(*matrices(body, g, beta=base.body.mass / body.mass))
-        err = {"P": relative_error(d[g]["P"], P), "K": relative_error(d[g]["K"], K)}
-        assert err["P"] < 1e-3 and err["K"] < 1e-3, (g, err)
+        out[g] = {"P": relative_error(d[g]["P"], P), "K": relative_error(d[g]["K"], K)}
+    return out
