@@ -32,7 +32,7 @@ from operator import attrgetter
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.dialects import ArduPilot, Dialect, UavSim, detect
+from bridge.dialects import ArduPilot, Dialect, ParamChange, UavSim, detect
 from bridge.link import LinkError, MavLink
 from bridge.streams import NEEDED, RESULTS, RateMeter, StreamState, data_stream_requests, interval_command
 from bridge.telemetry import telemetry_from_ned
@@ -95,6 +95,7 @@ class CompanionConfig:
     arm_retry: float = 1.0  # [s] wall between arm attempts the vehicle refused (within ready_timeout)
     ack_grace: float = 0.1  # [s] wall a refusal of our pending command waits for an acceptance of it that
     #   contradicts it: without signing, a sender using our ids gets refusals addressed to us
+    failsafe_setup: bool = True  # set what makes the autopilot take over if we die (Dialect.failsafe_changes)
     velocity_bandwidth: float | None = None  # [rad/s] fly on a velocity consistent with the position
     #   (controller.consistent_velocity) below this bandwidth; None: the dialect's choice; 0: off
 
@@ -133,6 +134,8 @@ class Companion:
         self.unsafe_outputs = 0  # controller outputs that were not finite: a neutral command went instead
         self.learner_events: list[tuple[float, str]] = []  # (scenario time, what the learners did)
         self.statustext: deque[str] = deque(maxlen=1000)  # the vehicle's latest STATUSTEXTs (all are logged)
+        self.failsafe_changes: list[ParamChange] = []  # what _arrange_failsafe set (a clean exit restores it)
+        self.failsafe_set: list[tuple[ParamChange, bool]] = []  # each change, and whether it was restored
         self.streams: dict[int, StreamState] = {}  # what was asked of each needed message, what arrives
         self._meters = {mid: RateMeter() for mid in NEEDED}
         self._att = self._pos = None
@@ -152,6 +155,7 @@ class Companion:
         self._last_rx = time.monotonic()
         self._last_tel = time.monotonic()
         self._last_hb_sent = 0.0
+        self._last_hb_vt = -10**9  # [ms] the vehicle's clock at our last heartbeat
         self._safe = False
         self.exit_reason = ""
         self.wall_start = time.monotonic()
@@ -201,9 +205,13 @@ class Companion:
         self._pending = (command, time.monotonic() + 1.0)
 
     def _heartbeat(self) -> None:
+        """Ours at 1 Hz of wall time or of the vehicle's clock, whichever comes first: a vehicle in lockstep
+        (its clock faster than the wall's) watches it on its own clock (ArduPilot's GCS failsafe)."""
         now = time.monotonic()
-        if now - self._last_hb_sent >= 1.0:
+        vt = self._att.time_boot_ms if self._att is not None else None
+        if now - self._last_hb_sent >= 1.0 or (vt is not None and abs(vt - self._last_hb_vt) >= 1000):
             self._last_hb_sent = now
+            self._last_hb_vt = vt if vt is not None else self._last_hb_vt
             self.link.send(mavlink2.MAVLink_heartbeat_message(
                 mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
 
@@ -454,6 +462,7 @@ class Companion:
             raise
         finally:
             self._leave_safe()
+            self._restore_failsafe()
         return self.summary()
 
     def _connect(self) -> None:
@@ -559,6 +568,8 @@ class Companion:
                 raise CompanionError(f"the vehicle did not answer {name}; it is needed to fly {self.dialect.name}")
             value = float(int(current) | int(bit))
             self.link.send(mavlink2.MAVLink_param_set_message(sys_, comp, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32))
+        if self.cfg.failsafe_setup:
+            self._arrange_failsafe()
         if self.stamped_samples() and hasattr(self.ctrl, "set_sample_times"):
             try:  # before arming: a learner that cannot take this autopilot's samples says so on the ground
                 self.ctrl.set_sample_times(True)
@@ -573,6 +584,73 @@ class Companion:
             self.ctrl.learners[1].status = LearnerStatus.DISABLED
         self.say(f"dialect {self.dialect.name}; hover thrust {self.cfg.hover_thrust}; "
                  f"{'torque path (companion closes the attitude loop)' if self.torque_path else 'attitude setpoints (autopilot closes the attitude loop)'}")
+
+    def _arrange_failsafe(self) -> None:
+        """Set the dialect's failsafe parameters (the vehicle takes over when this companion dies), each
+        confirmed by the vehicle's echo; said on the terminal with what a clean exit restores."""
+        try:
+            changes = self.dialect.failsafe_changes(self.params, self.link.mav.srcSystem)
+        except KeyError as exc:
+            raise CompanionError(f"the vehicle did not answer {exc.args[0]}: its failsafe for a dead companion cannot "
+                                 "be arranged; --no-failsafe-setup flies without it (the vehicle is then on its own "
+                                 "if uav-ctl dies)") from None
+        if not changes:
+            return
+        unconfirmed = self._set_params([(c.name, c.new) for c in changes])
+        if unconfirmed:
+            self._set_params([(c.name, c.old) for c in changes])  # leave the vehicle as it was
+            raise CompanionError(f"the vehicle did not confirm {', '.join(unconfirmed)}: its failsafe for a dead "
+                                 "companion is not arranged; --no-failsafe-setup flies without it")
+        self.failsafe_changes = changes
+        self.failsafe_set = [(c, False) for c in changes]
+        self.say(f"{self.dialect.name} takes over if uav-ctl dies: " + "; ".join(
+            f"{c.name} {c.old:g} -> {c.new:g} ({c.why})" for c in changes)
+            + " (restored at a clean exit; --no-failsafe-setup leaves them)")
+
+    def _restore_failsafe(self) -> None:
+        """Put back what :meth:`_arrange_failsafe` changed (a clean exit; the vehicle is asked to hold first)."""
+        changes, self.failsafe_changes = self.failsafe_changes, []
+        if not changes or self._vehicle_lost:
+            if changes:
+                self.say("the vehicle is lost: its failsafe parameters stay as set: " +
+                         ", ".join(f"{c.name} {c.new:g} (was {c.old:g})" for c in changes))
+            return
+        try:
+            unconfirmed = self._set_params([(c.name, c.old) for c in changes])
+        except (OSError, LinkError):
+            unconfirmed = [c.name for c in changes]
+        restored = [c for c in changes if c.name not in unconfirmed]
+        self.failsafe_set = [(c, c in restored) for c in changes]
+        if restored:
+            self.say("restored " + ", ".join(f"{c.name} {c.old:g}" for c in restored))
+        if unconfirmed:
+            self.say(f"the vehicle did not confirm {', '.join(unconfirmed)} restored: set "
+                     + ", ".join(f"{c.name} {c.old:g}" for c in changes if c.name in unconfirmed) + " yourself")
+
+    def _set_params(self, values: list[tuple[str, float]]) -> list[str]:
+        """PARAM_SET each (name, value), sent again every 0.3 s until the vehicle's PARAM_VALUE echoes it
+        (within param_timeout); returns the names it did not confirm."""
+        sys_, comp = self._target()
+        want = dict(values)
+        for name in want:
+            self.params.pop(name, None)
+        end, sent = time.monotonic() + self.cfg.param_timeout, 0.0
+        while time.monotonic() < end:
+            todo = [n for n, v in want.items() if not (n in self.params and abs(self.params[n] - v) <= 1e-6 * max(1.0, abs(v)))]
+            if not todo:
+                return []
+            if time.monotonic() - sent > 0.3:
+                sent = time.monotonic()
+                for n in todo:
+                    self.link.send(mavlink2.MAVLink_param_set_message(sys_, comp, n.encode(), want[n],
+                                                                      mavlink2.MAV_PARAM_TYPE_REAL32))
+            for msg in self.link.recv(0.05):
+                self._handle(msg)
+                if self.phase is Phase.PARAMS and self._att is not None and self._pos is not None \
+                        and self._att.time_boot_ms > self._last_tick_ms:
+                    self._stream_tick()  # keep lockstep vehicles moving while the parameters are set
+            self._heartbeat()
+        return [n for n, v in want.items() if not (n in self.params and abs(self.params[n] - v) <= 1e-6 * max(1.0, abs(v)))]
 
     # ------------------------------------------------------------------ ticks
     def _stream_tick(self) -> None:
@@ -850,6 +928,8 @@ class Companion:
                                  for mid, st in self.streams.items()},
                      "learner_events": [{"t": t, "event": e} for t, e in self.learner_events]}
         out["sample_times"] = "stamped" if self.stamped_samples() else "nominal"
+        out["failsafe_params"] = [{"name": c.name, "old": c.old, "new": c.new, "why": c.why, "restored": r}
+                                  for c, r in self.failsafe_set]
         bw = self.velocity_bandwidth()
         out["velocity"] = {"source": "estimator" if bw is None else "consistent with position", "bandwidth_rad_s": bw,
                            "correction_rms_m_s": (np.sqrt(self._bias_sq / self.ticks).tolist()

@@ -12,6 +12,12 @@ on for the real autopilots, off for our SITL.
 - :class:`ArduPilot` — Copter GUIDED_NOGPS (20) with GUID_OPTIONS bit 3 so SET_ATTITUDE_TARGET
   thrust means thrust; hover thrust from MOT_THST_HOVER; on exit LAND (BRAKE and LOITER need a
   position estimate that a GUIDED_NOGPS flight may not have).
+
+What a dead companion leaves (``failsafe_changes``): PX4 takes over by itself (its offboard-loss
+failsafe: COM_OF_LOSS_T, COM_OBL_RC_ACT; stock it lands), so nothing is set there. ArduCopter in
+GUIDED_NOGPS only levels after GUID_TIMEOUT and drifts; its GCS failsafe (off by default) lands it
+when the heartbeat of system SYSID_MYGCS stops: the companion makes that its own heartbeat
+(docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -19,6 +25,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+
+@dataclass(frozen=True)
+class ParamChange:
+    """A parameter the companion sets for the flight (and restores at a clean exit): ``old`` as the
+    vehicle had it, ``new`` as set, ``why`` in words."""
+
+    name: str
+    old: float
+    new: float
+    why: str
 
 
 @dataclass(frozen=True)
@@ -57,6 +74,11 @@ class Dialect:
         """Parameters to set before flying."""
         return []
 
+    def failsafe_changes(self, params: dict[str, float], sysid: int) -> list[ParamChange]:
+        """What to set so that the autopilot takes over when this companion (system ``sysid``) dies,
+        from the vehicle's ``params`` as read; PX4 needs nothing (see the module's docstring)."""
+        return []
+
 
 @dataclass(frozen=True)
 class PX4(Dialect):
@@ -75,6 +97,9 @@ class UavSim(Dialect):
 
 COPTER_GUIDED_NOGPS = 20
 COPTER_LAND = 9
+ARDUPILOT_FAILSAFE = ("SYSID_MYGCS", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT")
+FS_GCS_LAND = 5  # FS_GCS_ENABLE: LAND (ArduCopter/Parameters.cpp @Values)
+FS_GCS_TIMEOUT_MIN = 2.0  # [s] FS_GCS_TIMEOUT's @Range 2 120
 
 
 @dataclass(frozen=True)
@@ -82,7 +107,7 @@ class ArduPilot(Dialect):
     name: str = "ardupilot"
     prearm_health_only: bool = False
     hover_param: str = "MOT_THST_HOVER"
-    params: tuple[str, ...] = ("MOT_THST_HOVER", "GUID_OPTIONS")
+    params: tuple[str, ...] = ("MOT_THST_HOVER", "GUID_OPTIONS", *ARDUPILOT_FAILSAFE)
 
     def offboard_custom(self) -> tuple[int, int, int]:
         return (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED_NOGPS, 0)
@@ -100,6 +125,22 @@ class ArduPilot(Dialect):
     def setup_params(self) -> list[tuple[str, float]]:
         # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not a climb rate
         return [("GUID_OPTIONS", 8.0)]
+
+    def failsafe_changes(self, params: dict[str, float], sysid: int) -> list[ParamChange]:
+        # ArduCopter 5a54d9a2, events.cpp failsafe_gcs_check (3 Hz): once a heartbeat of SYSID_MYGCS has
+        # been seen, FS_GCS_TIMEOUT without one takes FS_GCS_ENABLE's action (armed, not landed, not in a
+        # pilot mode: GUIDED_NOGPS is an autopilot mode). An action the user chose is kept.
+        out = []
+        if int(params["SYSID_MYGCS"]) != sysid:
+            out.append(ParamChange("SYSID_MYGCS", params["SYSID_MYGCS"], float(sysid),
+                                   "its GCS failsafe watches this companion's heartbeat"))
+        if int(params["FS_GCS_ENABLE"]) == 0:
+            out.append(ParamChange("FS_GCS_ENABLE", params["FS_GCS_ENABLE"], float(FS_GCS_LAND),
+                                   "without it the vehicle lands"))
+        if params["FS_GCS_TIMEOUT"] > FS_GCS_TIMEOUT_MIN:
+            out.append(ParamChange("FS_GCS_TIMEOUT", params["FS_GCS_TIMEOUT"], FS_GCS_TIMEOUT_MIN,
+                                   "after 2 s (the least it takes)"))
+        return out
 
 
 def detect(hb: mavlink2.MAVLink_message, params: dict[str, float]) -> Dialect:

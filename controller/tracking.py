@@ -276,7 +276,7 @@ class GameTheoreticController:
         extra1 = np.zeros(3)
         if c.feedforward:  # cancel the reference part of v₁ = -(K_ζ/m) ζ̇_r - ζ̈_r + d_ζ/m + f_ϑ
             extra1 += ff1
-        if self._compensating(0):
+        if c.compensate:
             extra1 -= self.observers[0].estimate
         u1_cmd = u1_cmd + extra1
         vc = solve_virtual_control(u1_cmd, ref.yaw, m.mass, m.gravity, c.thrust_max, c.tilt_max)
@@ -300,7 +300,7 @@ class GameTheoreticController:
         extra2 = np.zeros(3)
         if c.feedforward:  # cancel the reference part of v₂ = -K_ϑ ϑ̇_r - J ϑ̈_r + d_ϑ
             extra2 += self._Kt * att_rate_ref + self._J * att_acc_ref
-        if self._compensating(1):
+        if c.compensate:
             extra2 -= self.observers[1].estimate
         u2 = np.minimum(np.maximum(u2 + extra2, self._torque_min), self._torque_max)  # (np.clip's, cheaper)
         out = ControlOutput(tel.t, vc.thrust, np.array([vc.roll, vc.pitch, ref.yaw]), u2, xi1, xi2,
@@ -415,14 +415,6 @@ class GameTheoreticController:
         after = self.exploration[i].boost(mf.explore_boost, t, mf.max_explore_scale)
         if after > before:
             self.events.append(f"{lr.name}: {lr.waiting}; exploration raised to x{after:g}")
-
-    def _compensating(self, i: int) -> bool:
-        """Compensation of game i applied this tick. The observer estimates through the nominal model
-        and would cancel part of the very response to the exploration a model-free learner must see,
-        so with that learner it waits until game i's learner is done (learned or gave up)."""
-        if not self.cfg.compensate:
-            return False
-        return not (self.model_free and self.cfg.learn and not self.learners[i].done)
 
     def _realised_u1(self, tel: Telemetry, euler_rates: np.ndarray, i: int) -> np.ndarray | None:
         """u₁ = ‖a‖ R(ϑ(τ)) b_z - g b_z at the Gauss nodes of the last tick [m/s², ENU]: the specific

@@ -6,7 +6,10 @@ with the vehicle's rate loop) -> telemetry of the new state, stamped with simula
 Lockstep: the step runs when the setpoint stamped for it (time_boot_ms >= the last telemetry stamp)
 has arrived. If none arrives within ``lockstep_timeout`` of wall time, the vehicle free-runs, paced
 by the clock, until a stamped setpoint catches up again; so a dead controller still meets the
-offboard-loss failsafe on simulated time. Real time: paced by the clock, ``speed`` times faster.
+offboard-loss failsafe on simulated time. With ``companion_pid`` (uav-fly starts both) the vehicle
+waits for a slow companion instead, however long, while that process lives and the vehicle is armed
+in the companion's mode: a flight's outcome does not depend on how busy the machine is. Real time:
+paced by the clock, ``speed`` times faster.
 """
 
 from __future__ import annotations
@@ -15,7 +18,9 @@ import json
 import math
 import select
 import signal
+import os
 import socket
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +66,8 @@ class SitlConfig:
     physics_rate: float = 1000.0
     lockstep_timeout: float = 0.5
     lockstep_spin: float = 0.0003  # [s] busy-poll this long before sleeping in select (latency vs CPU)
+    # lockstep: wait for a slow companion while this process lives (armed in its mode), not lockstep_timeout
+    companion_pid: int | None = None
     allow_sysids: tuple[int, ...] | None = None  # commands and setpoints only from these system ids (None: any)
     allow_compids: tuple[int, ...] | None = None  # ... and only from these component ids (None: any)
     summary_json: str | None = None
@@ -91,6 +98,8 @@ class SitlConfig:
             raise ValueError(f"--duration must be > 0 s, got {self.duration}")
         if not self.lockstep_timeout > 0:
             raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout}")
+        if self.companion_pid is not None and (not self.lockstep or self.companion_pid <= 0):
+            raise ValueError(f"--companion-pid is for --lockstep and must be a process id > 0, got {self.companion_pid}")
         if not 0 <= self.lockstep_spin < self.lockstep_timeout:
             raise ValueError(f"--lockstep-spin must be >= 0 and below --lockstep-timeout, got {self.lockstep_spin}")
         if not (self.control_period > 0 and math.isfinite(self.control_period)):
@@ -113,6 +122,7 @@ class SitlSummary:
     realtime_factor: float
     lockstep_timeouts: int
     free_steps: int
+    companion_waits_s: float  # [s] of wall time lockstep waited beyond lockstep_timeout for a live companion
     failsafes: int
     touchdown_speed_max: float
     links: dict[str, dict[str, int]]
@@ -120,6 +130,21 @@ class SitlSummary:
     final_mode: str
     armed: bool
     exit_reason: str
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and has not ended (a zombie, ended but not yet reaped, has)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's: it exists
+        return True
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except (OSError, IndexError):  # no /proc (not Linux): os.kill's answer
+        return True
 
 
 class SitlServer:
@@ -169,6 +194,8 @@ class SitlServer:
         self.steps = 0
         self.lockstep_timeouts = 0
         self.free_steps = 0
+        self.companion_waits_s = 0.0
+        self._companion_gone = False
         self._step_ready = False
         self._free_running = False
         self._stop_reason: str | None = None
@@ -287,6 +314,10 @@ class SitlServer:
                 self._step_ready = True
             elif not self._sample_lost:  # a lost sample gets no answer: step on (deterministically)
                 self._wait_until(deadline, until_setpoint=True)
+                while not self._step_ready and self._stop_reason is None and self._companion_flies():
+                    t0 = time.monotonic()
+                    self._wait_until(t0 + min(0.1, self.cfg.lockstep_timeout), until_setpoint=True)  # re-checks often
+                    self.companion_waits_s += time.monotonic() - t0
             else:
                 self._poll()
                 self._step_ready = True
@@ -300,6 +331,18 @@ class SitlServer:
                     self._free_running = True
                 self.free_steps += 1
             self.step()
+
+    def _companion_flies(self) -> bool:
+        """Whether lockstep waits on for the setpoint: the companion (``companion_pid``) lives and the vehicle
+        is armed in its mode. Said once when it has ended (the vehicle free-runs: its failsafe acts)."""
+        if self.cfg.companion_pid is None or self._companion_gone or not (self.commander.armed and self.commander.offboard):
+            return False
+        if process_alive(self.cfg.companion_pid):
+            return True
+        self._companion_gone = True
+        print(f"uav-sitl: the companion (pid {self.cfg.companion_pid}) has ended at t = {self.t:.2f} s: free-running "
+              "at the clock's pace (the offboard-loss failsafe acts)", file=sys.stderr, flush=True)
+        return False
 
     def _wait_until(self, deadline: float, until_setpoint: bool = False) -> None:
         spin_until = time.monotonic() + (self.cfg.lockstep_spin if until_setpoint else 0.0)
@@ -455,6 +498,7 @@ class SitlServer:
     def _handle(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message) -> None:
         mid = msg.get_msgId()
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            self.firmware.on_heartbeat(self.t, msg.get_srcSystem())
             return
         if mid in (mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET):
             if not self._for_us(link, msg, msg.target_system):
@@ -600,6 +644,7 @@ class SitlServer:
             wall_time=wall,
             realtime_factor=self.t / wall if wall > 0 else 0.0,
             lockstep_timeouts=self.lockstep_timeouts,
+            companion_waits_s=self.companion_waits_s,
             free_steps=self.free_steps,
             failsafes=self.firmware.failsafe_count,
             touchdown_speed_max=self.plant.touchdown_speed_max,

@@ -214,8 +214,9 @@ def bench_sitl(seconds: float, steps: int, repeat: int) -> dict:
     return out
 
 
-def bench_learner(repeat: int) -> dict:
-    """R3F2 update per window vs batch LS re-solve as the data grow; the control tick; a 150-s flight."""
+def bench_learner(repeat: int, duration: float = 150.0) -> dict:
+    """R3F2 update per window vs batch LS re-solve as the data grow; the control tick; a ``duration``-s
+    flight (the paper's 150 s by default; the targets are for that flight)."""
     from controller.games import NominalModel
     from controller.reference import FigureEight
     from controller.solvers import R3F2
@@ -251,7 +252,7 @@ def bench_learner(repeat: int) -> dict:
             ff = variant.endswith("-ff")
             cfg = ControllerConfig(thrust_max=v.thrust_max, torque_max=tuple(v.torque_max), feedforward=ff, compensate=ff)
             ctrl = GameTheoreticController(NominalModel.from_vehicle(v), FigureEight(), cfg)
-            log = fly(ctrl, duration=150.0, vehicle=v)
+            log = fly(ctrl, duration=duration, vehicle=v)
             ticks = log.tick_s * 1e6
             learning = ~log.learned.all(axis=1)
             runs.append({
@@ -265,10 +266,10 @@ def bench_learner(repeat: int) -> dict:
         runs.sort(key=lambda r: r["flight_wall_s"])
         best = dict(runs[len(runs) // 2], controller=variant, flight_wall_s_all_runs=[r["flight_wall_s"] for r in runs])
         flights.append(best)
-        print(f"  {variant}: 150-s flight {best['flight_wall_s']:.2f} s wall, tick median {best['tick_median_us']:.0f} µs,"
+        print(f"  {variant}: {duration:g}-s flight {best['flight_wall_s']:.2f} s wall, tick median {best['tick_median_us']:.0f} µs,"
               f" p99 {best['tick_p99_us']:.0f} µs", file=sys.stderr)
     return {
-        "benchmark": "learner", "repeat": repeat,
+        "benchmark": "learner", "repeat": repeat, "flight_duration_s": duration,
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
         "update_vs_resolve": growth,
         "flights": flights,
@@ -403,11 +404,14 @@ def bench_telemetry(duration: float) -> dict:
             "machine": {"python": platform.python_version(), "cpus": os.cpu_count()}}
 
 
-def _campaign_round(todo, warm, metrics: tuple[str, ...], workers: tuple[int, ...]) -> dict:  # noqa: ANN001
-    """One round of ``bench_campaign``: the flights direct in process, then on each cluster size."""
+def _campaign_round(todo, warm, meta, workers: tuple[int, ...]) -> dict:  # noqa: ANN001
+    """One round of ``bench_campaign``: the flights direct in process, then on each cluster size, each
+    into a campaign directory claimed with ``meta`` (a CampaignMeta), as ``uav-campaign run`` does."""
     from tools.campaign_flight import fly_flight
     from tools.campaign_run import EngineConfig, client_for, run_campaign
     from tools.campaign_store import CampaignDir
+
+    metrics = meta.metrics
 
     n = len(todo)
     fly_flight(warm, metrics)
@@ -424,12 +428,17 @@ def _campaign_round(todo, warm, metrics: tuple[str, ...], workers: tuple[int, ..
                 client.gather([client.submit(fly_flight, warm, metrics, workers=[a], pure=False)  # imports, kernels
                                for a in client.scheduler_info()["workers"]])
                 store = CampaignDir(tmp)
+                store.claim(meta)
                 cpu0 = sum(client.run(time.process_time).values())
                 t1, c1 = time.perf_counter(), time.process_time()
                 out = run_campaign(store, todo, metrics, client, EngineConfig(workers=w), progress_to=None)
                 wall, client_cpu = time.perf_counter() - t1, time.process_time() - c1
                 workers_cpu = sum(client.run(time.process_time).values()) - cpu0
-                assert out.flown == n and store.read().num_rows == n
+                done = store.read().num_rows
+                store.release()
+                if out.flown != n or done != n:
+                    raise RuntimeError(f"uav-bench campaign: {w} worker(s) flew {out.flown} of {n} flights and the "
+                                       f"store holds {done} rows; the campaign engine lost flights")
         runs.append({"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall, "wall_per_flight_s": wall / n,
                      "flights_per_min": n / wall * 60.0, "cpu_s_workers": workers_cpu, "cpu_s_client": client_cpu})
         print(f"  {w} worker(s): {n} flights in {wall:.1f} s ({runs[-1]['flights_per_min']:.1f} flights/min), "
@@ -453,20 +462,25 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
     (the real engine: tasks, Parquet part files), ``repeat`` rounds; each figure is the median of the
     rounds' (a round's ratio and overhead compare runs of the same round). Each worker flies one other
     flight first (imports and compiled kernels loaded); the cluster's start-up is reported apart."""
+    import tomllib
+
     from tools.campaign_spec import parse_campaign
+    from tools.campaign_store import CampaignMeta
 
-    def plan(first: int, n: int):  # noqa: ANN202
-        return parse_campaign({"campaign": {"name": "bench", "duration": duration},
-                               "factors": {"controller": "r3f2-irl-ff", "mass_scale": {"uniform": [0.8, 1.2]},
-                                           "inertia_scale": {"uniform": [0.8, 1.2]},
-                                           "seed": {"first": first, "count": n}}}, "bench").plan()
+    def toml(first: int, n: int) -> str:
+        return (f'[campaign]\nname = "bench"\nduration = {duration!r}\nmetrics = ["J1", "J2"]\n[factors]\n'
+                f'controller = "r3f2-irl-ff"\nmass_scale = {{uniform = [0.8, 1.2]}}\n'
+                f'inertia_scale = {{uniform = [0.8, 1.2]}}\nseed = {{first = {first}, count = {n}}}\n')
 
-    todo, warm = plan(0, flights), plan(10_000, 1)[0]
+    text = toml(0, flights)
+    camp = parse_campaign(tomllib.loads(text), "uav-bench campaign")
+    todo, warm = camp.plan(), parse_campaign(tomllib.loads(toml(10_000, 1)), "uav-bench campaign").plan()[0]
+    meta = CampaignMeta(camp.name, "<uav-bench campaign>", text, camp.duration, camp.metrics, tuple(f.id for f in todo))
     load = os.getloadavg()
     rounds = []
     for k in range(repeat):
         print(f"round {k + 1}/{repeat} ...", file=sys.stderr, flush=True)
-        rounds.append(_campaign_round(todo, warm, ("J1", "J2"), workers))
+        rounds.append(_campaign_round(todo, warm, meta, workers))
 
     def median(key: str) -> float | None:
         xs = [r[key] for r in rounds if r[key] is not None]
@@ -474,7 +488,7 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
 
     ratio, overhead = median("throughput_ratio_2_vs_1_workers"), median("engine_overhead_1_worker_vs_direct")
     return {
-        "benchmark": "campaign", "flights": flights, "flight_duration_s": duration, "controller": "r3f2-irl-ff",
+        "benchmark": "campaign", "flights": flights, "flight_duration_s": duration, "controller": todo[0].case.controller,
         "repeat": repeat, "statistic": "median of the rounds",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "load_average_1_5_15_min_before": list(load), "load_average_1_5_15_min_after": list(os.getloadavg())},
@@ -501,6 +515,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--json", metavar="FILE", help="write the result here as well")
     lp = sub.add_parser("learner", help="R3F2 vs LS as data grow, the control tick, a 150-s in-process flight")
     lp.add_argument("--repeat", type=count, default=3, help="flights per variant; the median is reported (default 3)")
+    lp.add_argument("--duration", type=positive, default=150.0, help="simulated seconds per flight (default 150)")
     lp.add_argument("--json", metavar="FILE", help="write the result here as well")
     lo = sub.add_parser("loop", help="uav-fly lockstep: wall from launch to summary, tick latency")
     lo.add_argument("--duration", type=positive, default=150.0, help="scenario seconds (default 150)")
@@ -538,7 +553,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "learner":
         if args.repeat < 1:
             p.error("--repeat must be >= 1")
-        result = bench_learner(args.repeat)
+        result = bench_learner(args.repeat, args.duration)
     else:
         if not args.seconds > 0 or args.steps <= 300 or args.repeat < 1:
             p.error("--seconds must be > 0, --steps > 300 and --repeat >= 1")

@@ -17,7 +17,7 @@ import numpy as np
 
 from tools.campaign_spec import Campaign, parse_campaign
 from tools.campaign_store import CampaignDir
-from tools.flight_case import GAMES, LEARNING, MF
+from tools.flight_case import GAMES, LEARNING, learner_of
 
 LABELS = {"J1": "J̄₁", "J2": "J̄₂", "rms_pos": "RMS position error [m]", "rms_pos_after_10s": "RMS position error after 10 s [m]",
           "max_pos": "max position error [m]", "max_pos_after_10s": "max position error after 10 s [m]",
@@ -27,7 +27,7 @@ BINS = 5  # a drawn factor's flights are split into this many equally full bins 
 
 
 def _learning(name: str) -> bool:
-    return name.removesuffix(MF) in LEARNING
+    return learner_of(name)[0] in LEARNING
 
 
 def _num(v: object) -> float:

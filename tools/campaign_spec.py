@@ -39,12 +39,12 @@ import numpy as np
 
 from controller.factory import CONTROLLERS
 from controller.metrics import FlightMetrics
-from tools.flight_case import LEARNING, MF, FlightCase
+from tools.flight_case import LEARNING, MF, PAPER, FlightCase, canonical
 
 METRICS = tuple(f.name for f in fields(FlightMetrics))
 MODELS = ("paper", "rigid")
 SCENARIOS = ("paper", "calm")  # the harness's scenarios with the figure eight: with and without disturbance
-CONTROLLER_NAMES = CONTROLLERS + tuple(n + MF for n in LEARNING)
+CONTROLLER_NAMES = CONTROLLERS + tuple(n + s for n in LEARNING for s in (MF, PAPER))
 #: each axis' inertia and rotational drag over the whole body's scale (x, y, z of FLU body): drawn apart, they
 #: make plants whose axes differ, as real vehicles' do
 AXIS_SCALES = tuple(f"{q}_scale_{a}" for q in ("inertia", "drag_rot") for a in "xyz")
@@ -148,8 +148,11 @@ def _canonical(obj: object) -> str:
 
 def flight_id(case: FlightCase) -> str:
     """A short hash of the canonical JSON of everything ``case`` is flown with (the
-    :data:`LATER_FIELDS` left out at their default)."""
+    :data:`LATER_FIELDS` left out at their default). The controller is hashed as it was named before the
+    model-free learner became the default: ``NAME/mf`` as itself, ``NAME/paper`` as the bare ``NAME``
+    that meant it then, so every flight keeps its id and an id never changes its learner."""
     d = {k: v for k, v in asdict(case).items() if not (k in LATER_FIELDS and v == LATER_FIELDS[k])}
+    d["controller"] = canonical(case.controller).removesuffix(PAPER)
     return hashlib.sha256(_canonical(d).encode()).hexdigest()[:ID_LENGTH]
 
 
@@ -185,7 +188,7 @@ def _value(source: str, name: str, v: object) -> object:
     if v not in choices:
         hint = (" (a sensor file is not a campaign factor: the workers may not see it)" if name == "sensors" else "")
         raise _fail(source, f"[factors] {name} = {v!r} is not one of {', '.join(choices)}{hint}")
-    return v
+    return canonical(v) if name == "controller" else v
 
 
 def _factor(source: str, name: str, spec: object) -> tuple | Distribution:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from controller.factory import CONTROLLERS
 from tools.cli_errors import INPUT_ERRORS, check_writable, count, fail, positive
-from tools.flight_case import LEARNING, MF, FlightCase, fly_case
+from tools.flight_case import LEARNING, MF, PAPER, FlightCase, fly_case, learner_of
 
 PAPER_TABLE2 = {"gd-rl": {"J1": 10.20, "J2": 0.0576}, "r3f2-irl": {"J1": 7.6775, "J2": 0.0582}}
 
@@ -49,7 +49,8 @@ def print_table(rows: list[dict], out=sys.stdout) -> None:  # noqa: ANN001
     print(head, file=out)
     print("-" * len(head), file=out)
     for r in rows:
-        paper = PAPER_TABLE2.get(r["name"], {})  # the paper's rows are the nominal-estimate learner's
+        # the paper's rows are its nominal-estimate learner's
+        paper = PAPER_TABLE2.get(r["name"].removesuffix(PAPER), {}) if r["name"].endswith(PAPER) else {}
         learned = ""
         if "position" in r:
             learned = "  ".join(_learned(g, r[g]) for g in ("position", "attitude"))
@@ -68,23 +69,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robustness", action="store_true",
                    help="also fly r3f2-irl-ff, its model-free twin and gare-hinf with mass and inertia ±30 %%")
     p.add_argument("--v-estimate", choices=("nominal", "model-free", "both"), default="both",
-                   help="learner of the learning controllers (both: a row each; model-free rows are NAME/mf)")
+                   help="learner of the learning controllers (both, the default: a row each, NAME/mf model-free and "
+                        "NAME/paper the paper's nominal estimate)")
     p.add_argument("--sensors", default="none", metavar="PRESET|FILE", help="estimator errors (default none)")
     p.add_argument("--vehicle", metavar="FILE", help="nominal vehicle file (default: the paper's)")
     p.add_argument("--jobs", type=count, default=os.cpu_count() or 1)
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
-    bad = [n for n in names if n.removesuffix(MF) not in CONTROLLERS]
+    bad = [n for n in names if learner_of(n)[0] not in CONTROLLERS or n != learner_of(n)[0] and learner_of(n)[0] not in LEARNING]
     if bad or not names:
-        p.error(f"unknown controller(s) {bad}; choose from {', '.join(CONTROLLERS)}")
+        p.error(f"unknown controller(s) {bad}; choose from {', '.join(CONTROLLERS)} (a learning one with /mf or "
+                f"/paper for one learner)")
     expanded = []
     for n in names:
         learning = n in LEARNING
-        if not learning or args.v_estimate in ("nominal", "both"):
-            expanded.append(n)
+        if learning and args.v_estimate in ("nominal", "both"):
+            expanded.append(n + PAPER)
         if learning and args.v_estimate in ("model-free", "both"):
             expanded.append(n + MF)
+        if not learning:
+            expanded.append(n)
     names = expanded
     try:  # the workers load the vehicle file again: a bad one is said here, once
         from sitl_sim.vehicle import load_vehicle
@@ -99,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail("uav-compare", exc)
     jobs = [(n, 1.0, 1.0) for n in names]
     if args.robustness:
-        jobs += [(n, s, s) for n in ("r3f2-irl-ff", "r3f2-irl-ff" + MF, "gare-hinf") for s in (0.7, 1.3)]
+        jobs += [(n, s, s) for n in ("r3f2-irl-ff" + PAPER, "r3f2-irl-ff" + MF, "gare-hinf") for s in (0.7, 1.3)]
     rows: list[dict] = []
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futs = {pool.submit(run_one, n, args.duration, args.seed, ms, js, args.vehicle, args.sensors, args.scenario): (n, ms)

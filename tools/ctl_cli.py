@@ -16,7 +16,7 @@ from controller.reference import make_trajectory
 from sitl_sim.vehicle import load_vehicle
 from tools.cli_errors import INPUT_ERRORS, check_readable, check_writable, fail, fraction, non_negative, positive
 from tools.learner_file import PRESETS as LEARNER_PRESETS
-from tools.learner_file import learner_settings
+from tools.learner_file import learner_settings, learner_text
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,12 +32,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=CONTROLLERS, default="r3f2-irl")
     p.add_argument("--no-learn", action="store_true", help="fly the behaviour policy only")
     p.add_argument("--v-estimate", choices=("nominal", "model-free"),
-                   help="the learner: nominal (the lumped disturbance through the vehicle file, as the paper; "
-                        "default) or model-free (no model: learns the game of the vehicle it flies); "
+                   help="the learner: model-free (no model: learns the game of the vehicle it flies; default) or "
+                        "nominal (the lumped disturbance through the vehicle file, as the paper: --learner paper); "
                         "overrides --learner's")
     p.add_argument("--learner", metavar="PRESET|FILE",
                    help=f"learning settings: a preset ({', '.join(LEARNER_PRESETS)}) or a TOML file "
-                        "(docs/model-free.md; default paper)")
+                        "(docs/model-free.md; default model-free; paper: the paper's nominal estimate)")
     p.add_argument("--explore-scale", type=non_negative, default=1.0, help="scale of the exploration signal (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto",
@@ -59,6 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "estimators' velocity and position disagree by tenths of a m/s; off on our SITL")
     p.add_argument("--hover-thrust", type=fraction, help="normalised hover thrust, if the vehicle has no parameter for it")
     p.add_argument("--no-resume", action="store_true", help="end the flight if a failsafe takes offboard control away")
+    p.add_argument("--no-failsafe-setup", action="store_true",
+                   help="leave the vehicle's failsafe parameters as they are. By default uav-ctl sets what makes the "
+                        "autopilot take over if it dies (ArduPilot: its GCS failsafe on uav-ctl's heartbeat, "
+                        "SYSID_MYGCS, FS_GCS_ENABLE 5 = LAND if off, FS_GCS_TIMEOUT 2 s; PX4 needs nothing), says "
+                        "what it set and restores it at a clean exit (docs/reliability.md)")
     p.add_argument("--vehicle-timeout", type=positive, default=5.0, metavar="S",
                    help="end the flight after S s without anything from the vehicle (default 5; it is reported after 1 s)")
     p.add_argument("--wait-for-vehicle", action="store_true", help="never give up on a silent vehicle")
@@ -115,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
             link.close()
             return 2
     say = None if args.quiet else (lambda text: print(f"uav-ctl: {text}", file=sys.stderr, flush=True))
+    if say is not None and getattr(ctrl, "learners", ()):
+        say(learner_text(learner, args.learner))
     log = None
     if args.log:
         import platform
@@ -152,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = CompanionConfig(duration=args.duration, attitude_loop=args.attitude_loop,
                           heartbeat_timeout=args.heartbeat_timeout, mass=vehicle.body.mass,
                           gravity=vehicle.body.gravity, progress=say, log=log, hover_thrust=args.hover_thrust,
-                          zenoh=zt, resume=not args.no_resume, telemetry_rate=args.telemetry_rate,
+                          zenoh=zt, resume=not args.no_resume, failsafe_setup=not args.no_failsafe_setup,
+                          telemetry_rate=args.telemetry_rate,
                           ready_timeout=args.ready_timeout, velocity_bandwidth=args.velocity_bandwidth,
                           vehicle_lost_timeout=float("inf") if args.wait_for_vehicle else args.vehicle_timeout)
     comp = Companion(link, ctrl, cfg)

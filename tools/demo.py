@@ -2,8 +2,9 @@
 
 Starts ``uav-sitl`` (rigid-body model, hover scenario, lockstep) on free loopback ports, flies the
 minimal pymavlink client of :mod:`tools.hover_client` (stream, OFFBOARD, arm, climb, hover, go
-silent), watches the failsafe land the vehicle, and writes an altitude plot. Until the
-game-theoretic controller lands (issues 3-4), this is the main job a newcomer can watch.
+silent), watches the failsafe land the vehicle, and writes an altitude plot: the vehicle's side of
+the MAVLink contract with no controller of ours in the loop (``make demo`` flies the games, with
+``uav-fly``).
 """
 
 from __future__ import annotations

@@ -14,16 +14,32 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-MF = "/mf"  # suffix of a learning controller's name with the model-free learner
+MF = "/mf"  # suffix of a learning controller's name with the model-free learner (the default)
+PAPER = "/paper"  # suffix of a learning controller's name with the paper's nominal-estimate learner
 GAMES = ("position", "attitude")
-LEARNING = ("r3f2-irl", "gd-rl", "ls-irl", "r3f2-irl-ff")  # the controllers that learn (and have a NAME/mf twin)
+LEARNING = ("r3f2-irl", "gd-rl", "ls-irl", "r3f2-irl-ff")  # the controllers that learn (NAME/mf, NAME/paper)
+
+
+def canonical(name: str) -> str:
+    """A controller's name as flights are known by: a learning controller's bare name is ``NAME/mf`` (the
+    model-free learner is the default), so its flights keep the ids of the campaigns flown as ``NAME/mf``."""
+    return name + MF if name in LEARNING else name
+
+
+def learner_of(name: str) -> tuple[str, str]:
+    """(the controller, its learner's ``v_estimate``) of a name: ``NAME`` and ``NAME/mf`` model-free,
+    ``NAME/paper`` the paper's nominal estimate."""
+    if name.endswith(PAPER):
+        return name.removesuffix(PAPER), "nominal"
+    return name.removesuffix(MF), "model-free"
 
 
 @dataclass(frozen=True)
 class FlightCase:
     """What a flight is: a pure function of these fields (lockstep, seeded).
 
-    ``controller``: a name of :data:`controller.factory.CONTROLLERS` (``NAME/mf``: the model-free learner);
+    ``controller``: a name of :data:`controller.factory.CONTROLLERS`, a learning one ``NAME/mf`` (the model-free
+    learner) or ``NAME/paper`` (the paper's nominal estimate; see :func:`canonical`);
     ``duration`` [s] simulated; ``seed``: exploration and sensor noise; ``mass_scale``,
     ``inertia_scale``, ``drag_rot_scale``: the plant's body mass, inertia and rotational drag over the
     nominal file's (dimensionless), ``inertia_scale_x`` … ``drag_rot_scale_z`` each FLU axis' on top; ``model``: plant ``paper`` or ``rigid``; ``scenario``: ``paper`` or
@@ -62,15 +78,14 @@ class FlownCase:
 
 
 def build(name: str, vehicle, nominal, seed: int):  # noqa: ANN001, ANN201
-    """The controller called ``name`` (``NAME/mf``: with the model-free learner) for this plant,
-    believing the ``nominal`` vehicle file."""
+    """The controller called ``name`` (see :func:`learner_of`) for this plant, believing the ``nominal``
+    vehicle file."""
     from controller.factory import make_controller
     from controller.games import NominalModel
 
-    base = name.removesuffix(MF)
+    base, v_estimate = learner_of(name)
     return make_controller(base, NominalModel.from_vehicle(nominal), thrust_max=vehicle.thrust_max,
-                           torque_max=tuple(vehicle.torque_max), seed=seed,
-                           v_estimate="model-free" if name.endswith(MF) else "nominal")
+                           torque_max=tuple(vehicle.torque_max), seed=seed, v_estimate=v_estimate)
 
 
 def fly_case(case: FlightCase) -> FlownCase:

@@ -36,9 +36,10 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--lockstep", action="store_true", default=True, help="lockstep (default)")
     mode.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
     p.add_argument("--lockstep-timeout", type=positive, default=5.0, metavar="S",
-                   help="the vehicle free-runs after S s of wall time without a setpoint (default 5: our companion "
-                        "may wait there for its learner, e.g. for the instruments of a long flight, and a lockstep "
-                        "flight stays deterministic; uav-fly stops the vehicle when the companion ends)")
+                   help="the vehicle checks every S s of wall time without a setpoint that uav-ctl still lives; it "
+                        "waits for it however slow it is (a busy machine, the learner's instruments), armed in "
+                        "offboard, and free-runs only before arming, after landing or once uav-ctl has ended "
+                        "(default 5)")
     p.add_argument("--duration", type=positive, default=150.0)
     p.add_argument("--attitude-loop", choices=("auto", "companion", "autopilot"), default="auto")
     p.add_argument("--reference", default="paper", help="paper, hover, circle, step or a CSV file (see uav-ctl)")
@@ -53,9 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-zenoh", action="store_true", help="no Zenoh telemetry")
     p.add_argument("--vehicle", metavar="FILE", help="the plant's vehicle file, for uav-sitl (default: the paper's)")
     p.add_argument("--nominal", metavar="FILE", help="the vehicle file uav-ctl believes (default: --vehicle)")
-    p.add_argument("--v-estimate", choices=("nominal", "model-free"), help="uav-ctl's learner (default nominal)")
+    p.add_argument("--v-estimate", choices=("nominal", "model-free"), help="uav-ctl's learner (default model-free; nominal: the paper's, as --learner paper)")
     p.add_argument("--learner", metavar="PRESET|FILE",
-                   help=f"uav-ctl's learning settings: a preset ({', '.join(LEARNER_PRESETS)}) or a TOML file")
+                   help=f"uav-ctl's learning settings: a preset ({', '.join(LEARNER_PRESETS)}) or a TOML file (default "
+                        "model-free; paper: the paper's nominal estimate)")
     p.add_argument("--sensors", default="none", metavar="PRESET|FILE", help="uav-sitl's estimator errors (default none)")
     p.add_argument("--seed", type=int, default=0, help="exploration and sensor seed (default 0)")
     p.add_argument("--quiet", action="store_true")
@@ -86,10 +88,10 @@ def main(argv: list[str] | None = None) -> int:
                                    "--allow-sysid", "245", "--allow-compid", "191",  # only our uav-ctl commands it
                                    "--sensors", args.sensors, "--sensor-seed", str(args.seed),
                                    *(["--vehicle", args.vehicle] if args.vehicle else [])]
-        if not args.realtime:
-            sitl += ["--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}",
-                     # with a log, its writer process needs the spare core the vehicle's busy-poll would take
-                     *(["--lockstep-spin", "0"] if log_path else [])]
+        lockstep = [] if args.realtime else [
+            "--lockstep", "--lockstep-timeout", f"{args.lockstep_timeout:g}",
+            # with a log, its writer process needs the spare core the vehicle's busy-poll would take
+            *(["--lockstep-spin", "0"] if log_path else [])]
         # --heartbeat-timeout: uav-fly started the vehicle and watches it (it says so if it dies), so the
         # companion waits as long as a first start takes (numba compiles the kernels on a fresh install)
         ctl = program("uav-ctl") + ["--connect", f"udpin:127.0.0.1:{cport}", "--duration", f"{args.duration:g}",
@@ -102,18 +104,23 @@ def main(argv: list[str] | None = None) -> int:
                                  *(["--no-zenoh"] if args.no_zenoh else []),
                                  *(["--zenoh-listen", args.zenoh_listen] if args.zenoh_listen else []),
                                  "--json", str(ctl_json)] + (["--quiet"] if args.quiet else [])
-        procs = [subprocess.Popen(sitl), subprocess.Popen(ctl)]
+        # uav-ctl first: the vehicle in lockstep waits for it while it lives (--companion-pid), however busy
+        # the machine; uav-ctl waits for the vehicle's heartbeat
+        ctl_proc = subprocess.Popen(ctl)
+        procs = [subprocess.Popen(sitl + lockstep + ([] if args.realtime else ["--companion-pid", str(ctl_proc.pid)])),
+                 ctl_proc]
         code = 0
         try:
             while procs[1].poll() is None:
                 if procs[0].poll() is not None:
-                    fail("uav-fly", f"uav-sitl exited (status {procs[0].returncode}) before the controller finished; "
-                         "its message is above")
+                    why = _sitl_exit(sitl_json)
+                    fail("uav-fly", f"uav-sitl ended first (status {procs[0].returncode}{why}), before the "
+                         "controller finished; its message is above")
                     code = 1
                     break
                 time.sleep(0.05)
             if not code and procs[1].returncode:
-                code = fail("uav-fly", f"uav-ctl exited with status {procs[1].returncode}; its message is above",
+                code = fail("uav-fly", f"uav-ctl ended first, with status {procs[1].returncode}; its message is above",
                             max(procs[1].returncode, 1))
         except KeyboardInterrupt:
             print("uav-fly: interrupted; stopping both processes", file=sys.stderr)
@@ -132,13 +139,15 @@ def main(argv: list[str] | None = None) -> int:
         summary = json.loads(ctl_json.read_text()) if ctl_json.exists() else {}
         if summary and sitl_json.exists():  # the vehicle's side: lockstep steps it waited out, free steps
             s = json.loads(sitl_json.read_text())
-            summary["sitl"] = {k: s[k] for k in ("steps", "lockstep_timeouts", "free_steps") if k in s}
+            summary["sitl"] = {k: s[k] for k in ("steps", "lockstep_timeouts", "free_steps", "companion_waits_s") if k in s}
     if "J1" in summary:
         paper = PAPER_TABLE2.get(args.controller, {})
-        print(f"\nuav-fly: {args.scenario} scenario, {args.model} plant, {args.controller}, "
+        learner = _learner_text(summary)
+        print(f"\nuav-fly: {args.scenario} scenario, {args.model} plant, {args.controller}{learner}, "
               f"{'real time' if args.realtime else 'lockstep'}: {summary['scenario_s']:.1f} s flown in {wall:.1f} s wall "
               f"(both processes, start-up included)")
-        print(f"  J1 = {summary['J1']:.3f} (paper {paper.get('J1', '-')})   J2 = {summary['J2']:.4f} (paper {paper.get('J2', '-')})")
+        print(f"  J1 = {summary['J1']:.3f} (the paper's {paper.get('J1', '-')})   J2 = {summary['J2']:.4f} "
+              f"(the paper's {paper.get('J2', '-')}; its Table 2, flown with its nominal learner)")
         print(f"  RMS position error {summary['rms_pos']:.3f} m, after 10 s {summary['rms_pos_after_10s']:.3f} m")
         flown = flown_errors(summary, plant, nominal)
         for g in ("position", "attitude"):
@@ -159,6 +168,20 @@ def main(argv: list[str] | None = None) -> int:
         else:
             plot_main(["--out", args.plots, "--controllers", args.controller, "--duration", f"{args.duration:g}"])
     return code
+
+
+def _sitl_exit(path: Path) -> str:
+    """': its reason' from uav-sitl's summary file (written as it exits), or '' without one."""
+    try:
+        return f": {json.loads(path.read_text())['exit_reason']}"
+    except (OSError, ValueError, KeyError):
+        return ""
+
+
+def _learner_text(summary: dict) -> str:
+    """' with the model-free learner' (or nominal, the paper's), from uav-ctl's summary; '' without one."""
+    v = (summary.get("position") or {}).get("v_estimate")
+    return {"model-free": " with the model-free learner", "nominal": " with the paper's nominal learner"}.get(v, "")
 
 
 def flown_errors(summary: dict, plant, nominal) -> dict:  # noqa: ANN001 - VehicleParams

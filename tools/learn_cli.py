@@ -34,11 +34,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", choices=("paper", "rigid"), default="paper", help="plant (default paper)")
     p.add_argument("--solver", choices=("r3f2", "ls", "gd"), help="default r3f2 (or --learner's)")
     p.add_argument("--v-estimate", choices=("nominal", "model-free"),
-                   help="the learner: nominal (v through the --nominal vehicle file, as the paper; default) or "
-                        "model-free; overrides --learner's")
+                   help="the learner: model-free (no model: the game of the plant flown; default) or nominal (v "
+                        "through the --nominal vehicle file, as the paper: --learner paper); overrides --learner's")
     p.add_argument("--learner", metavar="PRESET|FILE",
                    help=f"learning settings: a preset ({', '.join(LEARNER_PRESETS)}) or a TOML file "
-                        "(docs/model-free.md; default paper)")
+                        "(docs/model-free.md; default model-free; paper: the paper's nominal estimate)")
     p.add_argument("--sensors", default="none", metavar="PRESET|FILE", help="estimator errors (default none)")
     p.add_argument("--seed", type=int, default=0, help="exploration phases (default 0)")
     p.add_argument("--duration", type=positive, default=150.0, help="simulated seconds (default 150)")

@@ -2,7 +2,7 @@
 
 A preset is a name in :data:`PRESETS`; a file is TOML with :class:`controller.learner.LearnerConfig`
 keys, a ``[model_free]`` table of :class:`controller.learner.ModelFreeSettings` keys, and optionally
-``base = "PRESET"`` to start from a preset instead of the defaults, e.g.::
+``base = "PRESET"`` to start from a preset instead of the default (:data:`DEFAULT`), e.g.::
 
     base = "model-free-ekf"
     [model_free]
@@ -33,6 +33,10 @@ PRESETS: dict[str, LearnerConfig] = {
     "model-free-rigid": LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(attitude_terms="euler-rigid")),
 }
 
+#: what the programs fly when no --learner is given: the model-free learner (the paper's nominal estimate is
+#: ``paper``, the learner of its tables)
+DEFAULT = "model-free"
+
 _CHOICES = {"estimator": ("ls", "iv", "iv-position"), "structure": ("axes", "full")}
 
 
@@ -41,13 +45,13 @@ class LearnerFileError(ValueError):
 
 
 def load_learner(spec: str | None) -> LearnerConfig:
-    """The learning settings named by ``spec``: a preset, a TOML file, or None (the paper's)."""
+    """The learning settings named by ``spec``: a preset, a TOML file, or None (:data:`DEFAULT`)."""
     if spec is None:
-        return PRESETS["paper"]
+        return PRESETS[DEFAULT]
     data = preset_or_toml(spec, PRESETS, "learner", LearnerFileError)
     if isinstance(data, LearnerConfig):
         return data
-    base_name = str(data.pop("base", "paper"))
+    base_name = str(data.pop("base", DEFAULT))
     if base_name not in PRESETS:
         raise LearnerFileError(f"learner file {spec}: base {base_name!r} is not a preset; choose one of {', '.join(PRESETS)}")
     base = PRESETS[base_name]
@@ -95,6 +99,14 @@ def _check_keys(spec: str, data: dict, cls: type, prefix: str, exclude: tuple[st
                                    f"like {default!r}, got {value!r}")
         if isinstance(default, int) and not isinstance(default, bool) and isinstance(value, float):
             raise LearnerFileError(f"learner file {spec}: {prefix}{key} must be a whole number, got {value!r}")
+
+
+def learner_text(cfg: LearnerConfig, spec: str | None) -> str:
+    """What a program says of the learner it flies, e.g. 'learner: model-free (the default; ...)'."""
+    kind = ("model-free (no model: the game of the vehicle flown)" if cfg.v_estimate == "model-free"
+            else "the paper's nominal estimate (v through the vehicle file)")
+    source = f"--learner {spec}" if spec else "the default; --learner paper for the paper's nominal estimate"
+    return f"learner: {kind}, {cfg.solver} solver ({source})"
 
 
 def learner_settings(spec: str | None, v_estimate: str | None = None, solver: str | None = None) -> LearnerConfig:

@@ -27,6 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--lockstep", action="store_true", help="advance one step per setpoint stamped for it")
     mode.add_argument("--speed", type=positive, default=1.0, help="real-time factor when not in lockstep (default 1)")
     p.add_argument("--lockstep-timeout", type=positive, default=0.5, help="wall seconds to wait for a setpoint (default 0.5)")
+    p.add_argument("--companion-pid", type=int, metavar="PID",
+                   help="lockstep: wait for a slow companion while process PID lives and the vehicle is armed in its "
+                        "mode, however long, instead of free-running after --lockstep-timeout (uav-fly gives its "
+                        "uav-ctl's); when PID ends the vehicle free-runs and its failsafe acts")
     p.add_argument("--lockstep-spin", type=non_negative, default=0.0003, metavar="S",
                    help="busy-poll S wall seconds for the setpoint before sleeping (default 0.0003; 0 saves CPU)")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
@@ -122,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             physics_rate=args.physics_rate,
             lockstep_timeout=args.lockstep_timeout,
             lockstep_spin=args.lockstep_spin,
+            companion_pid=args.companion_pid,
             allow_sysids=tuple(args.allow_sysid) if args.allow_sysid else None,
             allow_compids=tuple(args.allow_compid) if args.allow_compid else None,
             summary_json=args.summary_json,

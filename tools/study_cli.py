@@ -321,10 +321,14 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     tty = sys.stderr.isatty()  # a log file gets a line per flight, not carriage returns
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        for k, row in enumerate(pool.map(fn, *zip(*jobs)), 1):
-            rows.append(row)
-            print(f"{chr(13) if tty else ''}uav-study: {k}/{len(jobs)} flights", end="" if tty else "\n",
-                  file=sys.stderr, flush=True)
+        try:
+            for k, row in enumerate(pool.map(fn, *zip(*jobs)), 1):
+                rows.append(row)
+                print(f"{chr(13) if tty else ''}uav-study: {k}/{len(jobs)} flights", end="" if tty else "\n",
+                      file=sys.stderr, flush=True)
+        except ValueError as exc:  # what a flight's data cannot give (too short a flight): said in one line
+            print(file=sys.stderr)
+            return fail("uav-study", f"{args.cmd}: {exc} (--duration {args.duration:g} s; fly longer)")
     if tty:
         print(file=sys.stderr)
     if args.cmd == "plants":

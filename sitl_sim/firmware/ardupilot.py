@@ -15,7 +15,13 @@ docs/conformance/ardupilot-5a54d9a2.json):
   attitude ignored: rates; rate bits all or none); ``thrust`` as thrust when GUID_OPTIONS bit 3 is set
   (through the thrust curve of MOT_THST_EXPO and ATC_ANGLE_BOOST's 1/cos tilt), else as a climb rate
   (0.5 holds; WPNAV_SPEED_UP / _DN); after GUID_TIMEOUT without a target: level, hold altitude.
-- LAND at LAND_SPEED, disarmed 1.5 s after touching down; no GCS failsafe (FS_GCS_ENABLE 0).
+- LAND at LAND_SPEED (after a 4-s pause where a failsafe chose it), disarmed 1.5 s after touching down.
+- The GCS failsafe (events.cpp's failsafe_gcs_check, off by default: FS_GCS_ENABLE 0): once a HEARTBEAT
+  of system SYSID_MYGCS has been seen, FS_GCS_TIMEOUT without one takes FS_GCS_ENABLE's action when
+  armed ("GCS Failsafe"): disarm on the ground; continue a landing with FS_OPTIONS bit 3, a pilot mode
+  (STABILIZE, ALT_HOLD) with bit 4 (the default); else 5 LAND, 7 BRAKE (LAND without a position), and
+  RTL, SmartRTL and DO_LAND_START (1-4, 6), which this SITL does not fly, as LAND with a warning. A
+  heartbeat again: "GCS Failsafe Cleared", the mode stays.
 
 Times are simulated seconds since boot; ENU/FLU inside, converted at the MAVLink boundary.
 """
@@ -53,6 +59,11 @@ THRUST_AS_THRUST = 8  # GUID_OPTIONS bit 3
 PREARM_PERIOD = 30.0  # [s] between "PreArm: ..." reports while not ready
 INITIALISED_AT = 1.0  # [s] "ArduPilot Ready": HEARTBEAT system_status leaves BOOT
 LANDED_FOR = 1.5  # [s] on the ground until LAND disarms: the land detector (1 s) and the spool-down (0.5 s)
+LAND_PAUSE = 4.0  # [s] a failsafe's LAND holds before it descends (set_mode_land_with_pause, LAND_WITH_DELAY_MS)
+GCS_FS_LAND, GCS_FS_BRAKE_OR_LAND = 5, 7  # FS_GCS_ENABLE's actions this SITL flies as ArduCopter does
+FS_CONTINUE_LANDING, FS_CONTINUE_PILOT = 8, 16  # FS_OPTIONS bits 3 and 4
+GCS_CHECK_PERIOD = 1.0 / 3.0  # [s] Copter::three_hz_loop runs failsafe_gcs_check
+PILOT_MODES = (0, 2)  # STABILIZE, ALT_HOLD: the pilot modes of this SITL (not is_autopilot())
 TRUE_THST_EXPO = 0.65  # the simulated motors' own thrust curve (what MOT_THST_EXPO should be)
 MIN_INTERVAL_MS = 3.0  # SET_MESSAGE_INTERVAL below this: DENIED (SCHED_LOOP_RATE 400)
 
@@ -99,7 +110,10 @@ def copter_params(vehicle: VehicleParams) -> ParamTable:
         p("WPNAV_SPEED_DN", 150.0, REAL32, "[cm/s] descent at thrust 0"),
         p("LAND_SPEED", 50, INT16, "[cm/s] final descent in LAND"),
         p("DISARM_DELAY", 10, INT8, "[s] auto-disarm after landing (other modes)"),
-        p("FS_GCS_ENABLE", 0, INT8, "GCS failsafe (0: none)"),
+        p("FS_GCS_ENABLE", 0, INT8, "GCS failsafe action (0: none, 5: LAND, 7: BRAKE or LAND; 1-4, 6: LAND here)"),
+        p("FS_GCS_TIMEOUT", 5.0, REAL32, "[s] without a heartbeat of SYSID_MYGCS before the GCS failsafe"),
+        p("FS_OPTIONS", 16, INT32, "bit 3: continue landing; bit 4: continue pilot modes (GCS failsafe)"),
+        p("SYSID_MYGCS", 255, INT16, "the system whose heartbeat the GCS failsafe watches"),
         p("ARMING_CHECK", 1, INT32, "pre-arm checks (1: all)"),
     ])
 
@@ -132,6 +146,10 @@ class ArduCopter(Firmware):
     scenario_started_at: float | None = None
     failsafe_count: int = 0
     guided_timeouts: int = 0  # GUID_TIMEOUTs that levelled the vehicle (ArduPilot says nothing of them)
+    gcs_failsafe: bool = False  # the GCS failsafe in force
+    _gcs_seen: float | None = None  # [s] the last HEARTBEAT of SYSID_MYGCS (None: never; the failsafe waits)
+    _land_pause_until: float = -math.inf  # [s] a failsafe's LAND holds until then
+    _next_gcs_check: float = 0.0  # [s] the 3-Hz loop's next turn
     _t: float = 0.0
     _said_ready: bool = False
     _said_initialised: bool = False
@@ -173,7 +191,7 @@ class ArduCopter(Firmware):
 
     @property
     def failsafe_text(self) -> str | None:
-        return None
+        return "GCS" if self.gcs_failsafe else None
 
     @property
     def state_key(self) -> tuple:
@@ -319,6 +337,51 @@ class ArduCopter(Firmware):
         self._disarm()
         return RESULT_ACCEPTED
 
+    def on_heartbeat(self, t: float, sysid: int) -> None:
+        if sysid == int(self.params["SYSID_MYGCS"]):
+            self._gcs_seen = t
+
+    def _gcs_failsafe_check(self, t: float, state: VehicleState) -> None:
+        """Copter::failsafe_gcs_check and failsafe_gcs_on_event (ArduCopter/events.cpp), in its 3-Hz loop."""
+        if t < self._next_gcs_check:
+            return
+        self._next_gcs_check = t + GCS_CHECK_PERIOD
+        action = int(self.params["FS_GCS_ENABLE"])
+        if action == 0 or self._gcs_seen is None:
+            return
+        lost = t - self._gcs_seen > self.params["FS_GCS_TIMEOUT"]
+        if not lost:
+            if self.gcs_failsafe:
+                self.gcs_failsafe = False
+                self.say("GCS Failsafe Cleared", SEV_WARNING)
+            return
+        if self.gcs_failsafe:
+            return
+        self.gcs_failsafe = True
+        self.failsafe_count += 1
+        options = int(self.params["FS_OPTIONS"])
+        if not self.armed:
+            self.say("GCS Failsafe", SEV_WARNING)
+        elif state.on_ground:
+            self.say("GCS Failsafe - Disarming", SEV_WARNING)
+            self._disarm()
+        elif self.mode is CopterMode.LAND and options & FS_CONTINUE_LANDING:
+            self.say("GCS Failsafe - Continuing Landing", SEV_WARNING)
+        elif int(self.mode) in PILOT_MODES and options & FS_CONTINUE_PILOT:
+            self.say("GCS Failsafe - Continuing Pilot Control", SEV_WARNING)
+        else:
+            self.say("GCS Failsafe", SEV_WARNING)
+            if action == GCS_FS_BRAKE_OR_LAND and self.ready(t):
+                self._enter(t, CopterMode.BRAKE, state)
+                return
+            if action not in (GCS_FS_LAND, GCS_FS_BRAKE_OR_LAND):
+                self.say(f"FS_GCS_ENABLE {action}: RTL, SmartRTL and DO_LAND_START are not in this SITL: LAND",
+                         SEV_WARNING)
+            elif action == GCS_FS_BRAKE_OR_LAND:
+                self.say("Trying Land Mode", SEV_WARNING)
+            self._enter(t, CopterMode.LAND, state)
+            self._land_pause_until = t + LAND_PAUSE
+
     def land(self, t: float, state: VehicleState) -> int:
         self._enter(t, CopterMode.LAND, state)
         return RESULT_ACCEPTED
@@ -348,6 +411,7 @@ class ArduCopter(Firmware):
 
     def _enter(self, t: float, mode: CopterMode, state: VehicleState) -> None:
         self.mode = mode
+        self._land_pause_until = -math.inf
         self._capture(state)
         self.position_controller.reset()
         self._target, self._target_t, self._use_thrust, self._climb = None, -math.inf, False, 0.0
@@ -398,6 +462,7 @@ class ArduCopter(Firmware):
         if why is not None and not self.armed and t - self._last_prearm >= PREARM_PERIOD and t >= INITIALISED_AT:
             self._last_prearm = t
             self.say(f"PreArm: {why}", SEV_CRITICAL)
+        self._gcs_failsafe_check(t, state)
         if not self.armed:
             return ActuatorCommand(ActuatorMode.IDLE)
         if state.on_ground:
@@ -416,7 +481,7 @@ class ArduCopter(Firmware):
             q = self._level(state)
             return ActuatorCommand(ActuatorMode.ATTITUDE, thrust=self._altitude_thrust(state, q, dt), attitude=q)
         assert self._hold_target is not None
-        if self.mode is CopterMode.LAND:
+        if self.mode is CopterMode.LAND and t >= self._land_pause_until:
             high = state.position[2] - self._hold_target[2] > 10.0
             speed = (self.params["WPNAV_SPEED_DN"] if high else self.params["LAND_SPEED"]) / 100.0
             return self.position_controller.command(state, self._hold_target, self._hold_yaw, dt, descend_speed=speed)

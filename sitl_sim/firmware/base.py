@@ -191,6 +191,9 @@ class Firmware(ABC):
     @abstractmethod
     def on_setpoint(self, t: float, sp: OffboardSetpoint) -> None: ...
 
+    def on_heartbeat(self, t: float, sysid: int) -> None:
+        """A HEARTBEAT from system ``sysid`` at t [s] (a ground-station failsafe watches one); nothing by default."""
+
     @abstractmethod
     def update(self, t: float, state: VehicleState, dt: float) -> ActuatorCommand:
         """Supervise (readiness, failsafes, landing) and return the command for [t, t + dt]."""

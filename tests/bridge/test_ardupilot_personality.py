@@ -34,8 +34,10 @@ def _flight(tmp_path: Path, name: str, tcp: bool, duration: float = 30.0) -> tup
     ctl = fly_against_sitl(["--firmware", "ardupilot", "--ready-time", "1", "--scenario", "hover",
                             "--vehicle", str(VEHICLE), *link, "--lockstep", "--lockstep-timeout", "2",
                             "--duration", f"{duration + 10:g}", "--summary-json", str(sitl_json), "--quiet"],
+                           # the paper's learner, as the real ArduCopter was flown (docs/real-autopilots.md)
                            ["--connect", connect, "--duration", f"{duration:g}", "--controller", "r3f2-irl-ff",
-                            "--vehicle", str(VEHICLE), "--no-zenoh", "--json", str(ctl_json)], timeout=240,
+                            "--learner", "paper", "--vehicle", str(VEHICLE), "--no-zenoh", "--json", str(ctl_json)],
+                           timeout=240,
                            listen_first=1.0 if tcp else 0.0)  # a refused tcp: connect is an error
     return json.loads(ctl_json.read_text()), json.loads(sitl_json.read_text()), ctl.stderr
 
@@ -90,3 +92,11 @@ def test_a_learner_that_cannot_take_stamped_samples_is_refused_before_arming(tmp
     assert last.startswith("uav-ctl: error: ardupilot stamps its samples") and "--learner model-free" in last, ctl.stderr
     summary = json.loads(sitl_json.read_text())
     assert summary["armed"] is False and summary["scenario_time"] == 0.0 and summary["final_mode"] == "STABILIZE"
+
+
+def test_uav_ctl_arranged_the_gcs_failsafe_and_restored_it_at_the_end(flights):
+    (s, _, err), _ = flights
+    changed = {c["name"]: (c["old"], c["new"], c["restored"]) for c in s["failsafe_params"]}
+    # ArduCopter's defaults, then this companion's heartbeat, LAND, 2 s; all put back at the clean exit
+    assert changed == {"SYSID_MYGCS": (255, 245, True), "FS_GCS_ENABLE": (0, 5, True), "FS_GCS_TIMEOUT": (5, 2, True)}
+    assert "uav-ctl: restored SYSID_MYGCS 255, FS_GCS_ENABLE 0, FS_GCS_TIMEOUT 5" in err.splitlines()

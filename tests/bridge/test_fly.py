@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import socket
 import subprocess
 import sys
@@ -30,15 +31,17 @@ def _fly(tmp_path, *args: str, timeout: float = 180.0) -> dict:
 
 
 def test_lockstep_flight_over_mavlink_equals_the_in_process_harness_and_learns(tmp_path):
-    d = _fly(tmp_path, "--duration", "25", "--lockstep-timeout", "2")  # a stall must not free-run the vehicle
+    d = _fly(tmp_path, "--duration", "30")  # the default learner: model-free
     v = load_vehicle()
     ctrl = make_controller("r3f2-irl", NominalModel.from_vehicle(v), thrust_max=v.thrust_max,
-                           torque_max=tuple(v.torque_max))
-    # uav-ctl flies t = 0 ... 25.00 s inclusive (2501 ticks), so the harness flies one period more; both
+                           torque_max=tuple(v.torque_max), v_estimate="model-free")
+    # uav-ctl flies t = 0 ... 30.00 s inclusive (3001 ticks), so the harness flies one period more; both
     # normalise thrust and torque by the float32 maxima the vehicle's parameters carry: the same flight,
     # J summed in another order (uav-ctl a running sum, the harness numpy's pairwise sum): 1 ulp measured
-    ref = fly(ctrl, duration=25.0 + 0.01, vehicle=v).metrics
-    assert d["ticks"] == 2501 and d["telemetry_dropped"] == 0 and d["link"]["bad_crc"] == 0
+    ref = fly(ctrl, duration=30.0 + 0.01, vehicle=v).metrics
+    assert d["ticks"] == 3001 and d["telemetry_dropped"] == 0 and d["link"]["bad_crc"] == 0
+    assert d["position"]["v_estimate"] == d["attitude"]["v_estimate"] == "model-free"
+    assert d["sitl"]["free_steps"] == 0  # the vehicle waited for every tick (uav-fly gave it uav-ctl's pid)
     assert d["J1"] == pytest.approx(ref.J1, rel=1e-13) and d["J2"] == pytest.approx(ref.J2, rel=1e-13)
     for game in ("position", "attitude"):
         g = d[game]
@@ -50,12 +53,13 @@ def test_lockstep_flight_over_mavlink_equals_the_in_process_harness_and_learns(t
         assert err["P"] < 0.02 and err["K"] < 0.02, err
         assert g["error_vs_nominal"]["P"] == pytest.approx(err["P"], abs=1e-9)
         assert g["error_vs_nominal"]["K"] == pytest.approx(err["K"], abs=1e-9)
-    assert 20.0 < d["switched_at_s"][0] < 25.0 and 20.0 < d["switched_at_s"][1] < 25.0  # mid-flight
+    # through the first disturbance window (18.75-25 s), validated a second after it
+    assert 25.0 < d["switched_at_s"][0] < 30.0 and 25.0 < d["switched_at_s"][1] < 30.0
     assert d["torque_path"] and d["dialect"] == "uav-sitl"
 
 
 def test_rigid_body_model_flies_the_figure_eight(tmp_path):
-    d = _fly(tmp_path, "--model", "rigid", "--duration", "30")
+    d = _fly(tmp_path, "--model", "rigid", "--duration", "30", "--learner", "paper")  # learns within 30 s
     assert d["rms_pos_after_10s"] < 1.2 and d["max_pos_after_10s"] < 2.5
     assert d["position"]["status"] == "learned"
 
@@ -189,3 +193,19 @@ def test_weights_out_then_in_and_a_named_reference(tmp_path):
     bad.write_text('{"position": {"K": [[1, 2]]}}')
     res = subprocess.run([str(BIN / "uav-ctl"), "--no-zenoh", "--weights-in", str(bad)], capture_output=True, text=True, timeout=30)
     assert res.returncode == 2 and "bad.json" in res.stderr
+
+
+@pytest.mark.parametrize("extra,ctl_says,fly_says", [
+    ([], "uav-ctl: learner: model-free (no model: the game of the vehicle flown), r3f2 solver (the default; "
+         "--learner paper for the paper's nominal estimate)", "r3f2-irl with the model-free learner, lockstep"),
+    (["--learner", "paper"], "uav-ctl: learner: the paper's nominal estimate (v through the vehicle file), r3f2 "
+                             "solver (--learner paper)", "r3f2-irl with the paper's nominal learner, lockstep"),
+], ids=["default", "paper"])
+def test_uav_fly_says_which_learner_flew_and_both_j(tmp_path, extra, ctl_says, fly_says):
+    res = subprocess.run([str(BIN / "uav-fly"), "--no-zenoh", "--no-log", "--duration", "3", *extra],
+                         capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert ctl_says in res.stderr.splitlines(), res.stderr[-2000:]
+    assert fly_says in res.stdout, res.stdout
+    # ours beside the paper's Table 2 (r3f2-irl's: J̄₁ 7.6775, J̄₂ 0.0582)
+    assert re.search(r"J1 = [0-9.]+ \(the paper's 7\.6775\)\s+J2 = [0-9.]+ \(the paper's 0\.0582; its Table 2", res.stdout)

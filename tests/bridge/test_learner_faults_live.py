@@ -41,7 +41,7 @@ def test_nan_telemetry_and_a_bad_learned_gain_never_reach_the_actuators(tmp_path
     wait_until(lambda: tcp_listening(zport), f"uav-watch listening on TCP {zport}", procs=(watch,))
     try:
         res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "30",
-                              "--inject-gain-fault", "attitude:-1", "--log", str(log), "--zenoh-listen", endpoint,
+                              "--learner", "paper", "--inject-gain-fault", "attitude:-1", "--log", str(log), "--zenoh-listen", endpoint,
                               "--json", str(out)], capture_output=True, text=True, timeout=120)
     finally:
         for p in (sitl, proxy):
@@ -93,7 +93,7 @@ def test_without_excitation_the_log_says_why_the_behaviour_policy_stays(tmp_path
     log, out = tmp_path / "flight.mcap", tmp_path / "ctl.json"
     try:
         res = subprocess.run([str(BIN / "uav-ctl"), "--connect", f"udpin:127.0.0.1:{cport}", "--duration", "23",
-                              "--explore-scale", "0", "--log", str(log), "--no-zenoh", "--quiet", "--json", str(out)],
+                              "--learner", "paper", "--explore-scale", "0", "--log", str(log), "--no-zenoh", "--quiet", "--json", str(out)],
                              capture_output=True, text=True, timeout=120)
     finally:
         sitl.send_signal(signal.SIGTERM)

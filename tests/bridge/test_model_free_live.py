@@ -38,7 +38,7 @@ def flight(tmp_path_factory):
     log, out = tmp / "mf.mcap", tmp / "fly.json"
     res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--scenario", "calm", "--duration", "80",
                           "--vehicle", str(tmp / "plant.toml"), "--nominal", str(NOMINAL),
-                          "--v-estimate", "model-free", "--log", str(log), "--json", str(out)],
+                          "--log", str(log), "--json", str(out)],  # the default learner: model-free
                          capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr
     return tmp, log, json.loads(out.read_text())
@@ -90,7 +90,8 @@ def test_the_check_would_see_a_learner_that_reads_the_vehicle_file(tmp_path, fli
     """The nominal-estimate learner does read it: relearned believing the wrong file, it differs."""
     tmp, _, _ = flight
     log = tmp_path / "nominal.mcap"
-    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--duration", "25", "--log", str(log)],
+    res = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-zenoh", "--duration", "25", "--learner", "paper",
+                          "--log", str(log)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     out = tmp_path / "r.json"

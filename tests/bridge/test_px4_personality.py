@@ -22,7 +22,8 @@ def _flight(tmp_path: Path, name: str) -> tuple[dict, str]:
     out = tmp_path / f"{name}.json"
     ctl = fly_against_sitl(["--firmware", "px4", "--stock-params", "--vehicle", str(VEHICLE), "--sensors", "ekf-typical",
                             "--scenario", "calm", "--lockstep", "--duration", "45", *link, "--quiet"],
-                           ["--connect", connect, "--duration", "30", "--controller", "r3f2-irl-ff",
+                           # the paper's learner, as the real PX4 was flown (docs/real-autopilots.md)
+                           ["--connect", connect, "--duration", "30", "--controller", "r3f2-irl-ff", "--learner", "paper",
                             "--vehicle", str(VEHICLE), "--no-zenoh", "--json", str(out)])
     return json.loads(out.read_text()), ctl.stderr
 

@@ -103,7 +103,8 @@ def test_learning_never_does_more_than_its_slice_per_tick():
 def test_uav_learn_writes_the_per_game_layout(tmp_path):
     out = tmp_path / "learn.json"
     exe = Path(sys.executable).parent / "uav-learn"
-    res = subprocess.run([str(exe), "--duration", "25", "--json", str(out), "--quiet"], capture_output=True,
+    # the default learner (model-free) through the first disturbance window: validated at 26 s
+    res = subprocess.run([str(exe), "--duration", "30", "--json", str(out), "--quiet"], capture_output=True,
                          text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     d = json.loads(out.read_text())
@@ -130,12 +131,15 @@ def test_uav_compare_and_uav_plot_write_what_they_say(tmp_path):
     assert res.returncode == 0, res.stderr
     d = json.loads(out.read_text())
     names = [c["name"] for c in d["controllers"]]
-    assert names == ["r3f2-irl", "gd-rl", "pid"]
+    assert names == ["r3f2-irl/paper", "gd-rl/paper", "pid"]  # the paper's learner, named for it
     for c in d["controllers"]:
         for key in ("J1", "J2", "rms_pos", "rms_pos_after_10s", "max_pos_after_10s", "rms_yaw", "compute_per_tick_us"):
             assert np.isfinite(c[key])
-    assert "paper J1" in res.stdout and "r3f2-irl" in res.stdout and "[3/3]" in res.stderr
-    res = subprocess.run([str(bindir / "uav-plot"), "--controllers", "r3f2-irl", "--duration", "22", "--out",
+    assert "paper J1" in res.stdout and "r3f2-irl/paper" in res.stdout and "[3/3]" in res.stderr
+    assert all(c["position"]["status"] for c in d["controllers"][:2])
+    row = next(line for line in res.stdout.splitlines() if line.startswith("r3f2-irl/paper"))
+    assert " 7.678 " in row and " 0.0582 " in row  # the paper's Table 2 beside the paper's learner
+    res = subprocess.run([str(bindir / "uav-plot"), "--controllers", "r3f2-irl", "--duration", "27", "--out",
                           str(tmp_path / "plots")], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     for name in ("xy.png", "path3d.png", "errors.png", "states_r3f2-irl.png", "convergence_r3f2-irl.png"):

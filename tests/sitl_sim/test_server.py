@@ -8,7 +8,10 @@ the real UDP path.
 from __future__ import annotations
 
 import math
+import os
 import struct
+import subprocess
+import sys
 import threading
 import time
 
@@ -20,8 +23,9 @@ from pymavlink.dialects.v20 import common as m2
 
 from sitl_sim.firmware.px4 import FlightMode
 from sitl_sim.plant import ActuatorMode
-from sitl_sim.server import SitlConfig, SitlServer
+from sitl_sim.server import SitlConfig, SitlServer, process_alive
 from tests.mavclient import Client, free_port
+from tests.waiting import wait_until
 
 G = 9.8
 
@@ -367,11 +371,65 @@ def test_lockstep_without_a_controller_free_runs_after_the_timeout(rig_factory):
     rig = rig_factory(model="paper", scenario="hover", lockstep=True, lockstep_timeout=0.1)
     th = threading.Thread(target=rig.server.run)
     th.start()
-    time.sleep(0.6)
-    rig.server.stop("test")
-    th.join(5)
+    try:
+        wait_until(lambda: rig.server.free_steps >= 20, "the vehicle free-ran 20 steps")
+    finally:
+        rig.server.stop("test")
+        th.join(5)
     s = rig.server.summary()
     assert s.lockstep_timeouts == 1 and s.free_steps >= 20 and s.sim_time >= 0.2
+
+
+def _run_waiting(rig) -> tuple[threading.Thread, int]:
+    """The rig's server looping in lockstep on a thread, armed in offboard with no setpoint coming; and
+    the steps it had made before."""
+    rig.to_offboard_armed()
+    steps = rig.server.steps
+    th = threading.Thread(target=rig.server.run)
+    th.start()
+    return th, steps
+
+
+def test_lockstep_waits_for_a_slow_companion_while_its_process_lives(rig_factory):
+    # the companion is this test's process: it lives, and sends nothing for 10 lockstep timeouts and more
+    rig = rig_factory(model="paper", scenario="paper", lockstep=True, lockstep_timeout=0.05, companion_pid=os.getpid())
+    th, steps = _run_waiting(rig)
+    try:
+        wait_until(lambda: rig.server.companion_waits_s >= 0.5 or rig.server.free_steps,
+                   "the vehicle waited 0.5 s for its companion (or free-ran)")
+        assert rig.server.free_steps == 0 and rig.server.lockstep_timeouts == 0 and rig.server.steps == steps
+        rig.client.attitude(rig.server.t_ms, 0.5)  # the late setpoint: the vehicle steps on it at once
+        wait_until(lambda: rig.server.steps > steps, "the vehicle stepped on the late setpoint")
+    finally:
+        rig.server.stop("test")
+        th.join(5)
+    assert rig.server.free_steps == 0 and rig.server.commander.mode is FlightMode.OFFBOARD
+
+
+def test_lockstep_free_runs_once_the_companion_has_ended(rig_factory, capfd):
+    ended = subprocess.Popen([sys.executable, "-c", "pass"])
+    ended.wait()
+    rig = rig_factory(model="paper", scenario="paper", lockstep=True, lockstep_timeout=0.05, companion_pid=ended.pid)
+    th, _ = _run_waiting(rig)
+    try:
+        wait_until(lambda: rig.server.free_steps >= 10, "the vehicle free-ran 10 steps")
+    finally:
+        rig.server.stop("test")
+        th.join(5)
+    assert rig.server.lockstep_timeouts == 1 and rig.server.companion_waits_s == 0.0
+    assert f"the companion (pid {ended.pid}) has ended" in capfd.readouterr().err
+
+
+def test_a_zombie_companion_has_ended():
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOWAIT)  # exited, not reaped: a zombie
+    try:
+        assert not process_alive(proc.pid)
+    finally:
+        proc.wait()
+    assert process_alive(os.getpid()) and not process_alive(proc.pid)
+    with pytest.raises(ValueError, match="--companion-pid is for --lockstep"):
+        SitlConfig(companion_pid=os.getpid()).validate()
 
 
 def test_duration_ends_the_flight_after_the_scenario_start(rig_factory):

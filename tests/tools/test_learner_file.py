@@ -32,8 +32,12 @@ def test_a_file_starts_from_its_base_preset_and_overrides_only_what_it_names(tmp
     assert load_learner(str(plain)) == LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(bridge_lost=True))
 
 
-def test_no_learner_is_the_papers_and_the_programs_own_options_win():
-    assert load_learner(None) == LearnerConfig() == PRESETS["paper"]
+def test_no_learner_is_the_model_free_one_and_the_programs_own_options_win(tmp_path):
+    assert load_learner(None) == LearnerConfig(v_estimate="model-free") == PRESETS["model-free"]
+    assert PRESETS["paper"] == LearnerConfig() and LearnerConfig().v_estimate == "nominal"  # the paper's, by name
+    f = tmp_path / "no_base.toml"
+    f.write_text('max_iterations = 12\n')  # a file without a base starts from the default
+    assert load_learner(str(f)) == LearnerConfig(v_estimate="model-free", max_iterations=12)
     cfg = learner_settings("model-free-ekf", v_estimate="nominal", solver="ls")
     assert (cfg.v_estimate, cfg.solver) == ("nominal", "ls")
     assert cfg.model_free == PRESETS["model-free-ekf"].model_free

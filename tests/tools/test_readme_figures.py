@@ -77,17 +77,24 @@ def test_readmes_headline_rows_are_the_tables():
 
 
 def test_table2_ordering_compensation_and_robustness_claims(flown):
-    # Table 2 reproduced in its ordering: R3F2-IRL's J̄₁ below GD-RL's on the same run
-    assert flown["r3f2-irl"]["J1"] < flown["gd-rl"]["J1"]
-    assert flown["r3f2-irl"]["position"]["status"] == "learned" and flown["gd-rl"]["position"]["status"] != "learned"
+    # Table 2 reproduced in its ordering: R3F2-IRL's J̄₁ below GD-RL's on the same run (the paper's learner)
+    assert flown["r3f2-irl/paper"]["J1"] < flown["gd-rl/paper"]["J1"]
+    assert flown["r3f2-irl/paper"]["position"]["status"] == "learned"
+    assert flown["gd-rl/paper"]["position"]["status"] != "learned"
     # feedforward + compensation: far below the paper controller after the transient; J̄₁ below the paper's 7.68
-    ff = flown["r3f2-irl-ff"]
-    assert ff["rms_pos_after_10s"] < flown["r3f2-irl"]["rms_pos_after_10s"] / 15 and ff["J1"] < 7.678
+    ff = flown["r3f2-irl-ff/paper"]
+    assert ff["rms_pos_after_10s"] < flown["r3f2-irl/paper"]["rms_pos_after_10s"] / 15 and ff["J1"] < 7.678
     # mass and inertia +-30 %, the controller on the nominal vehicle file: compensated < 0.1 m after
     # 10 s; the uncompensated model-based controller metres off
     for s in ("0.7", "1.3"):
-        assert flown[f"r3f2-irl-ff, mass and J × {s}"]["rms_pos_after_10s"] < 0.1
+        assert flown[f"r3f2-irl-ff/paper, mass and J × {s}"]["rms_pos_after_10s"] < 0.1
         assert flown[f"gare-hinf, mass and J × {s}"]["rms_pos_after_10s"] > 2.0
+    # the model-free learner (the default) learns both games of the plant flown, off-nominal ones too, and
+    # R3F2's J̄₁ stays below GD-RL's
+    assert flown["r3f2-irl/mf"]["J1"] < flown["gd-rl/mf"]["J1"]
+    for label in ("r3f2-irl/mf", "r3f2-irl-ff/mf", "r3f2-irl-ff/mf, mass and J × 0.7", "r3f2-irl-ff/mf, mass and J × 1.3"):
+        for game in ("position", "attitude"):
+            assert flown[label][game]["status"] == "learned" and flown[label][game]["P_error"] < 0.02, (label, game)
 
 
 @pytest.mark.parametrize("model,seeds,iterations,bound", [("paper", (1, 2, 3, 4), (4, 7), 7e-4), ("rigid", (0,), (4, 4), 4e-4)],
