@@ -1,6 +1,6 @@
 """Run inside a private network namespace (tests/bridge/test_real_autopilots.py): start a real SITL and
-uav-ctl, SIGKILL uav-ctl in flight, and watch through the autopilot's second MAVLink port what the
-vehicle does without its companion. Prints one JSON line; every process started is stopped by its id.
+uav-ctl, SIGKILL uav-ctl after 25 s of figure eight, and watch for 30 s through the autopilot's second
+MAVLink port what the vehicle does without its companion (uav-ctl arranged ArduCopter's GCS failsafe). Prints one JSON line; every process started is stopped by its id.
 
     python -m tests.bridge.real_sitl_kill ardupilot|px4 WORKDIR
 """
@@ -62,7 +62,7 @@ def main() -> int:
                 out["error"] = "uav-ctl exited before flying: " + text[-500:]
                 return _report(out)
             watch.recv_match(blocking=True, timeout=0.2)
-        fly_end = time.monotonic() + 20.0  # 20 s of figure eight, the watch link kept drained
+        fly_end = time.monotonic() + 25.0  # 25 s of figure eight, the watch link kept drained
         while time.monotonic() < fly_end:
             watch.recv_match(blocking=True, timeout=0.05)
         while watch.recv_match(blocking=False) is not None:
@@ -71,7 +71,7 @@ def main() -> int:
         killed = time.monotonic()
         ctl.wait(timeout=10)
         modes, armed_log, pos = [], [], []
-        while time.monotonic() - killed < 25.0:
+        while time.monotonic() - killed < 30.0:
             m = watch.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
             if m is None or m.get_srcSystem() != 1 or m.get_srcComponent() != 1:
                 continue
@@ -92,6 +92,14 @@ def main() -> int:
             out["max_distance_from_kill_point"] = max(math.hypot(p[1] - pos[0][1], p[2] - pos[0][2]) for p in pos)
             out["altitude_at_kill"], out["altitude_end"] = -pos[0][3], -pos[-1][3]
             out["max_climb_rate"] = max(-p[6] for p in pos)
+            # [s after the kill, north, east m from the kill point] every 0.1 s: the drift after the autopilot
+            # took over (tests/bridge/test_real_autopilots.py)
+            out["track"], last = [], -1.0
+            for p in pos:
+                if p[0] - last >= 0.1:
+                    last = p[0]
+                    out["track"].append((round(p[0], 2), round(p[1] - pos[0][1], 3), round(p[2] - pos[0][2], 3)))
+        out["ctl_terminal"] = [ln for ln in (wd / "ctl.err").read_text().splitlines() if "takes over if" in ln]
         return _report(out)
     finally:
         stop(ctl, sitl)

@@ -14,6 +14,7 @@ namespace, and both are stopped by their process ids.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shlex
 import shutil
@@ -130,13 +131,44 @@ def _kill_in_flight(kind: str, tmp_path: Path) -> dict:
     return out
 
 
+OWN_MODES = {"ardupilot": ("LAND", "RTL", "LOITER", "BRAKE", "SMART_RTL"), "px4": ("POSCTL", "LAND", "LOITER", "RTL",
+                                                                               "AUTO", "ALTCTL")}
+
+
+def _took_over(kind: str, out: dict) -> float | None:
+    """[s] after the kill when the autopilot was first in a mode of its own, or disarmed."""
+    disarmed = next((t for t, armed in out["armed_after_kill"] if not armed), None)
+    own = next((t for t, name in out["modes_after_kill"] if any(name.startswith(m) for m in OWN_MODES[kind])), None)
+    times = [t for t in (own, disarmed) if t is not None]
+    return min(times) if times else None
+
+
+def _drift_after(out: dict, took: float) -> float:
+    """[m] the largest horizontal distance from where the vehicle was when its autopilot took over."""
+    after = [(n, e) for t, n, e in out["track"] if t >= took]
+    return max(math.hypot(n - after[0][0], e - after[0][1]) for n, e in after) if after else float("nan")
+
+
+def _check_takeover(kind: str, out: dict) -> None:
+    """Within 5 s a mode of the autopilot's own (or disarmed); then at most 2 m of drift; nothing flies away.
+    The figure eight flies at up to ~1 m/s, so the vehicle coasts until the autopilot takes over: the
+    distance from the kill point is reported beside."""
+    took = _took_over(kind, out)
+    assert took is not None and took <= 5.0, out["modes_after_kill"]
+    drift = _drift_after(out, took)
+    print(f"{kind}: own mode {took:.2f} s after the kill; drift after it {drift:.2f} m; from the kill point at most "
+          f"{out['max_distance_from_kill_point']:.2f} m; climb at most {out['max_climb_rate']:.2f} m/s")
+    assert drift <= 2.0 and out["max_distance_from_kill_point"] < 10.0 and out["max_climb_rate"] < 3.0, out
+
+
 @requires_ardupilot
 def test_killing_uav_ctl_over_arducopter_leaves_the_vehicle_to_its_own_failsafe(tmp_path):
     out = _kill_in_flight("ardupilot", tmp_path)
-    assert out["max_distance_from_kill_point"] < 10.0 and out["max_climb_rate"] < 3.0  # nothing flies away
+    assert out["ctl_terminal"] and "SYSID_MYGCS" in out["ctl_terminal"][0], out  # uav-ctl arranged it
+    _check_takeover("ardupilot", out)
 
 
 @requires_px4
 def test_killing_uav_ctl_over_px4_leaves_the_vehicle_to_its_own_failsafe(tmp_path):
     out = _kill_in_flight("px4", tmp_path)
-    assert out["max_distance_from_kill_point"] < 10.0 and out["max_climb_rate"] < 3.0
+    _check_takeover("px4", out)
