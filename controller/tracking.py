@@ -106,6 +106,12 @@ class ControllerConfig:
     monitor: MonitorConfig = field(default_factory=MonitorConfig)  # when a learned gain is given up in flight
 
 
+#: [m] the model-free learners take data once the vehicle is this far from where the flight began: on the
+#: ground (and in its ground effect, within a rotor span or so) thrust does not move it as the game says.
+#: Real ArduCopter sits 2.8 s on the ground after arming; those seconds in its data left the learner
+#: undecided at 150 s (the halves 9.5 % apart); without them it validated, 1.3 % from the identified model
+LEFT_GROUND_M = 1.0
+
 #: Exploration per learner: (position [m/s²], attitude [N m], position band, attitude band [rad/s]).
 #: The nominal-model learner excites above the loops' bandwidth (little tracking error per unit of
 #: excitation; its v estimate needs no more); the model-free one must see the loops' own dynamics,
@@ -215,6 +221,8 @@ class GameTheoreticController:
         self.filter = CommandFilter(omega=c.filter_omega, dt=c.dt)
         self._started = False
         self._ticks = 0
+        self._start_position: np.ndarray | None = None  # [m, ENU] where the flight began
+        self.airborne_at: float | None = None  # [s] when the vehicle had left it by LEFT_GROUND_M (model-free)
         self._torque_max = np.array(c.torque_max, dtype=float)
         self._torque_min = -self._torque_max
         self.observers = tuple(DisturbanceObserver(g, c.compensation_tau) for g in self.games)
@@ -349,7 +357,14 @@ class GameTheoreticController:
         # ---- learning (integrals inside each tick: the reference is ours and known exactly there)
         self.learner_inputs = []  # this tick's (game, ingest_tick arguments, worked): for logs and replay
         self.learner_restarts = []
-        if c.learn and not all(lr.done for lr in self.learners):
+        if c.learn and self.model_free and self.airborne_at is None:
+            if self._start_position is None:
+                self._start_position = np.array(tel.position, dtype=float)
+            if np.linalg.norm(tel.position - self._start_position) > LEFT_GROUND_M:
+                self.airborne_at = tel.t
+                self.events.append(f"learners: the vehicle is {LEFT_GROUND_M:g} m from where it began: data from "
+                                   f"t = {tel.t:.2f} s on")
+        if c.learn and not all(lr.done for lr in self.learners) and (not self.model_free or self.airborne_at is not None):
             offsets = c.dt * GAUSS_NODES
             nodes = reference.at_nodes(self.trajectory, [tel.t + o for o in offsets.tolist()])
             for i, lr in enumerate(self.learners):

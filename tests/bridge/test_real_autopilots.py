@@ -57,12 +57,14 @@ requires_px4 = pytest.mark.skipif(
            "(build/px4_sitl_default/etc), and run where unshare -n works")
 
 
-def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0, extra: str = "") -> dict:
-    """The SITL started in its own working directory, uav-ctl beside it; both stopped by their ids."""
+def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0, extra: str = "",
+         controller: str = "r3f2-irl-ff") -> dict:
+    """The SITL started in its own working directory, uav-ctl beside it; both stopped by their ids. The
+    summary, with the relearned log's verdicts under ``relearn``."""
     out, err, pid = tmp_path / "ctl.json", tmp_path / "ctl.err", tmp_path / "sitl.pid"
     # exec: the id recorded is the SITL's own, not a subshell's (killing that would leave the SITL running)
     sitl = f"(cd {shlex.quote(str(tmp_path))} && exec env {sitl_cmd} > sitl.out 2>&1) & echo $! > {pid}"
-    ctl = (f"{BIN / 'uav-ctl'} --connect {connect} --duration {duration:g} --controller r3f2-irl-ff --no-zenoh "
+    ctl = (f"{BIN / 'uav-ctl'} --connect {connect} --duration {duration:g} --controller {controller} --no-zenoh "
            f"{extra} --log {tmp_path / 'flight.mcap'} --json {out} 2> {err}")
     stop = (f"p=$(cat {pid}); kill $p; for i in $(seq 50); do kill -0 $p 2>/dev/null || break; sleep 0.2; done; "
             f"kill -9 $p 2>/dev/null; wait $p 2>/dev/null; sleep 0.5; kill -0 $p 2>/dev/null && echo sitl_left=$p; true")
@@ -84,14 +86,19 @@ def _fly(tmp_path: Path, sitl_cmd: str, connect: str, duration: float = 30.0, ex
     for name in ("xy.png", "errors.png"):  # and it plots like ours
         assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
     assert s["sample_times"] == "stamped"  # the autopilot's stamps are its samples' instants
+    s["relearn"] = re
     return s
+
+
+PX4_CMD = "PX4_SIM_MODEL=sihsim_quadx PX4_SIMULATOR=sihsim {px4} -d -w {wd} {etc}"
+ARDUPILOT_CMD = "{ap} --model quad --speedup 1 --defaults {defaults} -w"
 
 
 @requires_px4
 def test_uav_ctl_asks_px4_for_its_streams_and_flies(tmp_path):
     env = "PX4_SIM_MODEL=sihsim_quadx PX4_SIMULATOR=sihsim"
     s = _fly(tmp_path, f"{env} {shlex.quote(PX4)} -d -w {shlex.quote(str(tmp_path / 'px4'))} {shlex.quote(PX4_ETC)}",
-             "udpin:0.0.0.0:14540", extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'}")
+             "udpin:0.0.0.0:14540", extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'} --learner paper")
     att, pos = s["streams"]["ATTITUDE"], s["streams"]["LOCAL_POSITION_NED"]
     assert att["set_message_interval"] == "accepted" and pos["set_message_interval"] == "accepted", s["streams"]
     assert pos["measured_hz"] >= 80, s["streams"]  # PX4's default is 30 Hz: it was asked for more
@@ -108,7 +115,7 @@ def test_uav_ctl_asks_px4_for_its_streams_and_flies(tmp_path):
 def test_uav_ctl_asks_arducopter_for_its_streams_waits_for_it_and_flies(tmp_path):
     # stock SITL defaults (copter.parm, as sim_vehicle.py loads them), -w: no parameters left from a previous run
     s = _fly(tmp_path, f"{shlex.quote(ARDUPILOT)} --model quad --speedup 1 --defaults {shlex.quote(ARDUPILOT_DEFAULTS)} -w",
-             "tcp:127.0.0.1:5760", extra=f"--vehicle {VEHICLES / 'ardupilot_quad.toml'}")
+             "tcp:127.0.0.1:5760", extra=f"--vehicle {VEHICLES / 'ardupilot_quad.toml'} --learner paper")
     att, pos = s["streams"]["ATTITUDE"], s["streams"]["LOCAL_POSITION_NED"]
     # it sends only HEARTBEAT until asked: asked with SET_MESSAGE_INTERVAL, acknowledged, delivered at >= 80 Hz
     assert att["set_message_interval"] == "accepted" and pos["set_message_interval"] == "accepted", s["streams"]
@@ -117,6 +124,35 @@ def test_uav_ctl_asks_arducopter_for_its_streams_waits_for_it_and_flies(tmp_path
     assert s["ticks"] / s["scenario_s"] >= 80, (s["ticks"], s["scenario_s"])  # control at the rate delivered
     assert s["velocity"]["source"] == "consistent with position"
     assert s["rms_pos_after_10s"] <= 0.10  # the figure eight with feedforward + compensation (measured 0.057 m)
+
+
+def _learned_in_flight(s: dict) -> None:
+    """The default learner's position game validated and switched within 120 s of the 150-s figure eight,
+    its P within 5 % of the GARE of the linear model identified from the flight (whose residual is printed)."""
+    p, re = s["position"], s["relearn"]["position"]
+    print(f"position: {p['status_text']}; switched at {s['switched_at_s'][0]}; vs identified {re.get('error_vs_identified')}; "
+          f"the identified model's residual per axis {re.get('identified', {}).get('fits')}")
+    assert p["v_estimate"] == "model-free" and p["status"] == "learned", p["status_text"]
+    assert s["switched_at_s"][0] is not None and s["switched_at_s"][0] <= 120.0, s["switched_at_s"]
+    assert re["error_vs_identified"]["P"] <= 0.05, re["error_vs_identified"]
+
+
+@requires_ardupilot
+def test_the_default_learner_learns_arducopters_position_game_within_120_s(tmp_path):
+    s = _fly(tmp_path, ARDUPILOT_CMD.format(ap=shlex.quote(ARDUPILOT), defaults=shlex.quote(ARDUPILOT_DEFAULTS)),
+             "tcp:127.0.0.1:5760", duration=150.0, controller="r3f2-irl",
+             extra=f"--vehicle {VEHICLES / 'ardupilot_quad.toml'}")
+    _learned_in_flight(s)
+
+
+@requires_px4
+@pytest.mark.xfail(strict=True, reason="open (issue 31): on PX4 SIH no linear model of the position game's form explains "
+                                       "the data (identified residual ~90 %), and the learner does not converge")
+def test_the_default_learner_learns_px4s_position_game_within_120_s(tmp_path):
+    s = _fly(tmp_path, PX4_CMD.format(px4=shlex.quote(PX4), wd=shlex.quote(str(tmp_path / "px4")), etc=shlex.quote(PX4_ETC)),
+             "udpin:0.0.0.0:14540", duration=150.0, controller="r3f2-irl",
+             extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'}")
+    _learned_in_flight(s)
 
 
 def _kill_in_flight(kind: str, tmp_path: Path) -> dict:

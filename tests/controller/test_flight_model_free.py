@@ -168,3 +168,18 @@ def test_iv_position_gives_the_position_game_instruments_and_the_attitude_game_l
     assert [lr.iv for lr in ctrl.learners] == [True, False]
     # the instruments know every tone the controller injects: both games' explorations (3 axes x 6 each)
     assert len(ctrl.learners[0].probe_freqs) == 36
+
+
+def test_the_model_free_learners_take_no_data_until_the_vehicle_has_left_the_ground():
+    """On the ground thrust moves nothing: the learners start once the vehicle is 1 m from where it began."""
+    from controller.tracking import LEFT_GROUND_M, Telemetry
+
+    ctrl = controller(NOMINAL)
+    still = dict(velocity=np.zeros(3), euler=np.zeros(3), body_rates=np.zeros(3))
+    for k in range(300):  # 3 s sitting still, then 3 cm further each tick
+        z = 0.0 if k < 150 else 0.03 * (k - 150)
+        ctrl.tick(Telemetry(0.01 * k, np.array([0.0, 0.0, z]), **still))
+        took = ctrl.airborne_at is not None
+        assert bool(ctrl.learner_inputs) == took, k  # nothing ingested before, both games after
+        assert took == (z > LEFT_GROUND_M), k
+    assert ctrl.airborne_at == pytest.approx(0.01 * (150 + int(LEFT_GROUND_M / 0.03) + 1))
