@@ -634,9 +634,12 @@ class Companion:
         want = dict(values)
         for name in want:
             self.params.pop(name, None)
+        def pending() -> list[str]:
+            return [n for n, v in want.items() if not (n in self.params and abs(self.params[n] - v) <= 1e-6 * max(1.0, abs(v)))]
+
         end, sent = time.monotonic() + self.cfg.param_timeout, 0.0
         while time.monotonic() < end:
-            todo = [n for n, v in want.items() if not (n in self.params and abs(self.params[n] - v) <= 1e-6 * max(1.0, abs(v)))]
+            todo = pending()
             if not todo:
                 return []
             if time.monotonic() - sent > 0.3:
@@ -650,7 +653,7 @@ class Companion:
                         and self._att.time_boot_ms > self._last_tick_ms:
                     self._stream_tick()  # keep lockstep vehicles moving while the parameters are set
             self._heartbeat()
-        return [n for n, v in want.items() if not (n in self.params and abs(self.params[n] - v) <= 1e-6 * max(1.0, abs(v)))]
+        return pending()
 
     # ------------------------------------------------------------------ ticks
     def _stream_tick(self) -> None:

@@ -136,10 +136,10 @@ class ArduPilot(Dialect):
                                    "its GCS failsafe watches this companion's heartbeat"))
         if int(params["FS_GCS_ENABLE"]) == 0:
             out.append(ParamChange("FS_GCS_ENABLE", params["FS_GCS_ENABLE"], float(FS_GCS_LAND),
-                                   "without it the vehicle lands"))
+                                   "on losing it the vehicle lands"))
         if params["FS_GCS_TIMEOUT"] > FS_GCS_TIMEOUT_MIN:
             out.append(ParamChange("FS_GCS_TIMEOUT", params["FS_GCS_TIMEOUT"], FS_GCS_TIMEOUT_MIN,
-                                   "after 2 s (the least it takes)"))
+                                   "after 2 s, the least it takes"))
         return out
 
 

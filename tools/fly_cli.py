@@ -107,8 +107,13 @@ def main(argv: list[str] | None = None) -> int:
         # uav-ctl first: the vehicle in lockstep waits for it while it lives (--companion-pid), however busy
         # the machine; uav-ctl waits for the vehicle's heartbeat
         ctl_proc = subprocess.Popen(ctl)
-        procs = [subprocess.Popen(sitl + lockstep + ([] if args.realtime else ["--companion-pid", str(ctl_proc.pid)])),
-                 ctl_proc]
+        try:
+            procs = [subprocess.Popen(sitl + lockstep + ([] if args.realtime else ["--companion-pid", str(ctl_proc.pid)])),
+                     ctl_proc]
+        except OSError:
+            ctl_proc.kill()
+            ctl_proc.wait()
+            raise
         code = 0
         try:
             while procs[1].poll() is None:
