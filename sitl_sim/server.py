@@ -6,10 +6,11 @@ with the vehicle's rate loop) -> telemetry of the new state, stamped with simula
 Lockstep: the step runs when the setpoint stamped for it (time_boot_ms >= the last telemetry stamp)
 has arrived. If none arrives within ``lockstep_timeout`` of wall time, the vehicle free-runs, paced
 by the clock, until a stamped setpoint catches up again; so a dead controller still meets the
-offboard-loss failsafe on simulated time. With ``companion_pid`` (uav-fly starts both) the vehicle
-waits for a slow companion instead, however long, while that process lives and the vehicle is armed
-in the companion's mode: a flight's outcome does not depend on how busy the machine is. Real time:
-paced by the clock, ``speed`` times faster.
+offboard-loss failsafe on simulated time. Armed in the companion's mode, the vehicle waits for a slow
+companion instead: as long as it hears from it (anything on the main link) within
+``companion_timeout`` of wall time, or, with ``companion_pid`` (uav-fly starts both), as long as that
+process lives. A flight's outcome does not depend on how busy the machine is; a dead companion still
+meets the failsafe. Real time: paced by the clock, ``speed`` times faster.
 """
 
 from __future__ import annotations
@@ -66,8 +67,10 @@ class SitlConfig:
     physics_rate: float = 1000.0
     lockstep_timeout: float = 0.5
     lockstep_spin: float = 0.0003  # [s] busy-poll this long before sleeping in select (latency vs CPU)
-    # lockstep: wait for a slow companion while this process lives (armed in its mode), not lockstep_timeout
+    # lockstep, armed in the companion's mode: wait for a slow companion while this process lives, or
+    # without a pid, while it was heard within companion_timeout [s] of wall time (0: never wait)
     companion_pid: int | None = None
+    companion_timeout: float = 10.0
     allow_sysids: tuple[int, ...] | None = None  # commands and setpoints only from these system ids (None: any)
     allow_compids: tuple[int, ...] | None = None  # ... and only from these component ids (None: any)
     summary_json: str | None = None
@@ -98,6 +101,8 @@ class SitlConfig:
             raise ValueError(f"--duration must be > 0 s, got {self.duration}")
         if not self.lockstep_timeout > 0:
             raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout}")
+        if not (self.companion_timeout >= 0 and math.isfinite(self.companion_timeout)):
+            raise ValueError(f"--companion-timeout must be >= 0 s, got {self.companion_timeout}")
         if self.companion_pid is not None and (not self.lockstep or self.companion_pid <= 0):
             raise ValueError(f"--companion-pid is for --lockstep and must be a process id > 0, got {self.companion_pid}")
         if not 0 <= self.lockstep_spin < self.lockstep_timeout:
@@ -123,6 +128,8 @@ class SitlSummary:
     lockstep_timeouts: int
     free_steps: int
     companion_waits_s: float  # [s] of wall time lockstep waited beyond lockstep_timeout for a live companion
+    flying_free_steps: int  # free steps while armed in the companion's mode (0: the companion flew every step)
+    telemetry_resent: int  # samples sent again while lockstep waited for a live companion
     failsafes: int
     touchdown_speed_max: float
     links: dict[str, dict[str, int]]
@@ -195,7 +202,12 @@ class SitlServer:
         self.lockstep_timeouts = 0
         self.free_steps = 0
         self.companion_waits_s = 0.0
+        self.flying_free_steps = 0  # free steps armed in the companion's mode (the flight's own clock ran away)
+        self.telemetry_resent = 0  # samples sent again to a companion lockstep waited for
+        self._last_items: list = []  # the last telemetry sent on the main link
         self._companion_gone = False
+        self._heard_wall = -math.inf  # [s] wall: the last message on the main link (the companion's)
+        self._silence_said = False
         self._step_ready = False
         self._free_running = False
         self._stop_reason: str | None = None
@@ -314,8 +326,15 @@ class SitlServer:
                 self._step_ready = True
             elif not self._sample_lost:  # a lost sample gets no answer: step on (deterministically)
                 self._wait_until(deadline, until_setpoint=True)
+                resent = time.monotonic()
                 while not self._step_ready and self._stop_reason is None and self._companion_flies():
                     t0 = time.monotonic()
+                    if t0 - resent >= self.cfg.lockstep_timeout and self._last_items:
+                        # the same sample again: a companion that lost it or refused it (corrupted on the
+                        # way) answers it now; one that has it takes the copy as stale (the same stamp)
+                        resent = t0
+                        self.main.send_fields(self._last_items)
+                        self.telemetry_resent += 1
                     self._wait_until(t0 + min(0.1, self.cfg.lockstep_timeout), until_setpoint=True)  # re-checks often
                     self.companion_waits_s += time.monotonic() - t0
             else:
@@ -330,18 +349,33 @@ class SitlServer:
                     self.lockstep_timeouts += 1
                     self._free_running = True
                 self.free_steps += 1
+                if self.commander.armed and self.commander.offboard:
+                    self.flying_free_steps += 1
             self.step()
 
     def _companion_flies(self) -> bool:
-        """Whether lockstep waits on for the setpoint: the companion (``companion_pid``) lives and the vehicle
-        is armed in its mode. Said once when it has ended (the vehicle free-runs: its failsafe acts)."""
-        if self.cfg.companion_pid is None or self._companion_gone or not (self.commander.armed and self.commander.offboard):
+        """Whether lockstep waits on for the setpoint: the vehicle is armed in the companion's mode and the
+        companion lives (``companion_pid``) or, without a pid, was heard within ``companion_timeout``. Said
+        once when it is gone (the vehicle free-runs: its failsafe acts)."""
+        if not (self.commander.armed and self.commander.offboard):
             return False
-        if process_alive(self.cfg.companion_pid):
+        if self.cfg.companion_pid is not None:
+            if self._companion_gone:
+                return False
+            if process_alive(self.cfg.companion_pid):
+                return True
+            self._companion_gone = True
+            print(f"uav-sitl: the companion (pid {self.cfg.companion_pid}) has ended at t = {self.t:.2f} s: free-running "
+                  "at the clock's pace (the offboard-loss failsafe acts)", file=sys.stderr, flush=True)
+            return False
+        if time.monotonic() - self._heard_wall <= self.cfg.companion_timeout:
+            self._silence_said = False
             return True
-        self._companion_gone = True
-        print(f"uav-sitl: the companion (pid {self.cfg.companion_pid}) has ended at t = {self.t:.2f} s: free-running "
-              "at the clock's pace (the offboard-loss failsafe acts)", file=sys.stderr, flush=True)
+        if not self._silence_said and self.cfg.companion_timeout > 0:
+            self._silence_said = True
+            print(f"uav-sitl: nothing from the companion for {self.cfg.companion_timeout:g} s of wall time at t = "
+                  f"{self.t:.2f} s: free-running at the clock's pace (the offboard-loss failsafe acts)",
+                  file=sys.stderr, flush=True)
         return False
 
     def _wait_until(self, deadline: float, until_setpoint: bool = False) -> None:
@@ -440,6 +474,7 @@ class SitlServer:
         if not items:
             return
         self._sent_ms = meas.time_ms
+        self._last_items = items
         self.main.send_fields(items)  # one datagram per step
         if len(self.links) > 1 and self.steps % self.cfg.gcs_decimation == 0:
             for link in self.links[1:]:
@@ -497,6 +532,8 @@ class SitlServer:
 
     def _handle(self, link: UdpEndpoint, msg: mavlink2.MAVLink_message) -> None:
         mid = msg.get_msgId()
+        if link is self.main and self._allowed_sender(msg):
+            self._heard_wall = time.monotonic()  # the companion is there (lockstep waits for it)
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             self.firmware.on_heartbeat(self.t, msg.get_srcSystem())
             return
@@ -645,6 +682,8 @@ class SitlServer:
             realtime_factor=self.t / wall if wall > 0 else 0.0,
             lockstep_timeouts=self.lockstep_timeouts,
             companion_waits_s=self.companion_waits_s,
+            flying_free_steps=self.flying_free_steps,
+            telemetry_resent=self.telemetry_resent,
             free_steps=self.free_steps,
             failsafes=self.firmware.failsafe_count,
             touchdown_speed_max=self.plant.touchdown_speed_max,

@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = json.loads(ctl_json.read_text()) if ctl_json.exists() else {}
         if summary and sitl_json.exists():  # the vehicle's side: lockstep steps it waited out, free steps
             s = json.loads(sitl_json.read_text())
-            summary["sitl"] = {k: s[k] for k in ("steps", "lockstep_timeouts", "free_steps", "companion_waits_s") if k in s}
+            summary["sitl"] = {k: s[k] for k in ("steps", "lockstep_timeouts", "free_steps", "flying_free_steps", "companion_waits_s") if k in s}
     if "J1" in summary:
         paper = PAPER_TABLE2.get(args.controller, {})
         learner = _learner_text(summary)

@@ -31,6 +31,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: wait for a slow companion while process PID lives and the vehicle is armed in its "
                         "mode, however long, instead of free-running after --lockstep-timeout (uav-fly gives its "
                         "uav-ctl's); when PID ends the vehicle free-runs and its failsafe acts")
+    p.add_argument("--companion-timeout", type=non_negative, default=10.0, metavar="S",
+                   help="lockstep without --companion-pid: armed in the companion's mode, wait for its setpoint while "
+                        "anything came from it within S s of wall time (default 10; 0: free-run after "
+                        "--lockstep-timeout)")
     p.add_argument("--lockstep-spin", type=non_negative, default=0.0003, metavar="S",
                    help="busy-poll S wall seconds for the setpoint before sleeping (default 0.0003; 0 saves CPU)")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
@@ -127,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             lockstep_timeout=args.lockstep_timeout,
             lockstep_spin=args.lockstep_spin,
             companion_pid=args.companion_pid,
+            companion_timeout=args.companion_timeout,
             allow_sysids=tuple(args.allow_sysid) if args.allow_sysid else None,
             allow_compids=tuple(args.allow_compid) if args.allow_compid else None,
             summary_json=args.summary_json,

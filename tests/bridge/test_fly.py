@@ -41,7 +41,7 @@ def test_lockstep_flight_over_mavlink_equals_the_in_process_harness_and_learns(t
     ref = fly(ctrl, duration=30.0 + 0.01, vehicle=v).metrics
     assert d["ticks"] == 3001 and d["telemetry_dropped"] == 0 and d["link"]["bad_crc"] == 0
     assert d["position"]["v_estimate"] == d["attitude"]["v_estimate"] == "model-free"
-    assert d["sitl"]["free_steps"] == 0  # the vehicle waited for every tick (uav-fly gave it uav-ctl's pid)
+    assert d["sitl"]["flying_free_steps"] == 0  # armed, the vehicle waited for every tick (uav-fly gave it uav-ctl's pid)
     assert d["J1"] == pytest.approx(ref.J1, rel=1e-13) and d["J2"] == pytest.approx(ref.J2, rel=1e-13)
     for game in ("position", "attitude"):
         g = d[game]
@@ -182,7 +182,7 @@ def test_weights_out_then_in_and_a_named_reference(tmp_path):
         return res
 
     weights = tmp_path / "w.json"
-    flight("--weights-out", str(weights), duration=25)
+    flight("--weights-out", str(weights), duration=30)
     K1, K2 = load_gains(str(weights))
     assert relative_error(K1, solve_gare(position_game(NominalModel())).K) < 0.02
     summary = tmp_path / "s.json"

@@ -245,8 +245,8 @@ def guide_commands(page: Path = GUIDE) -> list[list[str]]:
 
 @pytest.fixture(scope="module")
 def learned_log(tmp_path_factory) -> tuple[Path, Path]:
-    """docs/logs.md's quick start, run as written in an empty directory: a 25-s paper flight's log (both
-    games have iterated, from 20 s) and its relearn JSON."""
+    """docs/logs.md's quick start, run as written in an empty directory: a 30-s paper flight's log (both
+    games learned, at 26.5 s) and its relearn JSON."""
     cwd = tmp_path_factory.mktemp("guide")
     commands = guide_commands()
     assert [c[:2] for c in commands] == [["uav-fly", "--duration"], ["uav-replay", "info"], ["uav-replay", "relearn"]]

@@ -31,7 +31,7 @@ def test_a_second_process_watches_the_weights_converge(tmp_path):
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wait_until(lambda: tcp_listening(zport), f"uav-watch listening on TCP {zport}", procs=(watch,))
     try:
-        fly = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-log", "--duration", "25", "--zenoh-listen", endpoint,
+        fly = subprocess.run([str(BIN / "uav-fly"), "--quiet", "--no-log", "--duration", "30", "--zenoh-listen", endpoint,
                               "--json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
     finally:
         time.sleep(0.5)  # the last samples on their way

@@ -420,6 +420,34 @@ def test_lockstep_free_runs_once_the_companion_has_ended(rig_factory, capfd):
     assert f"the companion (pid {ended.pid}) has ended" in capfd.readouterr().err
 
 
+def test_lockstep_without_a_pid_waits_while_the_companion_is_heard_and_free_runs_after_its_silence(rig_factory, capfd):
+    rig = rig_factory(model="paper", scenario="paper", lockstep=True, lockstep_timeout=0.05, companion_timeout=3.0)
+    th, steps = _run_waiting(rig)
+    beating = threading.Event()
+    beating.set()
+
+    def heartbeats() -> None:  # the companion lives: its heartbeat, no setpoint
+        while beating.is_set():
+            rig.client.send(m2.MAVLink_heartbeat_message(m2.MAV_TYPE_ONBOARD_CONTROLLER, m2.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
+            time.sleep(0.05)
+
+    hb = threading.Thread(target=heartbeats)
+    hb.start()
+    try:
+        wait_until(lambda: rig.server.companion_waits_s >= 1.0 or rig.server.free_steps,
+                   "the vehicle waited 1 s for a companion it hears (or free-ran)")
+        assert rig.server.free_steps == 0 and rig.server.steps == steps
+        beating.clear()
+        hb.join()
+        wait_until(lambda: rig.server.free_steps >= 10, "the vehicle free-ran 10 steps after the companion fell silent")
+    finally:
+        beating.clear()
+        rig.server.stop("test")
+        th.join(5)
+    assert rig.server.flying_free_steps >= 10
+    assert "nothing from the companion for 3 s of wall time" in capfd.readouterr().err
+
+
 def test_a_zombie_companion_has_ended():
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
     os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOWAIT)  # exited, not reaped: a zombie
