@@ -134,8 +134,7 @@ class Companion:
         self.unsafe_outputs = 0  # controller outputs that were not finite: a neutral command went instead
         self.learner_events: list[tuple[float, str]] = []  # (scenario time, what the learners did)
         self.statustext: deque[str] = deque(maxlen=1000)  # the vehicle's latest STATUSTEXTs (all are logged)
-        self.failsafe_changes: list[ParamChange] = []  # what _arrange_failsafe set (a clean exit restores it)
-        self.failsafe_set: list[tuple[ParamChange, bool]] = []  # each change, and whether it was restored
+        self.failsafe_set: list[tuple[ParamChange, bool]] = []  # what _arrange_failsafe set, and whether restored
         self.streams: dict[int, StreamState] = {}  # what was asked of each needed message, what arrives
         self._meters = {mid: RateMeter() for mid in NEEDED}
         self._att = self._pos = None
@@ -601,7 +600,6 @@ class Companion:
             self._set_params([(c.name, c.old) for c in changes])  # leave the vehicle as it was
             raise CompanionError(f"the vehicle did not confirm {', '.join(unconfirmed)}: its failsafe for a dead "
                                  "companion is not arranged; --no-failsafe-setup flies without it")
-        self.failsafe_changes = changes
         self.failsafe_set = [(c, False) for c in changes]
         self.say(f"{self.dialect.name} takes over if uav-ctl dies: " + "; ".join(
             f"{c.name} {c.old:g} -> {c.new:g} ({c.why})" for c in changes)
@@ -609,7 +607,7 @@ class Companion:
 
     def _restore_failsafe(self) -> None:
         """Put back what :meth:`_arrange_failsafe` changed (a clean exit; the vehicle is asked to hold first)."""
-        changes, self.failsafe_changes = self.failsafe_changes, []
+        changes = [c for c, restored in self.failsafe_set if not restored]
         if not changes or self._vehicle_lost:
             if changes:
                 self.say("the vehicle is lost: its failsafe parameters stay as set: " +

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from controller.factory import CONTROLLERS
 from tools.cli_errors import INPUT_ERRORS, check_writable, count, fail, positive
-from tools.flight_case import LEARNING, MF, PAPER, FlightCase, fly_case, learner_of
+from tools.flight_case import LEARNING, MF, PAPER, FlightCase, fly_case, known
 
 PAPER_TABLE2 = {"gd-rl": {"J1": 10.20, "J2": 0.0576}, "r3f2-irl": {"J1": 7.6775, "J2": 0.0582}}
 
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
-    bad = [n for n in names if learner_of(n)[0] not in CONTROLLERS or n != learner_of(n)[0] and learner_of(n)[0] not in LEARNING]
+    bad = [n for n in names if not known(n, CONTROLLERS)]
     if bad or not names:
         p.error(f"unknown controller(s) {bad}; choose from {', '.join(CONTROLLERS)} (a learning one with /mf or "
                 f"/paper for one learner)")

@@ -26,6 +26,12 @@ def canonical(name: str) -> str:
     return name + MF if name in LEARNING else name
 
 
+def known(name: str, controllers: tuple[str, ...]) -> bool:
+    """Whether ``name`` is one of ``controllers``, or a learning one with a learner's suffix."""
+    base = learner_of(name)[0]
+    return name in controllers or base in LEARNING and name in (base + MF, base + PAPER)
+
+
 def learner_of(name: str) -> tuple[str, str]:
     """(the controller, its learner's ``v_estimate``) of a name: ``NAME`` and ``NAME/mf`` model-free,
     ``NAME/paper`` the paper's nominal estimate."""
