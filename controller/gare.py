@@ -58,6 +58,23 @@ def solve_gare(game: Game) -> GareSolution:
     return GareSolution(P, K, L, float(np.max(np.abs(gare_residual(game, P)))))
 
 
+def policy_value(game: Game, K: np.ndarray) -> np.ndarray | None:
+    """The game's value of the fixed policy u = -Kξ against the worst disturbance (D = G): P_K of
+    (F - GK)ᵀP + P(F - GK) + Q + KᵀRK + η⁻² P G Gᵀ P = 0, the stabilising solution; ξ₀ᵀP_Kξ₀ is the
+    worst-case cost from ξ₀. None where there is none (the closed loop unstable, or its attenuation
+    not below η): no finite worst-case cost. At K = K* it is the GARE's P, the least of them."""
+    c = game.costs
+    A = game.F - game.G @ K
+    if np.max(np.linalg.eigvals(A).real) >= 0:
+        return None
+    try:
+        P = sla.solve_continuous_are(A, game.G, c.Q + K.T @ c.R @ K, -c.eta2 * np.eye(game.m))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    P = 0.5 * (P + P.T)
+    return P if np.min(np.linalg.eigvalsh(P)) > 0 else None
+
+
 def closed_loop(game: Game, K: np.ndarray, L: np.ndarray | None = None) -> np.ndarray:
     """F - G K (+ G L): the error dynamics under u = -K ξ (and v = L ξ)."""
     A = game.F - game.G @ K

@@ -80,9 +80,11 @@ class InputLag:
     """
 
     def __init__(self, k: int, d: int, settings: LagSettings | None = None, extra: int = 0,
-                 optional: bool = False) -> None:
+                 optional: bool = False, cols: tuple[tuple[int, ...], ...] | None = None) -> None:
         self.settings = settings or LagSettings()
         self.extra = int(extra)
+        #: (d, extra) 1 where axis a's fit takes known signal j (``cols``: each axis' columns; None: all)
+        self._mask = None if cols is None else np.array([[float(j in c) for j in range(self.extra)] for c in cols])
         #: the known signals are a question to the data, not a given: the fit is made with and without them,
         #: and they are kept only if they explain most of what the linear fit leaves (``terms`` says which)
         self.optional = bool(optional) and self.extra > 0
@@ -90,7 +92,7 @@ class InputLag:
         self.taus = self.settings.taus
         c = len(self.taus)
         self.state: np.ndarray | None = None  # (c, k): each candidate's actuator output now
-        p = 3 + int(extra)  # regressors per axis: ∫ẏ, ∫u, h and the caller's known signals (shared by the axes)
+        p = 3 + int(extra)  # regressors per axis: ∫ẏ, ∫u, h and the caller's known signals (those of its ``cols``)
         self._run = np.zeros((c, d, p + 1))  # the chunk being summed: the regressors, then ΣΔẏ
         self._run_t = 0.0  # [s] Σ h·t of the chunk's intervals (their mid times, weighted)
         self._n = 0
@@ -175,7 +177,8 @@ class InputLag:
         r[:, :, 1] += u_int
         r[:, :, 2] += h
         if extra is not None:
-            r[:, :, 3:-1] += np.asarray(extra, dtype=float)[:, None, :]
+            x = np.asarray(extra, dtype=float)[:, None, :]
+            r[:, :, 3:-1] += x if self._mask is None else x * self._mask[None]
         r[:, :, -1] += yd1 - yd0
         self._n += 1
         if self._n == s.chunk:

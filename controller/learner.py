@@ -81,9 +81,9 @@ class ModelFreeSettings:
     #: command filtered by it; the data so far are dropped once a lag > 0 is found (False: the command as is)
     input_lag: bool = True
     #: known signals of the attitude game's nonlinearity whose coefficients are learned as nuisances
-    #: (controller/known_terms.py): "auto" (the rigid body's Euler-angle products if the input-lag fit finds
-    #: that they explain most of what a linear fit leaves; needs input_lag), "none", or "euler-rigid" (a
-    #: rigid body flown in Euler angles)
+    #: (controller/known_terms.py): "auto" (every term of a rigid body's Euler-angle dynamics, "euler-exact",
+    #: if the input-lag fit finds that they explain most of what a linear fit leaves; needs input_lag),
+    #: "none", "euler-exact" (a rigid body flown in Euler angles) or "euler-rigid" (eight leading products)
     attitude_terms: str = "auto"
     estimator: str = "ls"  # "ls": least squares on the rows; "iv": instrumental variables from the probe
     #   and the reference (removes the bias of slow sensor noise; see controller/instruments.py);

@@ -233,24 +233,38 @@ class AxesLayout:
     instead of one for 63, and no cross-axis weight for the data to be weak in.
 
     ``q`` known signals (controller/known_terms.py) add 2q nuisance unknowns per axis, Λ_a = P_a,l Γ_a:
-    their coefficients in the axis' acceleration, seen through its critic.
+    their coefficients in the axis' acceleration, seen through its critic; with ``cols`` (the signal
+    columns of each axis) axis a takes only its own, 2·len(cols[a]) nuisances.
     """
 
     m: int = 3
     q: int = 0
+    cols: tuple[tuple[int, ...], ...] | None = None
 
-    @property
-    def per_axis(self) -> int:
-        return 9 + 2 * self.q
+    def __post_init__(self) -> None:
+        if self.cols is not None and (len(self.cols) != self.m or any(not 0 <= j < self.q for c in self.cols for j in c)):
+            raise ValueError(f"known-signal columns must be {self.m} tuples of indices below {self.q}, got {self.cols}")
+
+    def signals(self, a: int) -> list[int]:
+        """The known-signal columns axis a takes."""
+        return list(range(self.q)) if self.cols is None else list(self.cols[a])
+
+    def axis_size(self, a: int) -> int:
+        """Unknowns of axis a: W_c (3), M_a (2), N_a (2), b_a (2), 2 per known signal it takes."""
+        return 9 + 2 * len(self.signals(a))
+
+    def offset(self, a: int) -> int:
+        """Where axis a's unknowns begin in θ."""
+        return sum(self.axis_size(b) for b in range(a))
 
     @property
     def size(self) -> int:
-        return self.per_axis * self.m
+        return self.offset(self.m)
 
     @property
     def core(self) -> tuple[int, ...]:
         """Indices of the game's weights (W_c, M) in θ; the rest (N, b) are nuisance unknowns."""
-        return tuple(a * self.per_axis + k for a in range(self.m) for k in range(5))
+        return tuple(self.offset(a) + k for a in range(self.m) for k in range(5))
 
     def rows(self, mom: MFMoments, K: np.ndarray, L: np.ndarray, costs: Costs,
              bias: NoiseBias | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -271,13 +285,14 @@ class AxesLayout:
             sxa = mom.Sxa[:, ix, a]  # (N, 2): ∫k ξ_i ÿ_r,a over the axis' two components
             crit = crit + 2.0 * np.einsum("ck,nk->nc", _AXIS_REF, sxa)
             G = Sux[:, a, ix] + np.einsum("j,njk->nk", k2 - l2, S2)  # ∫k (u_a + (k - l)·ξ_a) ξ_aᵀ
-            o = a * self.per_axis
+            o = self.offset(a)
             Xi[:, a, o:o + 3] = crit
             Xi[:, a, o + 3:o + 5] = -2.0 * G
             Xi[:, a, o + 5:o + 7] = -2.0 * mom.Sxv[:, ix, a]
             Xi[:, a, o + 7:o + 9] = -2.0 * mom.Sx[:, ix]
-            if self.q:
-                Xi[:, a, o + 9:o + 9 + 2 * self.q] = -2.0 * mom.Sxs[:, ix, :].reshape(N, 2 * self.q)
+            sig = self.signals(a)
+            if sig:
+                Xi[:, a, o + 9:o + 9 + 2 * len(sig)] = -2.0 * mom.Sxs[:, ix][:, :, sig].reshape(N, 2 * len(sig))
             Qa = costs.Q[np.ix_(ix, ix)] + costs.R[a, a] * np.outer(k2, k2) - costs.eta2 * np.outer(l2, l2)
             C[:, a] = -np.einsum("ij,nij->n", Qa, S2)
         return Xi.reshape(N * m, self.size), C.reshape(N * m)
@@ -288,7 +303,7 @@ class AxesLayout:
         P = np.zeros((2 * m, 2 * m))
         M = np.zeros((m, 2 * m))
         for a in range(m):
-            o = a * self.per_axis
+            o = self.offset(a)
             w = theta[o:o + 5]
             ix = [a, m + a]
             P[np.ix_(ix, ix)] = [[w[0], 0.5 * w[1]], [0.5 * w[1], w[2]]]
@@ -296,11 +311,11 @@ class AxesLayout:
         return P, np.linalg.solve(costs.R, M), M / costs.eta2
 
     def nuisance(self, theta: np.ndarray) -> dict[str, np.ndarray]:
-        k = self.per_axis
-        out = {"N": np.array([theta[a * k + 5:a * k + 7] for a in range(self.m)]),
-               "b": np.array([theta[a * k + 7:a * k + 9] for a in range(self.m)])}
-        if self.q:
-            out["Lambda"] = np.array([theta[a * k + 9:a * k + k] for a in range(self.m)])
+        o = [self.offset(a) for a in range(self.m)]
+        out = {"N": np.array([theta[k + 5:k + 7] for k in o]), "b": np.array([theta[k + 7:k + 9] for k in o])}
+        if self.q:  # (m, 2q) with every axis taking every signal; else (Σ 2·len(cols[a]),), axis after axis
+            lam = [theta[k + 9:k + self.axis_size(a)] for a, k in enumerate(o)]
+            out["Lambda"] = np.array(lam) if self.cols is None else np.concatenate(lam)
         return out
 
     def pack(self, P: np.ndarray, M: np.ndarray, N: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -309,7 +324,7 @@ class AxesLayout:
         out = []
         for a in range(m):
             out += [P[a, a], 2.0 * P[a, m + a], P[m + a, m + a], M[a, a], M[a, m + a], N[a, a], N[m + a, a], b[a], b[m + a]]
-            out += [0.0] * (2 * self.q)  # a linear game's known-signal coefficients are zero
+            out += [0.0] * (2 * len(self.signals(a)))  # a linear game's known-signal coefficients are zero
         return np.array(out)
 
 

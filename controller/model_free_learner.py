@@ -196,7 +196,7 @@ class ModelFreeLearner(PolicyIterationLearner):
                 raise ValueError("known terms need structure = 'axes' (one game per axis)")
             self.layout: Layout | AxesLayout = Layout(self.basis, m)
         elif mf.structure == "axes":
-            self.layout = AxesLayout(m, q)
+            self.layout = AxesLayout(m, q, known_terms.columns(self.terms))
         else:
             raise ValueError(f"model-free structure must be 'axes' or 'full', got {mf.structure!r}")
         self.window = WeakWindow(mf.window_ticks, self.dt)
@@ -259,7 +259,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             self._scale_prev = self.probe_scale.copy()
             self._act_first = np.zeros(cap, dtype=np.int64)  # the first interval of each open window
         self._plain: tuple[np.ndarray, np.ndarray] | None = None  # IV: the last rows, unprojected
-        self._frozen: int | None = None  # IV: the windows this attempt's iterations use
+        self._frozen: int | None = None  # the windows this attempt's iterations use (set as it begins)
         if not mf.instrument_lead_s >= 0:
             raise ValueError(f"instrument_lead_s must be >= 0 s, got {mf.instrument_lead_s}")
         self._samples = 0  # samples ingested (the clock the instruments' due tick is counted on)
@@ -307,9 +307,11 @@ class ModelFreeLearner(PolicyIterationLearner):
     def _rows(self, K: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # one noise estimate per iteration, taken when its rows are built: the same rows for every slice
         if not self.iv:
-            # with known terms, the windows held when this attempt began (their many nuisance columns make
-            # each iteration's answer move with every new window, and the steps would not settle)
-            mom = self.moments()[:self._frozen] if self.layout_q else self.moments()
+            # the windows held when this attempt began, for all its iterations: with new windows in each, the
+            # answer moved with them and the steps did not settle (known terms' many nuisance columns; a
+            # disturbance window arriving mid-attempt whose blocks are judged anew: the rigid body's position
+            # game took 9 iterations to 59.8 s where it takes 4 to 50.7 s)
+            mom = self.moments()[:self._frozen]
             Xi, C = self.layout.rows(mom, K, L, self.costs, self.bias())
             return self._transform(Xi, C, None, mom)[:2]
         # IV: the windows held when this attempt began, for all its iterations (the instruments' first
@@ -429,11 +431,10 @@ class ModelFreeLearner(PolicyIterationLearner):
     def _start_iteration(self) -> None:
         if self.iv and self._frozen is None:
             self._frozen = self.windows
-        elif self.layout_q and not self.iv and (self._frozen is None or self._attempt_iterations == 0):
+        elif not self.iv and (self._frozen is None or self._attempt_iterations == 0):
             self._frozen = self.windows  # an attempt's iterations share its data
         super()._start_iteration()
-        if self.iv or self.layout_q:
-            self._n_used = self._frozen
+        self._n_used = self._frozen
 
     def instruments(self, n: int | None = None) -> MFMoments:
         """The instruments' moments of the first n accepted windows (all by default; ``estimator = "iv"``):
@@ -519,7 +520,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         if q and (not isinstance(self.layout, AxesLayout) or self.iv):
             raise ValueError("known terms need structure = 'axes' and estimator = 'ls'")
         self.terms = terms
-        self.layout = AxesLayout(self.layout.m, q)
+        self.layout = AxesLayout(self.layout.m, q, known_terms.columns(terms))
         m = self.layout.m
         self._act = _Active.empty(len(self._act.start), self.basis.size, 2 * m, m, m, q)
         self._w_prev = np.zeros(self.n_weights)

@@ -242,7 +242,8 @@ class GameTheoreticController:
             and game_learner_config(lc, "attitude").model_free.estimator == "ls"
         #: the known signals the attitude lag's fit carries: the learner's, or those it may take ("auto")
         self._lag_terms = known_terms.CANDIDATE if auto else "none" if terms == known_terms.AUTO else terms
-        self.lags = (InputLag(1, 3), InputLag(3, 3, extra=known_terms.count(self._lag_terms), optional=auto)) \
+        self.lags = (InputLag(1, 3), InputLag(3, 3, extra=known_terms.count(self._lag_terms), optional=auto,
+                                                  cols=known_terms.columns(self._lag_terms))) \
             if self.model_free and lc.model_free.input_lag else None
         #: this tick's (game, why, known terms from now on or None) data restarts, for logs and replay
         self.learner_restarts: list[tuple[int, str, str | None]] = []
@@ -462,8 +463,7 @@ class GameTheoreticController:
         extra = None
         if self.lags[i].extra and not self.lags[i].decided:  # the known signals in the lag's fit
             eul, rates = angles_between(last.euler, last.rates, euler_rates, h)
-            extra = np.stack([interval_integral(known_terms.signals(self._lag_terms, eul, rates, u), h)
-                              for u in every])
+            extra = interval_integral(known_terms.signals(self._lag_terms, eul, rates, every), h)  # (c, q)
         return self._through_lag(i, h, last.rates, euler_rates, every, last.torque, extra)
 
     def _through_lag(self, i: int, h: float, yd0: np.ndarray, yd1: np.ndarray, every: np.ndarray,

@@ -54,12 +54,12 @@ class InputGroups:
 
 def groups_of(layout, n_windows: int) -> InputGroups:  # noqa: ANN001 - model_free.Layout | AxesLayout
     """The groups of a layout: per axis for :class:`~controller.model_free.AxesLayout` (rows w·m + a, b at
-    columns a·per_axis + 7, + 8), one for :class:`~controller.model_free.Layout` (b: the last n columns)."""
+    columns offset(a) + 7, + 8), one for :class:`~controller.model_free.Layout` (b: the last n columns)."""
     w = np.arange(n_windows)
-    if hasattr(layout, "per_axis"):
-        m, k = layout.m, layout.per_axis
+    if hasattr(layout, "offset"):
+        m = layout.m
         return InputGroups(tuple(w * m + a for a in range(m)),
-                           tuple(np.array([a * k + 7, a * k + 8]) for a in range(m)))
+                           tuple(layout.offset(a) + np.array([7, 8]) for a in range(m)))
     return InputGroups((w,), (np.arange(layout.size - layout.n, layout.size),))
 
 
@@ -76,7 +76,7 @@ def trend_regressors(mom, blocks: np.ndarray, block_s: float, layout) -> np.ndar
     axis (:class:`~controller.model_free.AxesLayout`), (N, n) for the full layout."""
     tc = (blocks + 0.5) * block_s
     S = -2.0 * (mom.Sxt + (mom.t0 - tc)[:, None] * mom.Sx)  # (N, n)
-    if hasattr(layout, "per_axis"):
+    if hasattr(layout, "offset"):
         m = layout.m
         return np.stack([S[:, [a, m + a]] for a in range(m)], axis=1).reshape(len(S) * m, 2)
     return S
@@ -235,4 +235,4 @@ def classify_windows(Xi: np.ndarray, C: np.ndarray, mom, layout, block_s: float,
         return np.full(len(C), SHARED, dtype=np.int64)
     blocks = block_index(mom.t0, mom.t1, block_s)
     extra = trend_regressors(mom, blocks, block_s, layout) if trend and mom.Sxt is not None else None
-    return classify(Xi, C, blocks, groups_of(layout, len(mom)), z, extra, own=hasattr(layout, "per_axis"))
+    return classify(Xi, C, blocks, groups_of(layout, len(mom)), z, extra, own=hasattr(layout, "offset"))

@@ -18,7 +18,7 @@ from tools.flight_case import GAMES, fly_case
 FACTOR_COLUMNS = ("controller", "model", "scenario", "sensors", "mass_scale", "inertia_scale", "drag_rot_scale",
                   *AXIS_SCALES, "disturbance_scale", "seed")
 GAME_COLUMNS = ("status", "iterations", "P_error", "K_error", "P_error_vs_nominal", "nominal_vs_flown_P",
-                "switched_at_s", "reason")
+                "switched_at_s", "value_vs_behaviour", "reason")
 TIMING_COLUMNS = ("compute_per_tick_us", "wall_s", "worker")  # depend on the machine, not on the flight
 
 

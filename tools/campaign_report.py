@@ -210,9 +210,12 @@ def write_report(store: CampaignDir, out: Path, worst: int = 10, campaign_dir: s
               "Median [interquartile range]; learned: the game's learned policy validated and in use at the end; "
               "P error (median over the flights in which the game learned): the learned P against the GARE of the "
               "plant flown / against the GARE of the nominal model the controller believes; the last column is how "
-              "far the nominal GARE itself is from the flown one (median over the flights).", ""]
+              "far the nominal GARE itself is from the flown one (median over the flights); policy flown vs "
+              "behaviour: the worst-case cost (the flown plant's game, tr P_K) of the policy in use at the end over "
+              "the behaviour policy's, the largest over the flights (above 1: a flight ended on a worse policy).", ""]
     head = ["controller", "flights", *(LABELS.get(m, m) for m in shown), "position learned", "attitude learned",
-            "position P error, flown / nominal", "attitude P error, flown / nominal", "nominal vs flown P, pos / att"]
+            "position P error, flown / nominal", "attitude P error, flown / nominal", "nominal vs flown P, pos / att",
+            "policy flown vs behaviour, largest pos / att"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for c in controllers:
         mine = [r for r in ok if r["controller"] == c]
@@ -225,6 +228,9 @@ def write_report(store: CampaignDir, out: Path, worst: int = 10, campaign_dir: s
                          f"{np.median([r[f'{g}_P_error_vs_nominal'] for r in done]):.3%}" if done else "-")
         model = [[r[f"{g}_nominal_vs_flown_P"] for r in mine if r[f"{g}_nominal_vs_flown_P"] is not None] for g in GAMES]
         cells.append(" / ".join(f"{np.median(x):.1%}" for x in model) if all(model) else "-")
+        value = [[r[f"{g}_value_vs_behaviour"] for r in mine if r.get(f"{g}_value_vs_behaviour") is not None]
+                 for g in GAMES]  # (a store written before the column: none)
+        cells.append(" / ".join(f"{max(x):.4g}" for x in value) if _learning(c) and all(value) else "-")
         lines.append("| " + " | ".join(cells) + " |")
     _box_figure(ok, controllers, shown, out / "distributions.png")
     lines += ["", "![distributions per controller](distributions.png)", ""]

@@ -94,9 +94,18 @@ def build(name: str, vehicle, nominal, seed: int):  # noqa: ANN001, ANN201
                            torque_max=tuple(vehicle.torque_max), seed=seed, v_estimate=v_estimate)
 
 
+def value_ratio(P: np.ndarray | None, P_behaviour: np.ndarray | None) -> float | None:
+    """tr P_K / tr P_Kb: the worst-case cost of the policy flown at the end over the behaviour policy's, on
+    the flown plant's game (controller.gare.policy_value; < 1: better); inf if only the behaviour policy
+    has a finite one, None if neither has."""
+    if P_behaviour is None:
+        return None
+    return float(np.trace(P) / np.trace(P_behaviour)) if P is not None else float("inf")
+
+
 def fly_case(case: FlightCase) -> FlownCase:
     """Fly ``case`` in this process and return its row (see :class:`FlownCase`)."""
-    from controller.gare import relative_error, solve_gare
+    from controller.gare import policy_value, relative_error, solve_gare
     from sitl_sim.sensors import load_sensors
     from sitl_sim.vehicle import load_vehicle
     from tools.ground_truth import flown_games
@@ -130,5 +139,7 @@ def fly_case(case: FlightCase) -> FlownCase:
             "P_error_vs_nominal": relative_error(it.P(ctrl.bases), nom.P) if it else None,
             "nominal_vs_flown_P": relative_error(nom.P, sol.P),
             "switched_at_s": float(switch) if switch is not None and lr.gain is not None else None,
+            "value_vs_behaviour": value_ratio(policy_value(truth[i], ctrl.K[i]),
+                                              policy_value(truth[i], ctrl.K_behaviour[i])),
         }
     return FlownCase(case, row, ctrl, log)

@@ -30,7 +30,7 @@ PRESETS: dict[str, LearnerConfig] = {
     "model-free-ekf": LearnerConfig(v_estimate="model-free", model_free=MODEL_FREE_EKF),
     # a rigid body flown in Euler angles by the companion (our SITL's --model rigid): the attitude game's
     # known nonlinear signals learned as nuisances (controller/known_terms.py)
-    "model-free-rigid": LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(attitude_terms="euler-rigid")),
+    "model-free-rigid": LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(attitude_terms="euler-exact")),
 }
 
 #: what the programs fly when no --learner is given: the model-free learner (the paper's nominal estimate is

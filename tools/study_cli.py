@@ -94,7 +94,7 @@ def fly_case(case: Case) -> dict:
     # the rigid body's truth: the linear part of its identified dynamics (the known Euler-angle products
     # fitted beside the attitude game, whatever the learner does), i.e. its linearisation at hover
     truth = flown_games(veh, nominal) if model == "paper" else \
-        tuple(i.game for i in log.identified_games(veh, nominal, attitude_terms="euler-rigid"))
+        tuple(i.game for i in log.identified_games(veh, nominal, attitude_terms="euler-exact"))
     mf = case.model_free
     row = {"plant": case.plant, "model": model, "v_estimate": case.v_estimate, "seed": case.seed,
            "scenario": case.scenario, "sensors": case.sensors, "sensor_scale": case.sensor_scale,
@@ -247,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--scenario", choices=("paper", "calm"), default="calm")
     a.add_argument("--duration", type=float, default=150.0)
     a.add_argument("--learners", default="model-free,nominal")
-    a.add_argument("--attitude-terms", choices=("none", "euler-rigid"), default="none",
+    a.add_argument("--attitude-terms", choices=("none", "euler-exact", "euler-rigid"), default="none",
                    help="known signals of the rigid body's Euler-angle nonlinearity, learned as nuisances by the "
                         "model-free attitude game (default none)")
     c = sub.add_parser("policies", help="the nominal model's GARE gains vs the flown plant's, flown on off-nominal plants")

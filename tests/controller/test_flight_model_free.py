@@ -122,10 +122,11 @@ def test_a_wildly_wrong_vehicle_file_changes_nothing_the_learner_sees():
 def test_the_rigid_body_is_learned_to_its_linearisation(shape):
     """The rigid body (rotor lag, body torques, gyroscopic terms) is not exactly the paper's linear game:
     its truth is its linearisation at hover, derived from its vehicle file (tests/oracles.py) and
-    identified from the flight (the rotors' thrust and torque, the known Euler-angle products fitted
+    identified from the flight (the rotors' thrust and torque, the known Euler-angle terms fitted
     beside the attitude game). The learner finds the rotors' lag from the data and, with
-    ``attitude_terms``, learns those products' coefficients as nuisances: both games within 1 % (the
-    issue's bar is 2 %; without the terms the attitude game is 1.5-2.5 % off)."""
+    ``attitude_terms = "euler-exact"``, learns every Euler-angle term's coefficient as a nuisance: both
+    games within 0.1 % (measured 0.003-0.02 %; with the eight products of "euler-rigid" the attitude
+    game was 0.4-1.6 % off, without terms 1.5-2.5 %)."""
     from controller.learner import ModelFreeSettings
     from tests.oracles import gare, matrices
 
@@ -135,16 +136,16 @@ def test_the_rigid_body_is_learned_to_its_linearisation(shape):
         veh = dataclasses.replace(NOMINAL, rotors=dataclasses.replace(NOMINAL.rotors, time_constant=0.05))
     cfg = ControllerConfig(thrust_max=veh.thrust_max, torque_max=tuple(veh.torque_max),
                            learner=LearnerConfig(v_estimate="model-free",
-                                                 model_free=ModelFreeSettings(attitude_terms="euler-rigid")))
+                                                 model_free=ModelFreeSettings(attitude_terms="euler-exact")))
     ctrl = GameTheoreticController(NominalModel.from_vehicle(NOMINAL), FigureEight(), cfg)
     log = fly(ctrl, model="rigid", scenario="calm", duration=120.0, vehicle=veh)
-    ident = log.identified_games(veh, NOMINAL, attitude_terms="euler-rigid")
+    ident = log.identified_games(veh, NOMINAL, attitude_terms="euler-exact")
     assert [lag.tau for lag in ctrl.lags][0] == veh.rotors.time_constant  # found exactly on the grid
     for i, (lr, game) in enumerate(zip(ctrl.learners, ("position", "attitude"))):
         assert lr.status is LearnerStatus.LEARNED, lr.describe()
         P = lr.history[-1].P(ctrl.bases)
-        assert relative_error(P, solve_gare(ident[i].game).P) < 0.01, game
-        assert relative_error(P, gare(*matrices(veh.body, game))[0]) < 0.01, game
+        assert relative_error(P, solve_gare(ident[i].game).P) < 1e-3, game
+        assert relative_error(P, gare(*matrices(veh.body, game))[0]) < 1e-3, game
 
 
 def test_with_the_attitude_learner_disabled_the_position_game_is_still_learned():

@@ -8,7 +8,7 @@ import scipy.linalg as sla
 
 from controller.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, linear_basis, quadratic_basis
 from controller.games import Costs, NominalModel, attitude_game, position_game
-from controller.gare import GareError, closed_loop, gare_residual, relative_error, solve_gare
+from controller.gare import GareError, closed_loop, gare_residual, policy_value, relative_error, solve_gare
 from controller.irl import Bases, bellman_rows, pack_weights, trajectory_moments, unpack_weights, window_moments
 from controller.policy_iteration import exact_weights, policy_iteration, relative_residual
 from controller.solvers import R3F2, BatchLS, NormalizedGD, make_solver, r3f2_batch
@@ -38,6 +38,24 @@ def test_gare_without_a_saddle_point_says_so():
     weak = position_game(NominalModel(), Costs(1.2 * np.eye(6), 1.4 * np.eye(3), 0.05))
     with pytest.raises(GareError, match="η²"):
         solve_gare(weak)
+
+
+@pytest.mark.parametrize("name", ["position", "attitude"])
+def test_a_policys_value_is_its_cost_against_its_own_worst_disturbance(name):
+    # oracle: for the worst disturbance v = η⁻²GᵀP_K ξ the closed loop's cost solves a Lyapunov equation
+    # (scipy's, not the Riccati solver); at K* the value is the GARE's P, any other K costs more
+    game = GAMES[name]
+    c, sol = game.costs, solve_gare(GAMES[name])
+    assert np.allclose(policy_value(game, sol.K), sol.P, rtol=1e-9, atol=1e-9)
+    for scale in (0.7, 1.5):
+        K = scale * sol.K
+        P = policy_value(game, K)
+        L = game.G.T @ P / c.eta2
+        A = game.F - game.G @ K + game.G @ L
+        lyap = sla.solve_continuous_lyapunov(A.T, -(c.Q + K.T @ c.R @ K - c.eta2 * L.T @ L))
+        assert np.allclose(P, lyap, rtol=1e-8, atol=1e-10)
+        assert np.trace(P) > np.trace(sol.P)
+    assert policy_value(game, -sol.K) is None  # the closed loop unstable: no finite worst-case cost
 
 
 def test_bases_have_the_papers_sizes_and_the_critic_is_xi_P_xi():
