@@ -404,9 +404,15 @@ def bench_telemetry(duration: float) -> dict:
             "machine": {"python": platform.python_version(), "cpus": os.cpu_count()}}
 
 
-def _campaign_round(todo, warm, meta, workers: tuple[int, ...]) -> dict:  # noqa: ANN001
+def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> dict:  # noqa: ANN001
     """One round of ``bench_campaign``: the flights direct in process, then on each cluster size, each
-    into a campaign directory claimed with ``meta`` (a CampaignMeta), as ``uav-campaign run`` does."""
+    into a campaign directory claimed with ``meta`` (a CampaignMeta), as ``uav-campaign run`` does; then
+    ``pairs`` flights flown alternately in this process and on the 1-worker cluster.
+
+    The engine's overhead is measured so that the machine's drift cancels (on a shared VM a block of
+    flights runs 25 % slower than the block a minute before): the campaign's wall time against the
+    flights' own wall time inside the workers (what the engine adds around them: tasks, results, part
+    files), and a flight in a worker against the same flight in process, in adjacent pairs."""
     from tools.campaign_flight import fly_flight
     from tools.campaign_run import EngineConfig, client_for, run_campaign
     from tools.campaign_store import CampaignDir
@@ -414,19 +420,21 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...]) -> dict:  # noqa
     metrics = meta.metrics
 
     n = len(todo)
-    fly_flight(warm, metrics)
+    for f in warm:
+        fly_flight(f, metrics)
     t0, c0 = time.perf_counter(), time.process_time()
     direct = [fly_flight(f, metrics)["wall_s"] for f in todo]
     direct_s, direct_cpu = time.perf_counter() - t0, time.process_time() - c0
     print(f"  direct, in process: {n} flights in {direct_s:.1f} s", file=sys.stderr, flush=True)
-    runs = []
+    runs, paired = [], []
     for w in workers:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             with client_for(EngineConfig(workers=w)) as client:
                 start_s = time.perf_counter() - t0
-                client.gather([client.submit(fly_flight, warm, metrics, workers=[a], pure=False)  # imports, kernels
-                               for a in client.scheduler_info()["workers"]])
+                for f in warm:  # imports, kernels, a process's first flights (slower: see bench_campaign)
+                    client.gather([client.submit(fly_flight, f, metrics, workers=[a], pure=False)
+                                   for a in client.scheduler_info()["workers"]])
                 store = CampaignDir(tmp)
                 store.claim(meta)
                 cpu0 = sum(client.run(time.process_time).values())
@@ -434,34 +442,62 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...]) -> dict:  # noqa
                 out = run_campaign(store, todo, metrics, client, EngineConfig(workers=w), progress_to=None)
                 wall, client_cpu = time.perf_counter() - t1, time.process_time() - c1
                 workers_cpu = sum(client.run(time.process_time).values()) - cpu0
-                done = store.read().num_rows
+                rows = store.read()
+                done, flying = rows.num_rows, float(sum(rows.column("wall_s").to_pylist()))
                 store.release()
                 if out.flown != n or done != n:
                     raise RuntimeError(f"uav-bench campaign: {w} worker(s) flew {out.flown} of {n} flights and the "
                                        f"store holds {done} rows; the campaign engine lost flights")
+                if w == 1:
+                    for k, f in enumerate(todo[:pairs]):  # adjacent, in alternating order: a trend cancels
+                        first_here = k % 2 == 0
+                        here = fly_flight(f, metrics)["wall_s"] if first_here else None
+                        there = client.submit(fly_flight, f, metrics, pure=False).result()["wall_s"]
+                        here = here if first_here else fly_flight(f, metrics)["wall_s"]
+                        paired.append(there / here)
         runs.append({"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall, "wall_per_flight_s": wall / n,
-                     "flights_per_min": n / wall * 60.0, "cpu_s_workers": workers_cpu, "cpu_s_client": client_cpu})
+                     "flights_per_min": n / wall * 60.0, "flying_wall_s_in_workers": flying,
+                     "engine_overhead_vs_flying": wall * w / flying - 1.0,
+                     "cpu_s_workers": workers_cpu, "cpu_s_client": client_cpu})
         print(f"  {w} worker(s): {n} flights in {wall:.1f} s ({runs[-1]['flights_per_min']:.1f} flights/min), "
-              f"cluster start-up {start_s:.1f} s", file=sys.stderr, flush=True)
+              f"{100 * runs[-1]['engine_overhead_vs_flying']:.1f} % beyond the flying, cluster start-up {start_s:.1f} s",
+              file=sys.stderr, flush=True)
     by = {r["workers"]: r for r in runs}
+    in_worker = float(np.median(paired)) if paired else None
+    if paired:
+        print(f"  a flight in the worker over the same flight in process: {in_worker:.3f} (median of {len(paired)} "
+              f"adjacent pairs)", file=sys.stderr, flush=True)
+    overhead = ((1.0 + by[1]["engine_overhead_vs_flying"]) * in_worker - 1.0) if 1 in by and paired else None
     return {"load_average_1_min_before": os.getloadavg()[0],
             "direct_in_process": {"wall_s": direct_s, "cpu_s": direct_cpu, "flights_per_min": n / direct_s * 60.0,
                                   "flight_wall_s_all": direct},
             "local_cluster": runs,
             "throughput_ratio_2_vs_1_workers": (by[2]["flights_per_min"] / by[1]["flights_per_min"]
                                                 if 1 in by and 2 in by else None),
-            "engine_overhead_1_worker_vs_direct": by[1]["campaign_wall_s"] / direct_s - 1.0 if 1 in by else None,
+            "flight_in_worker_over_in_process_pairs": paired,
+            "flight_in_worker_over_in_process": in_worker,
+            # the campaign on 1 worker against the same flights in process: the engine's part (beyond the flying,
+            # same run) times the flight's own slow-down in a worker (adjacent pairs)
+            "engine_overhead_1_worker_vs_direct": overhead,
+            # the block figure of before, kept for comparison: the two blocks minutes apart, so the machine's drift is in it
+            "block_overhead_1_worker_vs_direct": by[1]["campaign_wall_s"] / direct_s - 1.0 if 1 in by else None,
             # the workers' and the client's CPU time against the direct flights': what the engine costs a core
             "engine_cpu_overhead_1_worker_vs_direct": ((by[1]["cpu_s_workers"] + by[1]["cpu_s_client"]) / direct_cpu - 1.0
                                                        if 1 in by else None)}
 
 
-def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repeat: int) -> dict:
+def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repeat: int, pairs: int = 8,
+                   warm_flights: int = 4) -> dict:
     """uav-campaign's engine: the same ``flights`` flights (r3f2-irl-ff, ``duration`` s, mass and inertia
     drawn ±20 %) flown directly in this process, then on a LocalCluster of each number of ``workers``
     (the real engine: tasks, Parquet part files), ``repeat`` rounds; each figure is the median of the
-    rounds' (a round's ratio and overhead compare runs of the same round). Each worker flies one other
-    flight first (imports and compiled kernels loaded); the cluster's start-up is reported apart."""
+    rounds' (a round's ratio and overhead compare runs of the same round). This process and each worker
+    fly ``warm_flights`` other flights first: imports and compiled kernels loaded, and a fresh process's
+    first flights are slower (a new worker's first 8 flights of 30 s ran 6-14 % slower than the same
+    flights in this process, warmed by 8 they ran 1.3-1.4 % slower; 2026-12-25, this project's 2-core
+    VM); the cluster's start-up is reported apart. The
+    overhead is the engine's part beyond the flying times a flight's slow-down in a worker, from
+    ``pairs`` adjacent flights per round (see ``_campaign_round``)."""
     import tomllib
 
     from tools.campaign_spec import parse_campaign
@@ -474,13 +510,13 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
 
     text = toml(0, flights)
     camp = parse_campaign(tomllib.loads(text), "uav-bench campaign")
-    todo, warm = camp.plan(), parse_campaign(tomllib.loads(toml(10_000, 1)), "uav-bench campaign").plan()[0]
+    todo, warm = camp.plan(), parse_campaign(tomllib.loads(toml(10_000, warm_flights)), "uav-bench campaign").plan()
     meta = CampaignMeta(camp.name, "<uav-bench campaign>", text, camp.duration, camp.metrics, tuple(f.id for f in todo))
     load = os.getloadavg()
     rounds = []
     for k in range(repeat):
         print(f"round {k + 1}/{repeat} ...", file=sys.stderr, flush=True)
-        rounds.append(_campaign_round(todo, warm, meta, workers))
+        rounds.append(_campaign_round(todo, warm, meta, workers, min(pairs, flights)))
 
     def median(key: str) -> float | None:
         xs = [r[key] for r in rounds if r[key] is not None]
@@ -489,12 +525,17 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
     ratio, overhead = median("throughput_ratio_2_vs_1_workers"), median("engine_overhead_1_worker_vs_direct")
     return {
         "benchmark": "campaign", "flights": flights, "flight_duration_s": duration, "controller": todo[0].case.controller,
-        "repeat": repeat, "statistic": "median of the rounds",
+        "repeat": repeat, "warm_flights": warm_flights, "statistic": "median of the rounds",
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "load_average_1_5_15_min_before": list(load), "load_average_1_5_15_min_after": list(os.getloadavg())},
         "throughput_ratio_2_vs_1_workers": ratio,
         "engine_overhead_1_worker_vs_direct": overhead,
         "engine_cpu_overhead_1_worker_vs_direct": median("engine_cpu_overhead_1_worker_vs_direct"),
+        "block_overhead_1_worker_vs_direct": median("block_overhead_1_worker_vs_direct"),
+        "flight_in_worker_over_in_process": median("flight_in_worker_over_in_process"),
+        "engine_overhead_vs_flying": {f"{w}_workers": float(np.median([x["engine_overhead_vs_flying"] for r in rounds
+                                                                     for x in r["local_cluster"] if x["workers"] == w]))
+                                      for w in workers},
         "flights_per_min": {"direct": float(np.median([r["direct_in_process"]["flights_per_min"] for r in rounds])),
                             **{f"{w}_workers": float(np.median([x["flights_per_min"] for r in rounds
                                                                for x in r["local_cluster"] if x["workers"] == w]))
@@ -530,6 +571,10 @@ def main(argv: list[str] | None = None) -> int:
     ca.add_argument("--workers", default="1,2", metavar="N[,N]",
                     help="local cluster sizes to fly them on (default 1,2: the ratio and the overhead need 1 and 2)")
     ca.add_argument("--repeat", type=count, default=3, help="rounds; the median is reported (default 3)")
+    ca.add_argument("--warm", type=count, default=4,
+                    help="flights this process and each worker fly before the timing (default 4)")
+    ca.add_argument("--pairs", type=count, default=8,
+                    help="flights per round flown alternately in process and in a worker (default 8)")
     ca.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
     if args.what == "campaign":
@@ -545,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             return fail("uav-bench", exc)
     if args.what == "campaign":
-        result = bench_campaign(args.flights, args.duration, sizes, args.repeat)
+        result = bench_campaign(args.flights, args.duration, sizes, args.repeat, args.pairs, args.warm)
     elif args.what == "telemetry":
         result = bench_telemetry(args.duration)
     elif args.what == "loop":

@@ -24,9 +24,14 @@ from tools.campaign_store import CampaignDir
 
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 HOST = "127.0.0.1"  # nothing of ours listens or sends beyond the loopback
-# the worker's statistical profiler samples the flight's thread every 10 ms (taking the GIL): a flight is
-# one long pure-Python task, so it is off (remote workers: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False)
-LOCAL_CONFIG = {"distributed.worker.profile.enabled": False}
+# What a cluster does while its workers fly costs their flights: the worker's statistical profiler samples
+# the flight's thread every 10 ms (taking the GIL), and every process wakes 50 times a second for its event
+# loop's tick, 10 times for the memory monitor and twice for the system monitor. A flight is one long
+# pure-Python task, so the profiler is off and the rest slowed: an idle 1-worker cluster used 6.6 % of a core
+# (0.9 % so) and made the flights beside it 15-20 % slower on this project's 2-core VM. Remote workers:
+# DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False, DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s, and so on.
+LOCAL_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+                "distributed.worker.memory.monitor-interval": "1s", "distributed.admin.system-monitor.interval": "5s"}
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ RUNS: dict[tuple[str, str | None], tuple[str, tuple[str, ...]]] = {
     ("uav-bench", "learner"): ("learner --repeat 1 --duration 3 --json {d}/learner.json", ("learner.json",)),
     ("uav-bench", "loop"): ("loop --duration 2 --json {d}/loop.json", ("loop.json",)),
     ("uav-bench", "telemetry"): ("telemetry --duration 2 --json {d}/telemetry.json", ("telemetry.json",)),
-    ("uav-bench", "campaign"): ("campaign --flights 2 --duration 1 --repeat 1 --json {d}/campaign.json",
+    ("uav-bench", "campaign"): ("campaign --flights 2 --duration 1 --repeat 1 --warm 1 --pairs 2 --json {d}/campaign.json",
                                 ("campaign.json",)),
     ("uav-study", "plants"): ("plants --seeds 1 --scenario calm --duration 16 --jobs 2 --json {d}/plants.json", ("plants.json",)),
     ("uav-study", "policies"): ("policies --duration 3 --jobs 1 --json {d}/policies.json", ("policies.json",)),
@@ -111,4 +111,6 @@ def test_uav_bench_campaign_measures_the_engine_it_says(tmp_path):
     d = json.loads((tmp_path / "campaign.json").read_text())
     assert d["flights"] == 2 and [r["workers"] for r in d["rounds"][0]["local_cluster"]] == [1, 2]
     assert d["throughput_ratio_2_vs_1_workers"] > 0 and d["engine_overhead_1_worker_vs_direct"] > -1
+    assert len(d["rounds"][0]["flight_in_worker_over_in_process_pairs"]) == 2 and d["warm_flights"] == 1
+    assert set(d["engine_overhead_vs_flying"]) == {"1_workers", "2_workers"}
     assert "direct, in process: 2 flights" in res.stderr and "2 worker(s): 2 flights" in res.stderr

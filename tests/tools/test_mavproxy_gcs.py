@@ -80,7 +80,11 @@ def mavproxy_on_gcs_link(tmp_path: Path, *firmware: str):
     sitl = subprocess.Popen([str(BIN / "uav-sitl"), *firmware, "--ready-time", "1", "--scenario", "hover",
                              "--local", f"127.0.0.1:{vport}", "--remote", f"127.0.0.1:{cport}",
                              "--gcs", f"127.0.0.1:{gport}", "--quiet"])
-    mp = Session([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{gport}", "--nowait"], tmp_path)
+    # MAVProxy says "link 1 down" after `timeout` s (5) of its own wall clock without a message; a starved
+    # machine (the suite beside two busy processes) starves MAVProxy too, so its backstop is 60 s here: a
+    # vehicle that goes silent is still caught, a busy machine is not
+    mp = Session([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{gport}", "--nowait",
+                  "--cmd", "set timeout 60"], tmp_path)
     try:
         yield mp
     finally:
