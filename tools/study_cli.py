@@ -247,9 +247,9 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--scenario", choices=("paper", "calm"), default="calm")
     a.add_argument("--duration", type=float, default=150.0)
     a.add_argument("--learners", default="model-free,nominal")
-    a.add_argument("--attitude-terms", choices=("none", "euler-exact", "euler-rigid"), default="none",
+    a.add_argument("--attitude-terms", choices=("auto", "none", "euler-exact", "euler-rigid"), default="auto",
                    help="known signals of the rigid body's Euler-angle nonlinearity, learned as nuisances by the "
-                        "model-free attitude game (default none)")
+                        "model-free attitude game (default auto, the learner's: taken where the data ask for them)")
     c = sub.add_parser("policies", help="the nominal model's GARE gains vs the flown plant's, flown on off-nominal plants")
     c.add_argument("--scenario", choices=("paper", "calm"), default="paper")
     c.add_argument("--duration", type=float, default=150.0)
