@@ -449,12 +449,20 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
                     raise RuntimeError(f"uav-bench campaign: {w} worker(s) flew {out.flown} of {n} flights and the "
                                        f"store holds {done} rows; the campaign engine lost flights")
                 if w == 1:
+                    def here(f):  # noqa: ANN001, ANN202
+                        return fly_flight(f, metrics)["wall_s"]
+
+                    def there(f):  # noqa: ANN001, ANN202
+                        return client.submit(fly_flight, f, metrics, pure=False).result()["wall_s"]
+
                     for k, f in enumerate(todo[:pairs]):  # adjacent, in alternating order: a trend cancels
-                        first_here = k % 2 == 0
-                        here = fly_flight(f, metrics)["wall_s"] if first_here else None
-                        there = client.submit(fly_flight, f, metrics, pure=False).result()["wall_s"]
-                        here = here if first_here else fly_flight(f, metrics)["wall_s"]
-                        paired.append(there / here)
+                        if k % 2 == 0:
+                            a = here(f)
+                            b = there(f)
+                        else:
+                            b = there(f)
+                            a = here(f)
+                        paired.append(b / a)
         runs.append({"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall, "wall_per_flight_s": wall / n,
                      "flights_per_min": n / wall * 60.0, "flying_wall_s_in_workers": flying,
                      "engine_overhead_vs_flying": wall * w / flying - 1.0,

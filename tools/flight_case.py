@@ -97,7 +97,7 @@ def build(name: str, vehicle, nominal, seed: int):  # noqa: ANN001, ANN201
 def value_ratio(P: np.ndarray | None, P_behaviour: np.ndarray | None) -> float | None:
     """tr P_K / tr P_Kb: the worst-case cost of the policy flown at the end over the behaviour policy's, on
     the flown plant's game (controller.gare.policy_value; < 1: better); inf if only the behaviour policy
-    has a finite one, None if neither has."""
+    has a finite one, None if the behaviour policy has none (nothing to compare with)."""
     if P_behaviour is None:
         return None
     return float(np.trace(P) / np.trace(P_behaviour)) if P is not None else float("inf")
