@@ -34,7 +34,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.dialects import ArduPilot, Dialect, ParamChange, UavSim, detect
 from bridge.link import LinkError, MavLink
-from bridge.streams import NEEDED, RESULTS, RateMeter, StreamState, data_stream_requests, interval_command
+from bridge.streams import (NEEDED, RESULTS, RateMeter, StreamState, data_stream_requests, interval_command,
+                            log_stream_id)
 from bridge.telemetry import telemetry_from_ned
 from controller import frames
 from controller.consistent_velocity import ConsistentVelocity
@@ -98,6 +99,9 @@ class CompanionConfig:
     failsafe_setup: bool = True  # set what makes the autopilot take over if we die (Dialect.failsafe_changes)
     velocity_bandwidth: float | None = None  # [rad/s] fly on a velocity consistent with the position
     #   (controller.consistent_velocity) below this bandwidth; None: the dialect's choice; 0: off
+    #: (MAVLink message name, Hz) asked of the vehicle for the log alone (e.g. PX4 SIH's ground truth,
+    #: HIL_STATE_QUATERNION, to judge its estimator afterwards): counted, never read by the controller
+    log_streams: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass
@@ -137,6 +141,9 @@ class Companion:
         self.failsafe_set: list[tuple[ParamChange, bool]] = []  # what _arrange_failsafe set, and whether restored
         self.streams: dict[int, StreamState] = {}  # what was asked of each needed message, what arrives
         self._meters = {mid: RateMeter() for mid in NEEDED}
+        self.log_streams: dict[int, StreamState] = {}  # what was asked of each message for the log alone
+        self._log_ids = {log_stream_id(name): (name, hz) for name, hz in cfg.log_streams}
+        self.log_stream_counts: dict[int, int] = {mid: 0 for mid in self._log_ids}
         self._att = self._pos = None
         self._last_tick_ms = -1
         self._used = (-1, -1)  # [ms] the ATTITUDE and LOCAL_POSITION_NED stamps the last tick used
@@ -262,6 +269,8 @@ class Companion:
         v = self.link.vehicle
         if v is not None and msg.get_srcComponent() != v.compid:
             return  # a camera, gimbal or companion of the same system: not the autopilot
+        if mid in self.log_stream_counts:
+            self.log_stream_counts[mid] += 1  # asked for the log alone (--log-stream): counted, not read
         if mid in UNREAD:
             return  # (their fields are never read; the log has their bytes)
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
@@ -492,22 +501,7 @@ class Companion:
         target = self._target()
         refused = False
         for mid, (name, _) in NEEDED.items():
-            st = self.streams[mid] = StreamState(name, self.cfg.telemetry_rate)
-            for attempt in range(self.STREAM_ATTEMPTS):
-                if st.ack is not None:
-                    break
-                self.link.send(interval_command(target, mid, self.cfg.telemetry_rate, confirmation=attempt))
-                st.sent += 1
-                end = time.monotonic() + self.STREAM_WAIT
-                while st.ack is None and time.monotonic() < end:
-                    for msg in self.link.recv(0.05):
-                        if (msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK
-                                and msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
-                                and getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem)):
-                            st.ack = RESULTS.get(msg.result, f"result {msg.result}")
-                        else:
-                            self._handle(msg)  # no setpoints yet: a lockstep vehicle waits (same steps every run)
-                    self._heartbeat()
+            st = self.streams[mid] = self._ask_interval(target, mid, name, self.cfg.telemetry_rate)
             refused |= st.ack != "accepted"
         if refused:
             self.link.send(*data_stream_requests(target, self.cfg.telemetry_rate))
@@ -516,6 +510,31 @@ class Companion:
         self.say("streams asked: " + "; ".join(f"{st.name} {st.asked_hz:g} Hz, {st.request_text()}"
                                                for st in self.streams.values())
                  + ("; REQUEST_DATA_STREAM sent" if refused else ""))
+        for mid, (name, hz) in self._log_ids.items():  # for the log alone: no fallback, the flight needs none
+            st = self.log_streams[mid] = self._ask_interval(target, mid, name, hz)
+            self.say(f"asked for the log alone: {name} {hz:g} Hz, SET_MESSAGE_INTERVAL "
+                     f"{st.ack or 'not answered'}")
+
+    def _ask_interval(self, target: tuple[int, int], mid: int, name: str, hz: float) -> StreamState:
+        """SET_MESSAGE_INTERVAL for one message, sent again (confirmation 1, 2) while unanswered for
+        ``STREAM_WAIT``; what the vehicle answered, in a :class:`StreamState`."""
+        st = StreamState(name, hz)
+        for attempt in range(self.STREAM_ATTEMPTS):
+            if st.ack is not None:
+                break
+            self.link.send(interval_command(target, mid, hz, confirmation=attempt))
+            st.sent += 1
+            end = time.monotonic() + self.STREAM_WAIT
+            while st.ack is None and time.monotonic() < end:
+                for msg in self.link.recv(0.05):
+                    if (msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_COMMAND_ACK
+                            and msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+                            and getattr(msg, "target_system", 0) in (0, self.link.mav.srcSystem)):
+                        st.ack = RESULTS.get(msg.result, f"result {msg.result}")
+                    else:
+                        self._handle(msg)  # no setpoints yet: a lockstep vehicle waits (same steps every run)
+                self._heartbeat()
+        return st
 
     def _report_streams(self) -> None:
         for mid, st in self.streams.items():
@@ -927,6 +946,9 @@ class Companion:
                                            "request_data_stream": st.fallback,
                                            "measured_hz": self._meters[mid].rate_hz}
                                  for mid, st in self.streams.items()},
+                     "log_streams": {st.name: {"asked_hz": st.asked_hz, "set_message_interval": st.ack,
+                                               "received": self.log_stream_counts[mid]}
+                                     for mid, st in self.log_streams.items()},
                      "learner_events": [{"t": t, "event": e} for t, e in self.learner_events]}
         out["sample_times"] = "stamped" if self.stamped_samples() else "nominal"
         out["failsafe_params"] = [{"name": c.name, "old": c.old, "new": c.new, "why": c.why, "restored": r}

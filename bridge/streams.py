@@ -29,6 +29,18 @@ RESULTS = {mavlink2.MAV_RESULT_ACCEPTED: "accepted", mavlink2.MAV_RESULT_TEMPORA
            mavlink2.MAV_RESULT_FAILED: "failed", mavlink2.MAV_RESULT_IN_PROGRESS: "in progress"}
 
 
+def log_stream_id(name: str) -> int:
+    """The MAVLink 2 (common) message id of ``name`` (e.g. ``HIL_STATE_QUATERNION``), for a stream asked for
+    the log alone; a name that is no message, or one the control loop asks for itself, is an error that says so."""
+    mid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name.upper()}", None)
+    if not isinstance(mid, int):
+        raise ValueError(f"{name!r} is not a MAVLink message of the common dialect (e.g. HIL_STATE_QUATERNION, "
+                         "HIGHRES_IMU, ODOMETRY)")
+    if mid in NEEDED:
+        raise ValueError(f"{name.upper()} is asked for already (the control loop reads it, at --telemetry-rate)")
+    return mid
+
+
 def interval_command(target: tuple[int, int], msg_id: int, rate_hz: float,
                      confirmation: int = 0) -> mavlink2.MAVLink_command_long_message:
     """MAV_CMD_SET_MESSAGE_INTERVAL: ``msg_id`` every 1/rate_hz s (param2 in µs); ``confirmation``: 0 for

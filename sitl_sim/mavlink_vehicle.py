@@ -143,6 +143,33 @@ def telemetry_fields(state: VehicleState, t_ms: int, gravity: float,
     return out
 
 
+#: [deg, deg, m] where a vehicle's local origin is on the globe, for HIL_STATE_QUATERNION (PX4 SIH's default home)
+GEO_ORIGIN = (47.397742, 8.545594, 488.0)
+EARTH_RADIUS = 6378137.0  # [m] WGS-84 equatorial; a flat earth about the origin (cm over a flight's km)
+
+
+def hil_state_quaternion(state: VehicleState, gravity: float) -> mavlink2.MAVLink_hil_state_quaternion_message:
+    """HIL_STATE_QUATERNION of the *truth* (not the estimator's output): as PX4 SIH sends its ground truth
+    (src/modules/mavlink/streams/HIL_STATE_QUATERNION.hpp at 752ecd3d): attitude (NED/FRD), body rates,
+    lat/lon [1e-7 deg] and alt [mm] about :data:`GEO_ORIGIN`, velocity NED [cm/s]; time_usec and the
+    accelerations left 0, as PX4 leaves them. For judging an estimator afterwards, never for control."""
+    f = np.empty(19)
+    kernels.ned_telemetry(state.quaternion, state.body_rates, state.position, state.velocity, state.acceleration,
+                          gravity, f)
+    v = f.tolist()
+    lat0, lon0, alt0 = GEO_ORIGIN
+    north, east, down = v[10], v[11], v[12]
+    lat = lat0 + math.degrees(north / EARTH_RADIUS)
+    lon = lon0 + math.degrees(east / (EARTH_RADIUS * math.cos(math.radians(lat0))))
+
+    def cm(x: float) -> int:
+        return max(-32768, min(32767, round(100.0 * x)))
+
+    return mavlink2.MAVLink_hil_state_quaternion_message(
+        0, [v[6], v[7], v[8], v[9]], v[3], v[4], v[5], round(lat * 1e7), round(lon * 1e7), round((alt0 - down) * 1e3),
+        cm(v[13]), cm(v[14]), cm(v[15]), 0, 0, 0, 0, 0)
+
+
 def telemetry(state: VehicleState, t_ms: int, gravity: float,
               wanted: Collection[int] | None = None) -> list[mavlink2.MAVLink_message]:
     """The messages of :func:`telemetry_fields`."""

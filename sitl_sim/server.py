@@ -476,6 +476,9 @@ class SitlServer:
         self._sent_ms = meas.time_ms
         self._last_items = items
         self.main.send_fields(items)  # one datagram per step
+        hil = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION  # the truth, where asked (PX4 SIH's ground truth)
+        if streams.intervals.get(hil) is not None and streams.due(hil, meas.time_ms):
+            self.main.send(mv.hil_state_quaternion(self._state, self.vehicle.body.gravity))
         if len(self.links) > 1 and self.steps % self.cfg.gcs_decimation == 0:
             for link in self.links[1:]:
                 link.send_fields(items)

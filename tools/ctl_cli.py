@@ -51,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--telemetry-rate", type=positive, default=100.0, metavar="HZ",
                    help="ask the vehicle for ATTITUDE and LOCAL_POSITION_NED at HZ (SET_MESSAGE_INTERVAL, else "
                         "REQUEST_DATA_STREAM; default 100); what arrives is reported")
+    p.add_argument("--log-stream", action="append", default=[], metavar="NAME[:HZ]",
+                   help="also ask the vehicle for MAVLink message NAME at HZ (default 50) for the log alone, never read "
+                        "by the controller: e.g. HIL_STATE_QUATERNION, PX4 SIH's ground truth, to judge its estimator "
+                        "afterwards (uav-replay truth). Repeatable; needs --log")
     p.add_argument("--ready-timeout", type=positive, default=120.0, metavar="S",
                    help="wait up to S s for the vehicle to send both (an estimator origin, a GPS fix; default 120)")
     p.add_argument("--velocity-bandwidth", type=non_negative, metavar="RAD_S",
@@ -84,6 +88,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse_log_streams(specs: list[str], log: str | None) -> tuple[tuple[str, float], ...]:
+    """``--log-stream NAME[:HZ]`` options as (NAME, Hz) pairs (50 Hz unless given); errors say what to do."""
+    from bridge.streams import log_stream_id
+
+    if specs and not log:
+        raise ValueError("--log-stream asks for messages that only the log keeps: give --log FILE.mcap too")
+    out = []
+    for spec in specs:
+        name, _, hz = spec.partition(":")
+        try:
+            rate = float(hz) if hz else 50.0
+        except ValueError:
+            raise ValueError(f"--log-stream {spec}: the rate must be a number of Hz, e.g. {name}:50") from None
+        if not 0 < rate <= 1000:
+            raise ValueError(f"--log-stream {spec}: the rate must be in (0, 1000] Hz")
+        log_stream_id(name)  # a message of the dialect, and not one the control loop asks for itself
+        out.append((name.upper(), rate))
+    return tuple(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -92,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         trajectory = make_trajectory(args.reference)
         gains = load_gains(args.weights_in) if args.weights_in else None
         learner = learner_settings(args.learner, args.v_estimate)
+        log_streams = parse_log_streams(args.log_stream, args.log)
         for path, option in ((args.json, "--json"), (args.weights_out, "--weights-out"), (args.log, "--log")):
             if path:
                 check_writable(path, option, make_dirs=option == "--log")
@@ -162,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                           zenoh=zt, resume=not args.no_resume, failsafe_setup=not args.no_failsafe_setup,
                           telemetry_rate=args.telemetry_rate,
                           ready_timeout=args.ready_timeout, velocity_bandwidth=args.velocity_bandwidth,
+                          log_streams=log_streams,
                           vehicle_lost_timeout=float("inf") if args.wait_for_vehicle else args.vehicle_timeout)
     comp = Companion(link, ctrl, cfg)
     code = 0

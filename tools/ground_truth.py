@@ -130,7 +130,7 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
 
 def identify_from_learner_inputs(t: np.ndarray, velocity: np.ndarray, u_nodes: np.ndarray, max_interval: float = 0.06,
                                  costs: Costs | None = None, name: str = "position", chunk: int = 10,
-                                 after: float = 10.0) -> Identified:
+                                 after: float = 10.0, block: float | None = None) -> Identified:
     """Identify a game's linear error dynamics, per axis, ÿ_i = a_i ẏ_i + b_i u_i + c_i, from what its
     model-free learner ingested in a flight (a log's ``/learner/<game>/input``): t (N,) [s], the measured
     rates ẏ (N, d) and the input the plant got over the interval ending at each tick, at its Gauss nodes
@@ -142,6 +142,9 @@ def identify_from_learner_inputs(t: np.ndarray, velocity: np.ndarray, u_nodes: n
     moving forward ends a run. Intervals before ``after`` [s] of scenario time are left out: a real
     vehicle starts on the ground, where thrust moves nothing (ArduCopter's vertical gain read 0.12
     with them, 1.05 without). ``fit``: the worst axis's relative RMS residual; ``fits``: each axis's.
+    ``block`` [s]: c is not one constant but a constant and a trend of its own in each block of that length
+    (an unknown input that varies slowly, as the learners take it: an estimator's tilt error on PX4 SIH);
+    ``c`` is then the mean over the blocks.
     """
     from controller.irl import GAUSS_WEIGHTS
 
@@ -159,11 +162,21 @@ def identify_from_learner_inputs(t: np.ndarray, velocity: np.ndarray, u_nodes: n
     if len(chunks) < 10:
         raise ValueError(f"only {len(chunks)} runs of {chunk} good intervals to identify {name} from: fly longer")
     H, Vi, Ui, dV = (np.array([a[c].sum(axis=0) for c in chunks]) for a in (h, v_int, u_int, dv))
+    if block is None:
+        C = H[:, None]  # one constant unknown input
+    else:
+        tm = np.array([t[c[0]] + 0.5 * h[c].sum() for c in chunks])  # [s] each run's middle
+        k = np.floor((tm - tm[0]) / block).astype(int)
+        rel = tm - tm[0] - (k + 0.5) * block  # [s] from its block's middle
+        C = np.zeros((len(H), 2 * (k.max() + 1)))
+        C[np.arange(len(H)), 2 * k] = H
+        C[np.arange(len(H)), 2 * k + 1] = H * rel
     d = v.shape[1]
     a, b, c, fits = np.zeros(d), np.zeros(d), np.zeros(d), np.zeros(d)
     for i in range(d):
-        X = np.stack([Vi[:, i], Ui[:, i], H], axis=1)
-        (a[i], b[i], c[i]), *_ = np.linalg.lstsq(X, dV[:, i], rcond=None)
-        r = dV[:, i] - X @ np.array([a[i], b[i], c[i]])
+        X = np.column_stack([Vi[:, i], Ui[:, i], C])
+        theta, *_ = np.linalg.lstsq(X, dV[:, i], rcond=None)
+        a[i], b[i], c[i] = theta[0], theta[1], float(np.mean(theta[2::2] if block is not None else theta[2:]))
+        r = dV[:, i] - X @ theta
         fits[i] = float(np.sqrt(np.mean(r * r) / np.mean(dV[:, i] ** 2)))
     return Identified(_game(name, np.diag(a), np.diag(b), costs or Costs.paper()), c, float(fits.max()), fits)

@@ -1,5 +1,6 @@
 """``uav-replay``: flight logs (MCAP) — ``info`` (duration, channels, counts, summary costs),
-``relearn`` (feed the logged learner inputs to fresh learners: the flight's weights, bit for bit),
+``relearn`` (feed the logged learner inputs to fresh learners: the flight's weights, bit for bit), ``truth``
+(the estimator and the learner against the vehicle's ground truth, where the log has it)
 and ``--recover IN OUT`` (a log cut short by a killed process: everything up to its last chunk)."""
 
 from __future__ import annotations
@@ -45,6 +46,32 @@ def info(path: str) -> dict:
             "messages": sum(counts.values()), "channels": dict(sorted(counts.items())), "metadata": meta,
             "ticks": len(stamps), "tick_period_ms": period, "dropouts": len(dropouts),
             "longest_dropout_ms": max(dropouts) if dropouts else 0}
+
+
+def window_costs(path: str, start: float = 0.0, end: float | None = None) -> dict:
+    """J̄₁, J̄₂ and the position and yaw errors over the flight's scenario time [start, end] [s], from its
+    logged controller ticks (``/controller/tick``: ξ and u as the flight's summary took them), by the
+    summary's own rule (controller.metrics): over the whole flight, the summary's figures exactly. For
+    comparing flights after a switch, say, or over the same stretch of a reference."""
+    import numpy as np
+
+    from controller.metrics import flight_metrics
+
+    with read_log(path) as reader:
+        ticks = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/controller/tick"])]
+    if not ticks:
+        raise LogReadError(f"log {path} has no controller ticks (/controller/tick): give a log of uav-ctl or uav-fly --log")
+    t = np.array([d["t"] for d in ticks])
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.01  # the summary's period: over all the flight's ticks
+    hi = t[-1] if end is None else end
+    keep = (t >= start) & (t <= hi)
+    if not keep.any():
+        raise ValueError(f"log {path} has no controller ticks in [{start:g}, {hi:g}] s (it flew {t[0]:g} to {t[-1]:g} s): "
+                         "choose --from/--to inside the flight")
+    arr = {k: np.array([d[k] for d, k_ in zip(ticks, keep) if k_]) for k in ("xi1", "u1", "xi2", "u2")}
+    m = flight_metrics(t[keep], arr["xi1"], arr["u1"], arr["xi2"], arr["u2"], arr["xi2"][:, 2], dt)
+    return {"from_s": float(t[keep][0]), "to_s": float(t[keep][-1]), "ticks": int(keep.sum()), "J1": m.J1, "J2": m.J2,
+            "rms_pos": m.rms_pos, "max_pos": m.max_pos, "rms_yaw": m.rms_yaw}
 
 
 def recover(src: str, dst: str) -> dict:
@@ -338,11 +365,18 @@ def main(argv: list[str] | None = None) -> int:
     i = sub.add_parser("info", help="duration, channels, message counts, summary")
     i.add_argument("log")
     i.add_argument("--json", action="store_true")
+    i.add_argument("--from", dest="start", type=float, metavar="S",
+                   help="also J̄₁, J̄₂ and the errors over scenario time from S s (e.g. the learner's switch)")
+    i.add_argument("--to", dest="end", type=float, metavar="S", help="... to S s (default: the end)")
     r = sub.add_parser("relearn", help="re-run the flight's learners offline on the logged data")
     r.add_argument("log")
     r.add_argument("--solver", choices=("r3f2", "ls", "gd"), help="another solver on the same data")
     r.add_argument("--vehicle", metavar="FILE", help="believe this vehicle file instead of the one the log carries")
     r.add_argument("--json", metavar="FILE")
+    tr = sub.add_parser("truth", help="the estimator and the learner judged against the vehicle's ground truth "
+                                      "(a log flown with uav-ctl --log-stream HIL_STATE_QUATERNION)")
+    tr.add_argument("log")
+    tr.add_argument("--json", metavar="FILE")
     tl = sub.add_parser("to-tlog", help="MCAP -> .tlog")
     tl.add_argument("log")
     tl.add_argument("out")
@@ -388,8 +422,20 @@ def main(argv: list[str] | None = None) -> int:
             if args.json:
                 Path(args.json).write_text(json.dumps(d, indent=1))
             return 0
+        if args.cmd == "truth":
+            from tools.estimator_truth import describe, truth_report
+
+            if args.json:
+                check_writable(args.json, "--json")
+            rep = truth_report(args.log)
+            print("\n".join(describe(rep)))
+            if args.json:
+                Path(args.json).write_text(json.dumps(rep, indent=1))
+            return 0
         if args.cmd == "info":
             d = info(args.log)
+            if args.start is not None or args.end is not None:
+                d["window"] = window_costs(args.log, args.start or 0.0, args.end)
             if args.json:
                 print(json.dumps(d, indent=1))
             else:
@@ -400,6 +446,10 @@ def main(argv: list[str] | None = None) -> int:
                 s = d["metadata"].get("summary", {})
                 if s:
                     print(f"  J1 = {s.get('J1')}  J2 = {s.get('J2')}  ticks = {s.get('ticks')}")
+                w = d.get("window")
+                if w:
+                    print(f"  from {w['from_s']:.2f} s to {w['to_s']:.2f} s ({w['ticks']} ticks): J1 = {w['J1']:.4f}  "
+                          f"J2 = {w['J2']:.5f}  RMS position error {w['rms_pos']:.3f} m")
             return 0
     except INPUT_ERRORS as exc:
         return fail("uav-replay", exc)

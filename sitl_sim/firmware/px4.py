@@ -94,6 +94,8 @@ PX4_INTERVALS_MS = {
     mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 20.0,
     mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1000.0 / 30.0,
     mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU: 0.0,
+    # SIH's ground truth: sent on its GCS links at 25 Hz, on the companion's only when asked (HIL_STATE_QUATERNION)
+    mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: None,
 }
 
 

@@ -94,6 +94,23 @@ def test_uav_replay_info_and_a_foreign_file(logged_flight, tmp_path):
     d = json.loads(res.stdout)
     assert d["channels"]["/controller/tick"] == summary["ticks"]
     assert "flight" in d["metadata"] and float(d["metadata"]["summary"]["J1"]) == pytest.approx(summary["J1"])
+    # the costs over a stretch of the flight: over all of it, the summary's own figures to the bit; split in two,
+    # the stretches' means weighted by their ticks are the whole flight's
+    def window(*extra: str) -> dict:
+        res = subprocess.run([str(BIN / "uav-replay"), "info", str(log), "--json", *extra], capture_output=True,
+                             text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+        return json.loads(res.stdout)["window"]
+    whole = window("--from", "0")
+    assert (whole["J1"], whole["J2"], whole["rms_pos"], whole["ticks"]) == \
+        (summary["J1"], summary["J2"], summary["rms_pos"], summary["ticks"])
+    a, b = window("--to", "2.995"), window("--from", "3")
+    assert a["ticks"] + b["ticks"] == summary["ticks"] and a["ticks"] > 100 and b["ticks"] > 100
+    assert (a["J1"] * a["ticks"] + b["J1"] * b["ticks"]) / summary["ticks"] == pytest.approx(summary["J1"], rel=1e-12)
+    assert b["J1"] < 0.5 * a["J1"]  # the opening transient is the first seconds' cost
+    res = subprocess.run([str(BIN / "uav-replay"), "info", str(log), "--from", "99"], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 2 and "no controller ticks in [99" in res.stderr and "choose --from/--to" in res.stderr
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
     res = subprocess.run([str(BIN / "uav-replay"), "info", str(junk)], capture_output=True, text=True, timeout=60)

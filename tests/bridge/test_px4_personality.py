@@ -42,3 +42,42 @@ def test_stock_params_are_for_px4_only():
     res = subprocess.run([str(BIN / "uav-sitl"), "--firmware", "ardupilot", "--stock-params", "--duration", "1"],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode != 0 and "--stock-params is for --firmware px4" in res.stderr, res.stderr
+
+
+def test_a_stream_asked_for_the_log_alone_arrives_in_the_log_at_its_rate(tmp_path):
+    """--log-stream NAME:HZ: the vehicle is asked for NAME at HZ (SET_MESSAGE_INTERVAL, acknowledged), its
+    messages land in the log at that rate on the vehicle's own clock, and the flight is the flight without it."""
+    from bridge.mcap_log import read_log
+
+    def fly(name: str, *extra: str) -> dict:
+        link, connect = udp_link()
+        out, log = tmp_path / f"{name}.json", tmp_path / f"{name}.mcap"
+        fly_against_sitl(["--firmware", "px4", "--stock-params", "--vehicle", str(VEHICLE), "--scenario", "calm",
+                          "--lockstep", "--duration", "20", *link, "--quiet"],
+                         ["--connect", connect, "--duration", "8", "--controller", "r3f2-irl-ff", "--learner", "paper",
+                          "--vehicle", str(VEHICLE), "--no-zenoh", "--json", str(out), "--log", str(log), *extra])
+        return json.loads(out.read_text()) | {"log": log}
+
+    plain, asked = fly("plain"), fly("asked", "--log-stream", "attitude_quaternion:25")
+    got = asked["log_streams"]["ATTITUDE_QUATERNION"]
+    assert got["set_message_interval"] == "accepted" and got["asked_hz"] == 25.0, got
+    with read_log(asked["log"]) as reader:
+        stamps = [json.loads(m.data)["time_boot_ms"]
+                  for _, _, m in reader.iter_messages(topics=["/mavlink/in/ATTITUDE_QUATERNION"])]
+    # the personality sends it at 50 Hz unasked (PX4's default); asked, 25 Hz on the vehicle's clock
+    late = [b - a for a, b in zip(stamps, stamps[1:]) if a > 2000]
+    assert len(late) > 100 and sorted(late)[len(late) // 2] == 40, sorted(late)[len(late) // 2]
+    assert got["received"] >= len(stamps) - 5  # counted as they came (a few before the log began)
+    assert plain["log_streams"] == {}
+    for k in ("ticks", "J1", "J2", "rms_pos", "max_pos"):
+        assert asked[k] == plain[k], k  # lockstep: for the log alone, the flight is the same to the last digit
+
+
+def test_a_log_stream_that_is_no_message_or_has_no_log_is_refused(tmp_path):
+    for extra, said in ((["--log-stream", "NO_SUCH_MESSAGE", "--log", str(tmp_path / "x.mcap")], "not a MAVLink message"),
+                        (["--log-stream", "ATTITUDE", "--log", str(tmp_path / "x.mcap")], "asked for already"),
+                        (["--log-stream", "HIL_STATE_QUATERNION:fast", "--log", str(tmp_path / "x.mcap")], "number of Hz"),
+                        (["--log-stream", "HIL_STATE_QUATERNION"], "give --log")):
+        res = subprocess.run([str(BIN / "uav-ctl"), "--connect", "udpin:127.0.0.1:9", "--no-zenoh", *extra],
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and said in res.stderr, (extra, res.stderr)

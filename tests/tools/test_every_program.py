@@ -54,6 +54,7 @@ ELSEWHERE: dict[tuple[str, str | None], str] = {
     ("uav-replay", "to-tlog"): "tests/bridge/test_logs.py",
     ("uav-replay", "from-tlog"): "tests/bridge/test_logs.py",
     ("uav-replay", "send"): "tests/bridge/test_logs.py",
+    ("uav-replay", "truth"): "tests/tools/test_estimator_truth.py",
     ("uav-watch", None): "tests/bridge/test_zenoh.py",
     ("uav-faultproxy", None): "tests/tools/test_link_faults.py",
     ("uav-faults", None): "tests/tools/test_fault_campaign.py",
