@@ -146,13 +146,25 @@ def test_the_default_learner_learns_arducopters_position_game_within_120_s(tmp_p
 
 
 @requires_px4
-@pytest.mark.xfail(strict=True, reason="open (issue 31): on PX4 SIH no linear model of the position game's form explains "
-                                       "the data (identified residual ~90 %), and the learner does not converge")
+@pytest.mark.xfail(strict=True, reason="open (issue 31): PX4 SIH's estimator is off the truth by 0.07-0.09 m/s where the "
+                                       "figure eight moves the vehicle (0.18-0.21 m/s) and by 2-3 times the motion above "
+                                       "(uav-replay truth, docs/real-autopilots.md); the learner does not converge")
 def test_the_default_learner_learns_px4s_position_game_within_120_s(tmp_path):
+    # SIH's ground truth in the log (for the judgement alone): the model identified from the learner's own data
+    # leaves 90 % of PX4's unexplained, the one identified from the truth 3-14 %
     s = _fly(tmp_path, PX4_CMD.format(px4=shlex.quote(PX4), wd=shlex.quote(str(tmp_path / "px4")), etc=shlex.quote(PX4_ETC)),
              "udpin:0.0.0.0:14540", duration=150.0, controller="r3f2-irl",
-             extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'}")
-    _learned_in_flight(s)
+             extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'} --log-stream HIL_STATE_QUATERNION:50")
+    rep = tmp_path / "truth.json"
+    res = subprocess.run([str(BIN / "uav-replay"), "truth", str(tmp_path / "flight.mcap"), "--json", str(rep)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    print(res.stdout)
+    truth = json.loads(rep.read_text())
+    assert max(truth["identified"]["fits"]) < 0.2, truth["identified"]  # the truth's model explains the flight
+    p = s["position"]
+    assert p["status"] == "learned" and s["switched_at_s"][0] is not None and s["switched_at_s"][0] <= 120.0, p["status_text"]
+    assert truth["learner"]["P_vs_truth_identified"] <= 0.05, truth["learner"]
 
 
 def _kill_in_flight(kind: str, tmp_path: Path) -> dict:
