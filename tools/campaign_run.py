@@ -30,8 +30,14 @@ HOST = "127.0.0.1"  # nothing of ours listens or sends beyond the loopback
 # pure-Python task, so the profiler is off and the rest slowed: an idle 1-worker cluster used 6.6 % of a core
 # (0.9 % so) and made the flights beside it 15-20 % slower on this project's 2-core VM. Remote workers:
 # DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False, DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s, and so on.
+# And the nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536 (distributed.nanny.pre-spawn-environ), so
+# that glibc gives freed memory back at once: a flight, which allocates small arrays at every tick, ran 8-10 %
+# slower with it (three alternating pairs of 6 flights of 30 s in process, 2026-12-25: 1.096, 1.105, 1.083;
+# the same as a flight in the worker over the same flight beside it, 1.094). A flight's memory is a few MB, so
+# the variable is left unset (None unsets it; one set in the shell still reaches the workers).
 LOCAL_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
-                "distributed.worker.memory.monitor-interval": "1s", "distributed.admin.system-monitor.interval": "5s"}
+                "distributed.worker.memory.monitor-interval": "1s", "distributed.admin.system-monitor.interval": "5s",
+                "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 @dataclass(frozen=True)
@@ -68,6 +74,11 @@ def _probe() -> dict:
     import tools.campaign_flight  # noqa: F401 - the import is the check
 
     return {k: os.environ.get(k) for k in BLAS_ENV}
+
+
+def worker_environ(names: tuple[str, ...]) -> dict:
+    """Run on a worker: those of its environment variables (None: not set)."""
+    return {k: os.environ.get(k) for k in names}
 
 
 @contextmanager

@@ -354,3 +354,18 @@ def test_progress_on_a_pipe_is_a_line_every_tenth():
     lines = buf.getvalue().splitlines()
     assert len(lines) == 10 and lines[-1].startswith("uav-campaign: 45/45 flights, 5 done before")
     assert "\r" not in buf.getvalue() and all("flights/min, ETA" in x for x in lines)
+
+
+def test_a_local_cluster_starts_its_workers_without_dasks_memory_trim():
+    """Dask's nanny starts a worker with MALLOC_TRIM_THRESHOLD_=65536, under which a flight ran 8-10 % slower
+    (tools/campaign_run.py); our LocalCluster leaves it unset, and keeps BLAS to one thread per flight."""
+    import dask
+    import distributed  # noqa: F401 - its configuration is Dask's once imported
+
+    from tools.campaign_run import BLAS_ENV, EngineConfig, client_for, worker_environ
+
+    assert dask.config.get("distributed.nanny.pre-spawn-environ")["MALLOC_TRIM_THRESHOLD_"]  # Dask's default sets it
+    assert "MALLOC_TRIM_THRESHOLD_" not in os.environ
+    with client_for(EngineConfig(workers=1)) as client:
+        envs = list(client.run(worker_environ, ("MALLOC_TRIM_THRESHOLD_", *BLAS_ENV)).values())
+    assert envs == [{"MALLOC_TRIM_THRESHOLD_": None, **BLAS_ENV}], envs
