@@ -151,7 +151,7 @@ def test_the_default_learner_learns_arducopters_position_game_within_120_s(tmp_p
                                        "(uav-replay truth, docs/real-autopilots.md); the learner does not converge")
 def test_the_default_learner_learns_px4s_position_game_within_120_s(tmp_path):
     # SIH's ground truth in the log (for the judgement alone): the model identified from the learner's own data
-    # leaves 90 % of PX4's unexplained, the one identified from the truth 3-14 %
+    # leaves 90 % of PX4's unexplained, the one identified from the truth 2.5-15 %
     s = _fly(tmp_path, PX4_CMD.format(px4=shlex.quote(PX4), wd=shlex.quote(str(tmp_path / "px4")), etc=shlex.quote(PX4_ETC)),
              "udpin:0.0.0.0:14540", duration=150.0, controller="r3f2-irl",
              extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'} --log-stream HIL_STATE_QUATERNION:50")
