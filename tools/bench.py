@@ -406,8 +406,9 @@ def bench_telemetry(duration: float) -> dict:
 
 def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> dict:  # noqa: ANN001
     """One round of ``bench_campaign``: the flights direct in process, then on each cluster size, each
-    into a campaign directory claimed with ``meta`` (a CampaignMeta), as ``uav-campaign run`` does; then
-    ``pairs`` flights flown alternately in this process and on the 1-worker cluster.
+    into a campaign directory claimed with ``meta`` (a CampaignMeta), as ``uav-campaign run`` does; after
+    the 1-worker campaign the flights in process again (the block figure's reference is the mean of the
+    two blocks in process), then ``pairs`` flights flown alternately in this process and on that cluster.
 
     The engine's overhead is measured so that the machine's drift cancels (on a shared VM a block of
     flights runs 25 % slower than the block a minute before): the campaign's wall time against the
@@ -448,7 +449,15 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
                 if out.flown != n or done != n:
                     raise RuntimeError(f"uav-bench campaign: {w} worker(s) flew {out.flown} of {n} flights and the "
                                        f"store holds {done} rows; the campaign engine lost flights")
-                if w == 1:
+                if w == 1:  # the same flights in process again, right after: the block's reference is the mean of
+                    # the blocks before and after it, so that the machine's drift over the minutes between cancels
+                    t2, c2 = time.perf_counter(), time.process_time()
+                    for f in todo:
+                        fly_flight(f, metrics)
+                    after_s, after_cpu = time.perf_counter() - t2, time.process_time() - c2
+                    print(f"  direct, in process, after the 1-worker campaign: {n} flights in {after_s:.1f} s",
+                          file=sys.stderr, flush=True)
+
                     def here(f):  # noqa: ANN001, ANN202
                         return fly_flight(f, metrics)["wall_s"]
 
@@ -479,6 +488,7 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
     return {"load_average_1_min_before": os.getloadavg()[0],
             "direct_in_process": {"wall_s": direct_s, "cpu_s": direct_cpu, "flights_per_min": n / direct_s * 60.0,
                                   "flight_wall_s_all": direct},
+            "direct_in_process_after": ({"wall_s": after_s, "cpu_s": after_cpu} if 1 in by else None),
             "local_cluster": runs,
             "throughput_ratio_2_vs_1_workers": (by[2]["flights_per_min"] / by[1]["flights_per_min"]
                                                 if 1 in by and 2 in by else None),
@@ -487,11 +497,15 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
             # the campaign on 1 worker against the same flights in process: the engine's part (beyond the flying,
             # same run) times the flight's own slow-down in a worker (adjacent pairs)
             "engine_overhead_1_worker_vs_direct": overhead,
-            # the block figure of before, kept for comparison: the two blocks minutes apart, so the machine's drift is in it
-            "block_overhead_1_worker_vs_direct": by[1]["campaign_wall_s"] / direct_s - 1.0 if 1 in by else None,
+            # the block figure: the 1-worker campaign against the same flights in process just before and just after
+            # it (their mean: a drift that is linear over those minutes cancels)
+            "block_overhead_1_worker_vs_direct": (by[1]["campaign_wall_s"] / (0.5 * (direct_s + after_s)) - 1.0
+                                                  if 1 in by else None),
+            # the same against the block before alone (the figure of 2026-12-25 and earlier)
+            "block_overhead_1_worker_vs_direct_before": by[1]["campaign_wall_s"] / direct_s - 1.0 if 1 in by else None,
             # the workers' and the client's CPU time against the direct flights': what the engine costs a core
-            "engine_cpu_overhead_1_worker_vs_direct": ((by[1]["cpu_s_workers"] + by[1]["cpu_s_client"]) / direct_cpu - 1.0
-                                                       if 1 in by else None)}
+            "engine_cpu_overhead_1_worker_vs_direct": ((by[1]["cpu_s_workers"] + by[1]["cpu_s_client"])
+                                                       / (0.5 * (direct_cpu + after_cpu)) - 1.0 if 1 in by else None)}
 
 
 def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repeat: int, pairs: int = 8,
@@ -540,6 +554,7 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
         "engine_overhead_1_worker_vs_direct": overhead,
         "engine_cpu_overhead_1_worker_vs_direct": median("engine_cpu_overhead_1_worker_vs_direct"),
         "block_overhead_1_worker_vs_direct": median("block_overhead_1_worker_vs_direct"),
+        "block_overhead_1_worker_vs_direct_before": median("block_overhead_1_worker_vs_direct_before"),
         "flight_in_worker_over_in_process": median("flight_in_worker_over_in_process"),
         "engine_overhead_vs_flying": {f"{w}_workers": float(np.median([x["engine_overhead_vs_flying"] for r in rounds
                                                                      for x in r["local_cluster"] if x["workers"] == w]))

@@ -115,3 +115,9 @@ def test_uav_bench_campaign_measures_the_engine_it_says(tmp_path):
     assert len(d["rounds"][0]["flight_in_worker_over_in_process_pairs"]) == 2 and d["warm_flights"] == 1
     assert set(d["engine_overhead_vs_flying"]) == {"1_workers", "2_workers"}
     assert "direct, in process: 2 flights" in res.stderr and "2 worker(s): 2 flights" in res.stderr
+    # the block figure against the flights in process before and after the 1-worker campaign
+    r = d["rounds"][0]
+    assert "direct, in process, after the 1-worker campaign: 2 flights" in res.stderr
+    one = next(x for x in r["local_cluster"] if x["workers"] == 1)
+    mean = 0.5 * (r["direct_in_process"]["wall_s"] + r["direct_in_process_after"]["wall_s"])
+    assert r["block_overhead_1_worker_vs_direct"] == pytest.approx(one["campaign_wall_s"] / mean - 1.0, rel=1e-12)
