@@ -26,7 +26,6 @@ BLOCK = 2.0
 #: samples per run of the identification (0.25 s at 100 Hz): the truth's velocity comes in whole cm/s, whose
 #: steps over a 0.1-s run leave ~15 % of a perfect estimator's flight unexplained (5-8 % over 0.25 s)
 CHUNK = 25
-EARTH_RADIUS = 6378137.0  # [m] (a flat earth about the first sample: cm over a flight)
 
 
 def _series(path: str) -> dict:
@@ -76,7 +75,7 @@ def truth_report(path: str, after: float = 10.0) -> dict:
     each block of :data:`BLOCK` s, over runs of :data:`CHUNK` samples from ``after`` s) and the learner's last P against its GARE."""
     from controller.games import Costs
     from controller.gare import relative_error, solve_gare
-    from tools.ground_truth import identify_from_learner_inputs
+    from tools.ground_truth import axis_errors, identify_from_learner_inputs
 
     s = _series(path)
     ticks = s["/controller/tick"]
@@ -104,8 +103,7 @@ def truth_report(path: str, after: float = 10.0) -> dict:
         P = np.array(its[-1]["P"])
         sol = solve_gare(ident.game)
         out["learner"] = {"iteration": its[-1]["iteration"], "P_vs_truth_identified": relative_error(P, sol.P),
-                          "P_per_axis": [relative_error(P[np.ix_(ix, ix)], sol.P[np.ix_(ix, ix)])
-                                         for ix in ([i, i + 3] for i in range(3))]}
+                          "P_per_axis": axis_errors(P, sol.P)}
     return out
 
 

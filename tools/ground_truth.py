@@ -128,6 +128,14 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
     return pos, att
 
 
+def axis_errors(P: np.ndarray, ref: np.ndarray) -> list[float]:
+    """The relative error of each axis's 2 x 2 block of a position game's P (y_i - y_ri, ẏ_i - ẏ_ri) against
+    ``ref``'s: an axis a linear model does not fit says nothing of the others."""
+    from controller.gare import relative_error
+
+    return [relative_error(P[np.ix_(ix, ix)], ref[np.ix_(ix, ix)]) for ix in ([i, i + 3] for i in range(3))]
+
+
 def identify_from_learner_inputs(t: np.ndarray, velocity: np.ndarray, u_nodes: np.ndarray, max_interval: float = 0.06,
                                  costs: Costs | None = None, name: str = "position", chunk: int = 10,
                                  after: float = 10.0, block: float | None = None) -> Identified:

@@ -68,8 +68,8 @@ def window_costs(path: str, start: float = 0.0, end: float | None = None) -> dic
     if not keep.any():
         raise ValueError(f"log {path} has no controller ticks in [{start:g}, {hi:g}] s (it flew {t[0]:g} to {t[-1]:g} s): "
                          "choose --from/--to inside the flight")
-    arr = {k: np.array([d[k] for d, k_ in zip(ticks, keep) if k_]) for k in ("xi1", "u1", "xi2", "u2")}
-    m = flight_metrics(t[keep], arr["xi1"], arr["u1"], arr["xi2"], arr["u2"], arr["xi2"][:, 2], dt)
+    xi1, u1, xi2, u2 = (np.array([d[k] for d in ticks])[keep] for k in ("xi1", "u1", "xi2", "u2"))
+    m = flight_metrics(t[keep], xi1, u1, xi2, u2, xi2[:, 2], dt)
     return {"from_s": float(t[keep][0]), "to_s": float(t[keep][-1]), "ticks": int(keep.sum()), "J1": m.J1, "J2": m.J2,
             "rms_pos": m.rms_pos, "max_pos": m.max_pos, "rms_yaw": m.rms_yaw}
 
@@ -254,7 +254,7 @@ def _against_identified(records: list, game: str, lr, costs, max_interval: float
     import numpy as np
 
     from controller.gare import relative_error, solve_gare
-    from tools.ground_truth import identify_from_learner_inputs
+    from tools.ground_truth import axis_errors, identify_from_learner_inputs
 
     rows = [d for g, kind, d in records if g == game and kind == "input" and d["u"]]
     if len(rows) < 100:
@@ -271,10 +271,7 @@ def _against_identified(records: list, game: str, lr, costs, max_interval: float
     return {"identified": {"A22": ident.game.F[3:, 3:].tolist(), "B": ident.game.G[3:].tolist(), "c": ident.c.tolist(),
                            "fit": ident.fit, "fits": ident.fits.tolist(), "intervals": len(rows) - 1},
             "error_vs_identified": {"P": relative_error(P, sol.P), "K": relative_error(it.K, sol.K),
-                                    # each axis's 2 x 2 block of P (y_i - y_ri, ẏ_i - ẏ_ri): an axis the linear
-                                    # model does not fit (its residual) says nothing of the others
-                                    "P_per_axis": [relative_error(P[np.ix_(ix, ix)], sol.P[np.ix_(ix, ix)])
-                                                   for ix in ([i, i + 3] for i in range(3))]}}
+                                    "P_per_axis": axis_errors(P, sol.P)}}
 
 
 def to_tlog(src: str, dst: str) -> int:
