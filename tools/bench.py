@@ -423,10 +423,15 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
     n = len(todo)
     for f in warm:
         fly_flight(f, metrics)
-    t0, c0 = time.perf_counter(), time.process_time()
-    direct = [fly_flight(f, metrics)["wall_s"] for f in todo]
-    direct_s, direct_cpu = time.perf_counter() - t0, time.process_time() - c0
-    print(f"  direct, in process: {n} flights in {direct_s:.1f} s", file=sys.stderr, flush=True)
+    def in_process(when: str) -> tuple[list[float], float, float]:
+        """The flights in this process: each one's wall time, the block's wall and CPU time [s]."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        walls = [fly_flight(f, metrics)["wall_s"] for f in todo]
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"  direct, in process{when}: {n} flights in {wall:.1f} s", file=sys.stderr, flush=True)
+        return walls, wall, cpu
+
+    direct, direct_s, direct_cpu = in_process("")
     runs, paired = [], []
     for w in workers:
         with tempfile.TemporaryDirectory() as tmp:
@@ -451,12 +456,7 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
                                        f"store holds {done} rows; the campaign engine lost flights")
                 if w == 1:  # the same flights in process again, right after: the block's reference is the mean of
                     # the blocks before and after it, so that the machine's drift over the minutes between cancels
-                    t2, c2 = time.perf_counter(), time.process_time()
-                    for f in todo:
-                        fly_flight(f, metrics)
-                    after_s, after_cpu = time.perf_counter() - t2, time.process_time() - c2
-                    print(f"  direct, in process, after the 1-worker campaign: {n} flights in {after_s:.1f} s",
-                          file=sys.stderr, flush=True)
+                    _, after_s, after_cpu = in_process(", after the 1-worker campaign")
 
                     def here(f):  # noqa: ANN001, ANN202
                         return fly_flight(f, metrics)["wall_s"]
