@@ -408,7 +408,8 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
     """One round of ``bench_campaign``: the flights direct in process, then on each cluster size, each
     into a campaign directory claimed with ``meta`` (a CampaignMeta), as ``uav-campaign run`` does; after
     the 1-worker campaign the flights in process again (the block figure's reference is the mean of the
-    two blocks in process), then ``pairs`` flights flown alternately in this process and on that cluster.
+    two blocks in process), then ``pairs`` flights flown alternately in this process and on that cluster;
+    after the 2-worker campaign a second 1-worker one (the throughput's reference is the mean of the two).
 
     The engine's overhead is measured so that the machine's drift cancels (on a shared VM a block of
     flights runs 25 % slower than the block a minute before): the campaign's wall time against the
@@ -431,9 +432,10 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
         print(f"  direct, in process{when}: {n} flights in {wall:.1f} s", file=sys.stderr, flush=True)
         return walls, wall, cpu
 
-    direct, direct_s, direct_cpu = in_process("")
-    runs, paired = [], []
-    for w in workers:
+    def campaign(w: int, after: bool = False) -> dict:
+        """The flights as a campaign on a LocalCluster of ``w`` workers; after the first 1-worker one the
+        flights in process again and the adjacent pairs (``after``: a second 1-worker campaign, alone)."""
+        nonlocal after_s, after_cpu
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             with client_for(EngineConfig(workers=w)) as client:
@@ -454,8 +456,8 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
                 if out.flown != n or done != n:
                     raise RuntimeError(f"uav-bench campaign: {w} worker(s) flew {out.flown} of {n} flights and the "
                                        f"store holds {done} rows; the campaign engine lost flights")
-                if w == 1:  # the same flights in process again, right after: the block's reference is the mean of
-                    # the blocks before and after it, so that the machine's drift over the minutes between cancels
+                if w == 1 and not after:  # the same flights in process again, right after: the block's reference is
+                    # the mean of the blocks before and after it, so that the machine's drift over the minutes cancels
                     _, after_s, after_cpu = in_process(", after the 1-worker campaign")
 
                     def here(f):  # noqa: ANN001, ANN202
@@ -472,13 +474,22 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
                             b = there(f)
                             a = here(f)
                         paired.append(b / a)
-        runs.append({"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall, "wall_per_flight_s": wall / n,
-                     "flights_per_min": n / wall * 60.0, "flying_wall_s_in_workers": flying,
-                     "engine_overhead_vs_flying": wall * w / flying - 1.0,
-                     "cpu_s_workers": workers_cpu, "cpu_s_client": client_cpu})
-        print(f"  {w} worker(s): {n} flights in {wall:.1f} s ({runs[-1]['flights_per_min']:.1f} flights/min), "
-              f"{100 * runs[-1]['engine_overhead_vs_flying']:.1f} % beyond the flying, cluster start-up {start_s:.1f} s",
-              file=sys.stderr, flush=True)
+        run = {"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall, "wall_per_flight_s": wall / n,
+               "flights_per_min": n / wall * 60.0, "flying_wall_s_in_workers": flying,
+               "engine_overhead_vs_flying": wall * w / flying - 1.0,
+               "cpu_s_workers": workers_cpu, "cpu_s_client": client_cpu}
+        print(f"  {w} worker(s){', again' if after else ''}: {n} flights in {wall:.1f} s "
+              f"({run['flights_per_min']:.1f} flights/min), {100 * run['engine_overhead_vs_flying']:.1f} % beyond "
+              f"the flying, cluster start-up {start_s:.1f} s", file=sys.stderr, flush=True)
+        return run
+
+    direct, direct_s, direct_cpu = in_process("")
+    after_s = after_cpu = 0.0
+    paired: list[float] = []
+    runs = [campaign(w) for w in workers]
+    # the throughput's reference: the 1-worker campaign before and after the 2-worker one (their mean: a drift
+    # that is linear over those minutes cancels, as for the block figure)
+    again = campaign(1, after=True) if 1 in workers and 2 in workers else None
     by = {r["workers"]: r for r in runs}
     in_worker = float(np.median(paired)) if paired else None
     if paired:
@@ -490,8 +501,13 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
                                   "flight_wall_s_all": direct},
             "direct_in_process_after": ({"wall_s": after_s, "cpu_s": after_cpu} if 1 in by else None),
             "local_cluster": runs,
-            "throughput_ratio_2_vs_1_workers": (by[2]["flights_per_min"] / by[1]["flights_per_min"]
-                                                if 1 in by and 2 in by else None),
+            "local_cluster_1_worker_after_2": again,
+            "throughput_ratio_2_vs_1_workers": (0.5 * (by[1]["campaign_wall_s"] + again["campaign_wall_s"])
+                                                / by[2]["campaign_wall_s"] if again is not None else None),
+            # the same against the 1-worker campaign before the 2-worker one alone (the figure of 2026-12-25 and
+            # earlier)
+            "throughput_ratio_2_vs_1_workers_before": (by[2]["flights_per_min"] / by[1]["flights_per_min"]
+                                                       if again is not None else None),
             "flight_in_worker_over_in_process_pairs": paired,
             "flight_in_worker_over_in_process": in_worker,
             # the campaign on 1 worker against the same flights in process: the engine's part (beyond the flying,
@@ -551,6 +567,7 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "load_average_1_5_15_min_before": list(load), "load_average_1_5_15_min_after": list(os.getloadavg())},
         "throughput_ratio_2_vs_1_workers": ratio,
+        "throughput_ratio_2_vs_1_workers_before": median("throughput_ratio_2_vs_1_workers_before"),
         "engine_overhead_1_worker_vs_direct": overhead,
         "engine_cpu_overhead_1_worker_vs_direct": median("engine_cpu_overhead_1_worker_vs_direct"),
         "block_overhead_1_worker_vs_direct": median("block_overhead_1_worker_vs_direct"),

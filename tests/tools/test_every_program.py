@@ -121,3 +121,9 @@ def test_uav_bench_campaign_measures_the_engine_it_says(tmp_path):
     one = next(x for x in r["local_cluster"] if x["workers"] == 1)
     mean = 0.5 * (r["direct_in_process"]["wall_s"] + r["direct_in_process_after"]["wall_s"])
     assert r["block_overhead_1_worker_vs_direct"] == pytest.approx(one["campaign_wall_s"] / mean - 1.0, rel=1e-12)
+    # the throughput against the 1-worker campaign before and after the 2-worker one
+    two = next(x for x in r["local_cluster"] if x["workers"] == 2)
+    again = r["local_cluster_1_worker_after_2"]
+    assert "1 worker(s), again: 2 flights" in res.stderr and again["workers"] == 1
+    assert r["throughput_ratio_2_vs_1_workers"] == pytest.approx(
+        0.5 * (one["campaign_wall_s"] + again["campaign_wall_s"]) / two["campaign_wall_s"], rel=1e-12)
