@@ -132,11 +132,15 @@ def _same_iteration(relearned: dict, flown: dict) -> bool:
     return _bit_equal(relearned, {k: v for k, v in flown.items() if k != "game"})
 
 
-def relearn(path: str, solver: str | None = None, vehicle_file: str | None = None) -> dict:
+def relearn(path: str, solver: str | None = None, vehicle_file: str | None = None,
+            replace: dict[str, list[dict]] | None = None) -> dict:
     """Re-run the learners of a flight on exactly what they ingested; compare with the flight.
 
     ``vehicle_file`` replaces the vehicle file the flight carried: the nominal learner's v estimate
     then changes with it; the model-free learner, which never reads it, must give the same weights.
+    ``replace`` (evaluation: what the learner would have learned on other signals, ``uav-replay truth``):
+    for a game, the input records to ingest instead of the logged ones, in their order (as many); only
+    the games named are re-run then.
     """
     import dataclasses
     import tomllib
@@ -203,6 +207,13 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     for lr in learners:
         lr.stamped = stamped
     index = {"position": 0, "attitude": 1}
+    if replace is not None:
+        for game, rows in replace.items():
+            logged = sum(1 for g, kind, _ in records if g == game and kind == "input")
+            if len(rows) != logged:
+                raise ValueError(f"relearn: {len(rows)} {game} input records to replace the log's {logged}")
+        feed = {game: iter(rows) for game, rows in replace.items()}
+        records = [(g, kind, next(feed[g]) if kind == "input" else d) for g, kind, d in records if g in feed]
     for name, i in index.items():
         if not any(g == name and kind == "input" for g, kind, _ in records):
             # this game never learned in flight (the autopilot closed its loop): neither here, and its
@@ -211,6 +222,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
             if gate is not None:
                 gate.retire(i)
     flown: dict[str, list] = {"position": [], "attitude": []}
+    ended: dict[str, float] = {}  # [s] the flight time at which each game's learner ended (learned or gave up)
     inputs = 0
     for game, kind, d in records:
         if kind == "iteration":
@@ -231,8 +243,10 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
         inputs += 1
         if d["work"]:
             lr.work()
-            if lr.done and gate is not None:
-                gate.retire(index[game])
+            if lr.done:
+                ended.setdefault(game, float(d["t"]))
+                if gate is not None:
+                    gate.retire(index[game])
     ctrl = SimpleNamespace(learners=learners, bases=bases, games=games)
     out: dict = {"log": path, "solver": cfg.solver, "inputs": inputs}
     for name, i in index.items():
@@ -243,6 +257,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
             _same_iteration(a, b) for a, b in zip(hist, flown[name])) if same else None
         if cfg.v_estimate == "model-free" and learners[i].history:
             rep.update(_against_identified(records, name, learners[i], games[i].costs, cfg.max_interval, bases))
+        rep["ended_at_s"] = ended.get(name)
         out[name] = rep
     return out
 
@@ -373,6 +388,8 @@ def main(argv: list[str] | None = None) -> int:
     tr = sub.add_parser("truth", help="the estimator and the learner judged against the vehicle's ground truth "
                                       "(a log flown with uav-ctl --log-stream HIL_STATE_QUATERNION)")
     tr.add_argument("log")
+    tr.add_argument("--no-relearn", action="store_true",
+                    help="skip re-running the position learner on the truth's signals (twice a relearn's time)")
     tr.add_argument("--json", metavar="FILE")
     tl = sub.add_parser("to-tlog", help="MCAP -> .tlog")
     tl.add_argument("log")
@@ -424,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.json:
                 check_writable(args.json, "--json")
-            rep = truth_report(args.log)
+            rep = truth_report(args.log, relearn_on_truth=not args.no_relearn)
             print("\n".join(describe(rep)))
             if args.json:
                 Path(args.json).write_text(json.dumps(rep, indent=1))

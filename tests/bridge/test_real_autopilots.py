@@ -147,11 +147,12 @@ def test_the_default_learner_learns_arducopters_position_game_within_120_s(tmp_p
 
 @requires_px4
 @pytest.mark.xfail(strict=True, reason="open (issue 31): PX4 SIH's estimator is off the truth by 0.07-0.09 m/s where the "
-                                       "figure eight moves the vehicle (0.18-0.21 m/s) and by 2-3 times the motion above "
-                                       "(uav-replay truth, docs/real-autopilots.md); the learner does not converge")
+                                       "figure eight moves the vehicle (0.18-0.21 m/s) and its tilt by 0.011 rad (35-40 % "
+                                       "of the tilt there); the learner does not converge, relearned on the truth it does "
+                                       "(uav-replay truth, docs/real-autopilots.md)")
 def test_the_default_learner_learns_px4s_position_game_within_120_s(tmp_path):
     # SIH's ground truth in the log (for the judgement alone): the model identified from the learner's own data
-    # leaves 90 % of PX4's unexplained, the one identified from the truth 2.5-15 %
+    # leaves 90 % of PX4's unexplained, the one identified from the truth 2.0-8.7 %
     s = _fly(tmp_path, PX4_CMD.format(px4=shlex.quote(PX4), wd=shlex.quote(str(tmp_path / "px4")), etc=shlex.quote(PX4_ETC)),
              "udpin:0.0.0.0:14540", duration=150.0, controller="r3f2-irl",
              extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'} --log-stream HIL_STATE_QUATERNION:50")

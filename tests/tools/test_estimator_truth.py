@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from sitl_sim.sensors import load_sensors
 from sitl_sim.vehicle import load_vehicle
 from tests.sitl_pair import BIN, fly_against_sitl, udp_link
 
@@ -46,7 +47,10 @@ def test_the_model_identified_from_the_truth_is_the_vehicle_flown(judged):
             # in the 2-state model; a perfect estimator's flight read -0.90 on x)
             assert a == pytest.approx(-k / body.mass, rel=0.15), ident
         for b in ident["B"]:
-            assert b == pytest.approx(1.0, rel=0.08), ident  # the companion's thrust mapping of the file
+            # the companion's thrust mapping of the file, to 10 %: with the truth's thrust axis in the input, whose
+            # samples are put on the vehicle's clock by arrival, the same lockstep flight read 0.97-1.05 (perfect
+            # estimator) and 0.995-1.083 (ekf-typical) over four runs each
+            assert b == pytest.approx(1.0, rel=0.10), ident
         assert max(ident["fits"]) < 0.3, ident
 
 
@@ -59,6 +63,30 @@ def test_the_estimators_errors_are_measured_against_the_truth(judged):
     assert min(ekf["truth_velocity_rms"][1]) > 3 * max(ekf["velocity_error_rms"][1]), ekf
     for rep in judged.values():
         assert rep["learner"]["P_vs_truth_identified"] < 0.1, rep["learner"]
+
+
+def test_the_thrust_axis_flown_on_is_measured_against_the_truth(judged):
+    perfect, ekf = judged["none"], judged["ekf-typical"]
+    # a perfect estimator's attitude is the truth's: what is left is interpolation between 50-Hz samples
+    assert max(max(row) for row in perfect["thrust_axis_error_rms"]) < 1e-4, perfect["thrust_axis_error_rms"]
+    # ekf-typical's tilt error is its drift's (σ 0.3°, τ 20 s: a 40-s flight sees part of it)
+    sigma = load_sensors("ekf-typical").attitude_drift
+    for k in range(2):
+        total = sum(row[k] ** 2 for row in ekf["thrust_axis_error_rms"]) ** 0.5
+        assert 0.1 * sigma < total < 1.5 * sigma, (k, total, sigma)
+
+
+def test_the_learner_relearned_on_the_truth_is_judged_beside_the_flown_one(judged):
+    """The same flight's position learner fed the truth's signals: with a perfect estimator they are what
+    it flew on (to the truth's cm/s and mm), so its P is the flown one's; with ekf-typical's errors gone
+    it is closer to the truth-identified GARE than the flown learner's."""
+    perfect, ekf = judged["none"], judged["ekf-typical"]
+    for name in ("position and velocity", "position, velocity and thrust axis"):
+        again = perfect["relearned_on_truth"][name]
+        assert again["P_vs_truth_identified"] == pytest.approx(perfect["learner"]["P_vs_truth_identified"], abs=0.005)
+        assert again["iterations"] > 0 and again["status"] in ("learned", "iterating", "collecting")
+    both = ekf["relearned_on_truth"]["position, velocity and thrust axis"]
+    assert both["P_vs_truth_identified"] < 0.6 * ekf["learner"]["P_vs_truth_identified"], ekf
 
 
 def test_a_log_without_truth_says_how_to_get_it(tmp_path):
