@@ -404,12 +404,15 @@ def bench_telemetry(duration: float) -> dict:
             "machine": {"python": platform.python_version(), "cpus": os.cpu_count()}}
 
 
-def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> dict:  # noqa: ANN001
+def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int, blocks: int = 0) -> dict:  # noqa: ANN001
     """One round of ``bench_campaign``: the flights direct in process, then on each cluster size, each
     into a campaign directory claimed with ``meta`` (a CampaignMeta), as ``uav-campaign run`` does; after
     the 1-worker campaign the flights in process again (the block figure's reference is the mean of the
     two blocks in process), then ``pairs`` flights flown alternately in this process and on that cluster;
-    after the 2-worker campaign a second 1-worker one (the throughput's reference is the mean of the two).
+    after the 2-worker campaign a second 1-worker one (the throughput's reference is the mean of the two);
+    and ``blocks`` short campaigns of :data:`BLOCK_FLIGHTS` flights on the 1-worker cluster, each beside the
+    same flights in process, in alternating order (the whole engine, queue and part files included, against
+    the flying with a drift of seconds, not minutes, between them).
 
     The engine's overhead is measured so that the machine's drift cancels (on a shared VM a block of
     flights runs 25 % slower than the block a minute before): the campaign's wall time against the
@@ -474,6 +477,36 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
                             b = there(f)
                             a = here(f)
                         paired.append(b / a)
+
+                    def block_here(fl):  # noqa: ANN001, ANN202
+                        t0 = time.perf_counter()
+                        for f in fl:
+                            fly_flight(f, metrics)
+                        return time.perf_counter() - t0
+
+                    def block_there(fl):  # noqa: ANN001, ANN202
+                        with tempfile.TemporaryDirectory() as tmp2:
+                            st = CampaignDir(tmp2)
+                            st.claim(meta)
+                            t0 = time.perf_counter()
+                            o = run_campaign(st, fl, metrics, client, EngineConfig(workers=1), progress_to=None)
+                            wall = time.perf_counter() - t0
+                            st.release()
+                        if o.flown != len(fl):
+                            raise RuntimeError(f"uav-bench campaign: a block campaign flew {o.flown} of {len(fl)} "
+                                               "flights; the campaign engine lost flights")
+                        return wall
+
+                    size = min(BLOCK_FLIGHTS, n)
+                    for k in range(blocks):  # adjacent, in alternating order: a trend cancels
+                        fl = tuple(todo[(k * size + j) % n] for j in range(size))
+                        if k % 2 == 0:
+                            a = block_here(fl)
+                            b = block_there(fl)
+                        else:
+                            b = block_there(fl)
+                            a = block_here(fl)
+                        interleaved.append(b / a)
         run = {"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall, "wall_per_flight_s": wall / n,
                "flights_per_min": n / wall * 60.0, "flying_wall_s_in_workers": flying,
                "engine_overhead_vs_flying": wall * w / flying - 1.0,
@@ -486,6 +519,7 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
     direct, direct_s, direct_cpu = in_process("")
     after_s = after_cpu = 0.0
     paired: list[float] = []
+    interleaved: list[float] = []
     runs = [campaign(w) for w in workers]
     # the throughput's reference: the 1-worker campaign before and after the 2-worker one (their mean: a drift
     # that is linear over those minutes cancels, as for the block figure)
@@ -495,6 +529,10 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
     if paired:
         print(f"  a flight in the worker over the same flight in process: {in_worker:.3f} (median of {len(paired)} "
               f"adjacent pairs)", file=sys.stderr, flush=True)
+    blocked = float(np.median(interleaved)) - 1.0 if interleaved else None
+    if interleaved:
+        print(f"  a {min(BLOCK_FLIGHTS, n)}-flight campaign on 1 worker over the same flights in process: "
+              f"{100 * blocked:+.1f} % (median of {len(interleaved)} adjacent blocks)", file=sys.stderr, flush=True)
     overhead = ((1.0 + by[1]["engine_overhead_vs_flying"]) * in_worker - 1.0) if 1 in by and paired else None
     return {"load_average_1_min_before": os.getloadavg()[0],
             "direct_in_process": {"wall_s": direct_s, "cpu_s": direct_cpu, "flights_per_min": n / direct_s * 60.0,
@@ -517,6 +555,9 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
             # it (their mean: a drift that is linear over those minutes cancels)
             "block_overhead_1_worker_vs_direct": (by[1]["campaign_wall_s"] / (0.5 * (direct_s + after_s)) - 1.0
                                                   if 1 in by else None),
+            # short campaigns on the 1-worker cluster against the same flights in process beside each
+            "interleaved_blocks_campaign_over_in_process": interleaved,
+            "block_overhead_interleaved": blocked,
             # the same against the block before alone (the figure of 2026-12-25 and earlier)
             "block_overhead_1_worker_vs_direct_before": by[1]["campaign_wall_s"] / direct_s - 1.0 if 1 in by else None,
             # the workers' and the client's CPU time against the direct flights': what the engine costs a core
@@ -524,8 +565,12 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int) -> d
                                                        / (0.5 * (direct_cpu + after_cpu)) - 1.0 if 1 in by else None)}
 
 
+#: flights in each of the short campaigns that ``uav-bench campaign --blocks`` interleaves with the same flights in process
+BLOCK_FLIGHTS = 4
+
+
 def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repeat: int, pairs: int = 8,
-                   warm_flights: int = 4) -> dict:
+                   warm_flights: int = 4, blocks: int = 6) -> dict:
     """uav-campaign's engine: the same ``flights`` flights (r3f2-irl-ff, ``duration`` s, mass and inertia
     drawn ±20 %) flown directly in this process, then on a LocalCluster of each number of ``workers``
     (the real engine: tasks, Parquet part files), ``repeat`` rounds; each figure is the median of the
@@ -535,7 +580,8 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
     flights in this process, warmed by 8 they ran 1.3-1.4 % slower; 2026-12-25, this project's 2-core
     VM); the cluster's start-up is reported apart. The
     overhead is the engine's part beyond the flying times a flight's slow-down in a worker, from
-    ``pairs`` adjacent flights per round (see ``_campaign_round``)."""
+    ``pairs`` adjacent flights per round, and ``blocks`` short campaigns beside the same flights in process
+    (see ``_campaign_round``)."""
     import tomllib
 
     from tools.campaign_spec import parse_campaign
@@ -554,7 +600,7 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
     rounds = []
     for k in range(repeat):
         print(f"round {k + 1}/{repeat} ...", file=sys.stderr, flush=True)
-        rounds.append(_campaign_round(todo, warm, meta, workers, min(pairs, flights)))
+        rounds.append(_campaign_round(todo, warm, meta, workers, min(pairs, flights), blocks))
 
     def median(key: str) -> float | None:
         xs = [r[key] for r in rounds if r[key] is not None]
@@ -572,6 +618,7 @@ def bench_campaign(flights: int, duration: float, workers: tuple[int, ...], repe
         "engine_cpu_overhead_1_worker_vs_direct": median("engine_cpu_overhead_1_worker_vs_direct"),
         "block_overhead_1_worker_vs_direct": median("block_overhead_1_worker_vs_direct"),
         "block_overhead_1_worker_vs_direct_before": median("block_overhead_1_worker_vs_direct_before"),
+        "block_overhead_interleaved": median("block_overhead_interleaved"),
         "flight_in_worker_over_in_process": median("flight_in_worker_over_in_process"),
         "engine_overhead_vs_flying": {f"{w}_workers": float(np.median([x["engine_overhead_vs_flying"] for r in rounds
                                                                      for x in r["local_cluster"] if x["workers"] == w]))
@@ -615,6 +662,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="flights this process and each worker fly before the timing (default 4)")
     ca.add_argument("--pairs", type=count, default=8,
                     help="flights per round flown alternately in process and in a worker (default 8)")
+    ca.add_argument("--blocks", type=count, default=6,
+                    help=f"short campaigns of {BLOCK_FLIGHTS} flights per round, each beside the same flights in "
+                         "process, in alternating order (default 6)")
     ca.add_argument("--json", metavar="FILE", help="write the result here as well")
     args = p.parse_args(argv)
     if args.what == "campaign":
@@ -630,7 +680,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             return fail("uav-bench", exc)
     if args.what == "campaign":
-        result = bench_campaign(args.flights, args.duration, sizes, args.repeat, args.pairs, args.warm)
+        result = bench_campaign(args.flights, args.duration, sizes, args.repeat, args.pairs, args.warm, args.blocks)
     elif args.what == "telemetry":
         result = bench_telemetry(args.duration)
     elif args.what == "loop":

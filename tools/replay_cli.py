@@ -140,7 +140,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     then changes with it; the model-free learner, which never reads it, must give the same weights.
     ``replace`` (evaluation: what the learner would have learned on other signals, ``uav-replay truth``):
     for a game, the input records to ingest instead of the logged ones, in their order (as many); only
-    the games named are re-run then.
+    the games named are re-run then (with the calm gate, ``disturbance = "gate"``, they are gated alone).
     """
     import dataclasses
     import tomllib

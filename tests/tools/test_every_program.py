@@ -28,7 +28,7 @@ RUNS: dict[tuple[str, str | None], tuple[str, tuple[str, ...]]] = {
     ("uav-bench", "learner"): ("learner --repeat 1 --duration 3 --json {d}/learner.json", ("learner.json",)),
     ("uav-bench", "loop"): ("loop --duration 2 --json {d}/loop.json", ("loop.json",)),
     ("uav-bench", "telemetry"): ("telemetry --duration 2 --json {d}/telemetry.json", ("telemetry.json",)),
-    ("uav-bench", "campaign"): ("campaign --flights 2 --duration 1 --repeat 1 --warm 1 --pairs 2 --json {d}/campaign.json",
+    ("uav-bench", "campaign"): ("campaign --flights 2 --duration 1 --repeat 1 --warm 1 --pairs 2 --blocks 2 --json {d}/campaign.json",
                                 ("campaign.json",)),
     ("uav-study", "plants"): ("plants --seeds 1 --scenario calm --duration 16 --jobs 2 --json {d}/plants.json", ("plants.json",)),
     ("uav-study", "policies"): ("policies --duration 3 --jobs 1 --json {d}/policies.json", ("policies.json",)),
@@ -127,3 +127,8 @@ def test_uav_bench_campaign_measures_the_engine_it_says(tmp_path):
     assert "1 worker(s), again: 2 flights" in res.stderr and again["workers"] == 1
     assert r["throughput_ratio_2_vs_1_workers"] == pytest.approx(
         0.5 * (one["campaign_wall_s"] + again["campaign_wall_s"]) / two["campaign_wall_s"], rel=1e-12)
+    # the short campaigns, each beside the same flights in process
+    blocks = r["interleaved_blocks_campaign_over_in_process"]
+    assert len(blocks) == 2 and all(b > 0 for b in blocks), blocks
+    assert r["block_overhead_interleaved"] == pytest.approx(sum(blocks) / 2 - 1.0, rel=1e-12)
+    assert "2-flight campaign on 1 worker over the same flights in process" in res.stderr
