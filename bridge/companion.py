@@ -34,14 +34,20 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.dialects import ArduPilot, Dialect, ParamChange, UavSim, detect
 from bridge.link import LinkError, MavLink
-from bridge.streams import (NEEDED, RESULTS, RateMeter, StreamState, data_stream_requests, interval_command,
-                            log_stream_id)
+from bridge.streams import (
+    NEEDED,
+    RESULTS,
+    RateMeter,
+    StreamState,
+    data_stream_requests,
+    interval_command,
+    log_stream_id,
+)
 from bridge.telemetry import telemetry_from_ned
 from controller import frames
 from controller.consistent_velocity import ConsistentVelocity
 from controller.gain_monitor import stage_cost
 from controller.metrics import flight_metrics
-
 
 #: period messages a vehicle sends whose fields the companion never reads (PX4's ATTITUDE_QUATERNION and
 #: HIGHRES_IMU: attitude and position come from ATTITUDE and LOCAL_POSITION_NED; the log keeps their bytes)
@@ -597,7 +603,7 @@ class Companion:
                                      "file whose model_free.estimator is \"ls\"") from None
         if not self.torque_path and getattr(self.ctrl, "learners", ()):
             # the attitude game's torque is not what flies: its data would not be its own
-            from controller.learner import LearnerStatus
+            from controller.learning.learner import LearnerStatus
 
             self.ctrl.learners[1].status = LearnerStatus.DISABLED
         self.say(f"dialect {self.dialect.name}; hover thrust {self.cfg.hover_thrust}; "

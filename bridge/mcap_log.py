@@ -26,12 +26,12 @@ import os
 import pickle
 import queue
 import struct
-from collections.abc import Iterator
-from contextlib import contextmanager
-from types import SimpleNamespace
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -392,7 +392,7 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
         import tomllib
 
         from controller.games import NominalModel, attitude_game, position_game
-        from controller.irl import IntervalDisturbance
+        from controller.learning.irl import IntervalDisturbance
         from sitl_sim.vehicle import vehicle_from_dict
 
         model = NominalModel.from_vehicle(vehicle_from_dict(tomllib.loads(attachments["vehicle.toml"].decode())))
@@ -412,7 +412,7 @@ def _writer_main(path: str, metadata: dict, attachments: dict | None, flush_ever
 
 def _write_item(log: FlightLog, estimates, prev, item: tuple):  # noqa: ANN001, ANN201
     """One queued record into the log; returns the state the v estimate carries to the next tick
-    (``estimates``: the two games' :class:`controller.irl.IntervalDisturbance`, or None for none)."""
+    (``estimates``: the two games' :class:`controller.learning.irl.IntervalDisturbance`, or None for none)."""
     kind = item[0]
     if kind == "frame":
         _, direction, raw, t_ns = item

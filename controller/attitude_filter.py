@@ -4,7 +4,7 @@ A critically damped second-order filter per axis, ẍ = ω²(c - x) - 2ω ẋ, w
 over each control period and the filter propagated *exactly* (matrix exponential) between ticks.
 The filter is the controller's own, so ϑ_r(t), ϑ̇_r(t) are known at every tick without numerical
 differentiation; the attitude game's lumped disturbance v₂ = -K_ϑ ϑ̇_r - J ϑ̈_r + d_ϑ is then
-measured through state increments (see :func:`controller.irl.lumped_disturbance`).
+measured through state increments (see :func:`controller.learning.irl.lumped_disturbance`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Estimates of the external disturbances d_ζ, d_ϑ from telemetry, for compensation.
 
 Each tick, the lumped disturbance of a game averaged over the last control period comes from the
-measured increment of ξ (:func:`controller.irl.lumped_disturbance`, nominal model). Removing the
+measured increment of ξ (:func:`controller.learning.irl.lumped_disturbance`, nominal model). Removing the
 parts the controller knows — the reference terms and, for the position game, the attitude-coupling
 term f_ϑ(F) = (F/m)(R(ϑ) - R_r) b_z — leaves the external disturbance, which a first-order low-pass
 smooths. Units: d_ζ/m [m/s²] (position game's input units), d_ϑ [N m].
@@ -15,7 +15,7 @@ import numpy as np
 
 from controller.frames import euler_to_rotation
 from controller.games import Game
-from controller.irl import lumped_disturbance
+from controller.learning.irl import lumped_disturbance
 
 
 @dataclass

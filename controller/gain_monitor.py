@@ -1,7 +1,7 @@
 """In-flight watch over a learned gain: if the vehicle behaves worse under it than under the
 behaviour policy, the behaviour gain comes back.
 
-Validation (:func:`controller.learner.validate`) checks learned weights against the data before the
+Validation (:func:`controller.learning.learner.validate`) checks learned weights against the data before the
 switch; this checks them against the plant, after it. The baseline is what the behaviour policy
 cost *recently, at its worst*: the game's stage cost c = ξᵀQξ + uᵀRu is averaged over 1-s blocks, and
 the baseline is the largest block of the last ``window`` seconds before the switch, leaving out the

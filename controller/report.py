@@ -9,9 +9,9 @@ real vehicle knows no better, and says so).
 
 from __future__ import annotations
 
-from controller.bases import P_to_critic_weights
 from controller.games import Game
 from controller.gare import relative_error, solve_gare
+from controller.learning.bases import P_to_critic_weights
 
 
 def game_report(ctrl, i: int, truth: Game | None = None) -> dict:  # noqa: ANN001 - a GameTheoreticController
@@ -36,7 +36,7 @@ def game_report(ctrl, i: int, truth: Game | None = None) -> dict:  # noqa: ANN00
         if hasattr(lr, "residual_at") and lr.windows and getattr(lr, "game", None) is ref and ref is not None:
             out["residual_at_exact"] = lr.residual_at(P_to_critic_weights(ctrl.bases.critic, sol.P), -sol.K.T, sol.L.T)
         elif hasattr(lr, "residual_at_theta") and lr.windows and truth is not None:
-            from controller.model_free import exact_theta
+            from controller.learning.model_free import exact_theta
 
             theta = exact_theta(sol.P, truth.G, truth.F, lr.layout)
             out["residual_at_exact"] = lr.residual_at_theta(theta, sol.K, sol.L)

@@ -10,8 +10,8 @@ Each tick (telemetry in ENU/FLU -> commands):
 5. both learners ingest (ξ, applied u) and do a bounded slice of policy iteration.
 
 The learner is the paper's with the lumped disturbance estimated through the nominal model
-(``v_estimate = "nominal"``, :class:`controller.learner.OnlineLearner`), or the model-free one
-(:class:`controller.model_free_learner.ModelFreeLearner`), which sees only the measured signals,
+(``v_estimate = "nominal"``, :class:`controller.learning.learner.OnlineLearner`), or the model-free one
+(:class:`controller.learning.model_free_learner.ModelFreeLearner`), which sees only the measured signals,
 the controller's own reference and the input it applied, and learns the game of the plant flown.
 
 K starts as the behaviour gain (an LQR design on the nominal model with unit weights: stabilising,
@@ -28,17 +28,18 @@ from typing import NamedTuple
 import numpy as np
 import scipy.linalg as sla
 
-from controller import frames, known_terms, reference
+from controller import frames, reference
 from controller.attitude_filter import CommandFilter
-from controller.bases import linear_basis, quadratic_basis
 from controller.disturbance_estimate import DisturbanceObserver, coupling_term
-from controller.exploration import Exploration
 from controller.gain_monitor import GainMonitor, MonitorConfig, stage_cost
 from controller.games import Game, NominalModel, attitude_game, position_game
-from controller.input_lag import InputLag, interval_integral
-from controller.irl import GAUSS_NODES, Bases
-from controller.learner import LearnerConfig, LearnerStatus, OnlineLearner
-from controller.model_free_learner import ModelFreeLearner, calm_gate
+from controller.learning import known_terms
+from controller.learning.bases import linear_basis, quadratic_basis
+from controller.learning.exploration import Exploration
+from controller.learning.input_lag import InputLag, interval_integral
+from controller.learning.irl import GAUSS_NODES, Bases
+from controller.learning.learner import LearnerConfig, LearnerStatus, OnlineLearner
+from controller.learning.model_free_learner import ModelFreeLearner, calm_gate
 from controller.reference import ReferenceSample, Trajectory
 from controller.virtual_control import solve_virtual_control
 
@@ -169,7 +170,7 @@ class _LastTick(NamedTuple):
 
 def angles_between(e0: np.ndarray, r0: np.ndarray, r1: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Euler angles and rates (G, 3) [rad, rad/s] at the Gauss nodes of an interval of h [s] from the
-    angles e0 at its start and the rates r0, r1 at its ends, as :func:`controller.irl_kernels.interpolate`
+    angles e0 at its start and the rates r0, r1 at its ends, as :func:`controller.learning.irl_kernels.interpolate`
     does: rates linear, angles their integral."""
     s = GAUSS_NODES[:, None]
     return (e0[None] + 0.5 * s * h * ((2.0 - s) * r0[None] + s * r1[None]), r0[None] + s * (r1 - r0)[None])
@@ -215,7 +216,7 @@ class GameTheoreticController:
             self.gate = None
             self.learners = tuple(OnlineLearner(g, self.bases, k, lc) for g, k in zip(self.games, self.K_behaviour))
         if self.cfg.learn:
-            from controller.irl_kernels import warm_up, warm_up_model_free
+            from controller.learning.irl_kernels import warm_up, warm_up_model_free
 
             warm_up_model_free() if self.model_free else warm_up()  # compile now, not at the first learning tick
         self.filter = CommandFilter(omega=c.filter_omega, dt=c.dt)
@@ -436,7 +437,7 @@ class GameTheoreticController:
         """u₁ = ‖a‖ R(ϑ(τ)) b_z - g b_z at the Gauss nodes of the last tick [m/s², ENU]: the specific
         force the controller commanded (‖a‖ = F/m, held; seen through the thrust's lag where one was
         found) along the thrust axis the vehicle *measured* (ϑ between the two samples as
-        :func:`controller.irl_kernels.interpolate` does: rates linear, angles their trapezoid), so the
+        :func:`controller.learning.irl_kernels.interpolate` does: rates linear, angles their trapezoid), so the
         attitude loop's lag is in the input, not in an unknown v."""
         last = self._last
         if last is None or not tel.t > last.t:

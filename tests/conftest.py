@@ -10,7 +10,7 @@ def pytest_configure(config) -> None:  # noqa: ANN001 - pytest's Config
     companion's 10-s heartbeat wait in a test that is not about start-up."""
     if hasattr(config, "workerinput"):  # an xdist worker: the controller has done it
         return
-    from controller import irl_kernels
+    from controller.learning import irl_kernels
     from sitl_sim import kernels
 
     kernels.warm_up()

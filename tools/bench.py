@@ -218,8 +218,8 @@ def bench_learner(repeat: int, duration: float = 150.0) -> dict:
     """R3F2 update per window vs batch LS re-solve as the data grow; the control tick; a ``duration``-s
     flight (the paper's 150 s by default; the targets are for that flight)."""
     from controller.games import NominalModel
+    from controller.learning.solvers import R3F2
     from controller.reference import FigureEight
-    from controller.solvers import R3F2
     from controller.tracking import ControllerConfig, GameTheoreticController
     from sitl_sim.vehicle import load_vehicle
     from tools.harness import fly

@@ -22,7 +22,7 @@ GAME_COLUMNS = ("status", "iterations", "P_error", "K_error", "P_error_vs_nomina
 TIMING_COLUMNS = ("compute_per_tick_us", "wall_s", "worker")  # depend on the machine, not on the flight
 
 
-def _reasons(lr) -> str | None:  # noqa: ANN001 - a controller.learner.PolicyIterationLearner
+def _reasons(lr) -> str | None:  # noqa: ANN001 - a controller.learning.learner.PolicyIterationLearner
     """Why a learner refused its weights (each distinct validation failure, in order), or gave them up."""
     out = []
     for v in getattr(lr, "validations", ()):

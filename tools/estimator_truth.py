@@ -134,7 +134,7 @@ def truth_report(path: str, after: float = 10.0, relearn_on_truth: bool = True) 
     truth_all = truth_at(s, np.interp(t_all, tick_t, tick_boot))  # at each sample, on the vehicle's clock
     has_u = np.array([bool(d["u"]) for d in recs])
     # the input's nodes lie inside the interval that ends at each sample: the truth's axis there
-    from controller.irl import GAUSS_NODES
+    from controller.learning.irl import GAUSS_NODES
 
     prev = np.concatenate([[t_all[0]], t_all[:-1]])
     node_t = prev[:, None] + GAUSS_NODES[None, :] * (t_all - prev)[:, None]

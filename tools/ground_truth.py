@@ -95,8 +95,8 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
 
     ``realised``: the thrust (N,) [N] and torque (N, 3) [N m] the actuators *made* at each tick (the rigid
     body's rotors lag their command), integrated by the trapezoid in place of the commands: the game of
-    the body, without the actuators' lag (which a learner finds from the data; controller/input_lag.py).
-    ``attitude_terms``: known signals of the rigid body's Euler-angle nonlinearity (controller/known_terms.py)
+    the body, without the actuators' lag (which a learner finds from the data; controller/learning/input_lag.py).
+    ``attitude_terms``: known signals of the rigid body's Euler-angle nonlinearity (controller/learning/known_terms.py)
     fitted beside the attitude game and left out of it: its *linear part*, the linearisation at hover.
     """
     costs = costs or (Costs.paper(), Costs.paper())
@@ -120,7 +120,7 @@ def identify_games(t: np.ndarray, velocity: np.ndarray, euler: np.ndarray, euler
     pos = _identify("position", h[k], velocity[:-1][k], velocity[1:][k], u1[k], costs[0])
     extra = None
     if attitude_terms != "none":
-        from controller.known_terms import signals
+        from controller.learning.known_terms import signals
 
         mid = lambda x: 0.5 * (x[:-1] + x[1:])  # noqa: E731
         extra = signals(attitude_terms, mid(euler), mid(euler_rates), tq)[k] * h[k]
@@ -154,7 +154,7 @@ def identify_from_learner_inputs(t: np.ndarray, velocity: np.ndarray, u_nodes: n
     (an unknown input that varies slowly, as the learners take it: an estimator's tilt error on PX4 SIH);
     ``c`` is then the mean over the blocks.
     """
-    from controller.irl import GAUSS_WEIGHTS
+    from controller.learning.irl import GAUSS_WEIGHTS
 
     t = np.asarray(t, dtype=float)
     v = np.asarray(velocity, dtype=float)

@@ -1,7 +1,7 @@
 """``--learner PRESET|FILE``: the learning settings a program flies with (uav-ctl, uav-fly, uav-learn).
 
-A preset is a name in :data:`PRESETS`; a file is TOML with :class:`controller.learner.LearnerConfig`
-keys, a ``[model_free]`` table of :class:`controller.learner.ModelFreeSettings` keys, and optionally
+A preset is a name in :data:`PRESETS`; a file is TOML with :class:`controller.learning.learner.LearnerConfig`
+keys, a ``[model_free]`` table of :class:`controller.learning.learner.ModelFreeSettings` keys, and optionally
 ``base = "PRESET"`` to start from a preset instead of the default (:data:`DEFAULT`), e.g.::
 
     base = "model-free-ekf"
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from controller.learner import LearnerConfig, ModelFreeSettings
+from controller.learning.learner import LearnerConfig, ModelFreeSettings
 from sitl_sim.preset_file import preset_or_toml
 
 #: the settings of docs/model-free.md's recipe for an estimator's output (``ekf-typical``): instruments for
@@ -29,7 +29,7 @@ PRESETS: dict[str, LearnerConfig] = {
     "model-free": LearnerConfig(v_estimate="model-free"),
     "model-free-ekf": LearnerConfig(v_estimate="model-free", model_free=MODEL_FREE_EKF),
     # a rigid body flown in Euler angles by the companion (our SITL's --model rigid): the attitude game's
-    # known nonlinear signals learned as nuisances (controller/known_terms.py)
+    # known nonlinear signals learned as nuisances (controller/learning/known_terms.py)
     "model-free-rigid": LearnerConfig(v_estimate="model-free", model_free=ModelFreeSettings(attitude_terms="euler-exact")),
 }
 

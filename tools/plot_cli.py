@@ -32,10 +32,10 @@ def log_flight(path: str):  # noqa: ANN201 - (FlightLog-like, controller-like)
     import numpy as np
 
     from bridge.mcap_log import LogReadError, read_log
-    from controller.bases import linear_basis, quadratic_basis
     from controller.games import NominalModel, attitude_game, position_game
-    from controller.irl import Bases
-    from controller.policy_iteration import Iteration
+    from controller.learning.bases import linear_basis, quadratic_basis
+    from controller.learning.irl import Bases
+    from controller.learning.policy_iteration import Iteration
     from sitl_sim.vehicle import vehicle_from_dict
 
     ticks, iters = [], {"position": [], "attitude": []}

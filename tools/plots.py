@@ -15,8 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controller.bases import P_to_critic_weights  # noqa: E402
 from controller.gare import relative_error, solve_gare  # noqa: E402
+from controller.learning.bases import P_to_critic_weights  # noqa: E402
 
 
 def _save(fig, path: Path) -> Path:  # noqa: ANN001

@@ -148,10 +148,10 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
 
     import numpy as np
 
-    from controller.bases import linear_basis, quadratic_basis
     from controller.games import NominalModel, attitude_game, position_game
-    from controller.irl import Bases
-    from controller.learner import LearnerConfig, LearnerStatus, OnlineLearner
+    from controller.learning.bases import linear_basis, quadratic_basis
+    from controller.learning.irl import Bases
+    from controller.learning.learner import LearnerConfig, LearnerStatus, OnlineLearner
     from controller.report import game_report
     from sitl_sim.vehicle import vehicle_from_dict
 
@@ -192,7 +192,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
     games = (position_game(model), attitude_game(model))
     if cfg.v_estimate == "model-free":  # the same learners the controller built, and nothing of the vehicle file
-        from controller.model_free_learner import ModelFreeLearner, calm_gate
+        from controller.learning.model_free_learner import ModelFreeLearner, calm_gate
 
         mf = cfg.model_free
         gate = calm_gate(mf)

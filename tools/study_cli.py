@@ -24,7 +24,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from controller.learner import ModelFreeSettings
+from controller.learning.learner import ModelFreeSettings
 from tools.cli_errors import INPUT_ERRORS, check_writable, count, fail
 
 #: name -> (model, inertia scale, rotational drag scale, mass scale, motor time constant or None)
@@ -70,7 +70,7 @@ def fly_case(case: Case) -> dict:
     """One flight; the row of the study (runs in a worker process)."""
     from controller.games import NominalModel
     from controller.gare import relative_error, solve_gare
-    from controller.learner import LearnerConfig
+    from controller.learning.learner import LearnerConfig
     from controller.reference import FigureEight
     from controller.tracking import ControllerConfig, GameTheoreticController
     from sitl_sim.sensors import load_sensors
@@ -122,7 +122,7 @@ def estimators_case(plant_name: str, seed: int, duration: float, sensors: str, b
     then both estimators on the same windows of each game: P against the flown plant's GARE."""
     from controller.games import NominalModel
     from controller.gare import relative_error, solve_gare
-    from controller.learner import LearnerConfig
+    from controller.learning.learner import LearnerConfig
     from controller.reference import FigureEight
     from controller.tracking import ControllerConfig, GameTheoreticController
     from sitl_sim.sensors import load_sensors

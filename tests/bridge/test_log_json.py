@@ -2,7 +2,7 @@
 period and any field values, the record of its frame is json's encoding of pymavlink's decoded fields
 (then ``_sys``, ``_comp``), byte for byte; the tick's four records are json's encoding of the fields
 SPEC §9 lists; the v estimate's, of its four. Non-finite values are left to the general path. The
-writer's per-period disturbance estimate equals :func:`controller.irl.lumped_disturbance`."""
+writer's per-period disturbance estimate equals :func:`controller.learning.irl.lumped_disturbance`."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from bridge import hot_frames, log_json
 from bridge.framing import make_mav
 from controller import frames
 from controller.games import NominalModel, attitude_game, position_game
-from controller.irl import IntervalDisturbance, lumped_disturbance
+from controller.learning.irl import IntervalDisturbance, lumped_disturbance
 from sitl_sim.vehicle import load_vehicle
 from tests.bridge.test_hot_frames import _message
 

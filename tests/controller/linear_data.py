@@ -61,7 +61,7 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
     probability that a sample never reaches the controller (never two in a row): it is not returned,
     and the input stays as it was over that tick, as a companion holds its last command.
     """
-    from controller.irl import GAUSS_NODES
+    from controller.learning.irl import GAUSS_NODES
 
     rng = np.random.default_rng(seed)
     amp, lo, hi = explore
@@ -123,7 +123,7 @@ def simulate_tracking(A22, B, Kb, T=120.0, h=1e-3, every=10, seed=0, explore=(0.
 
 def feed_model_free(learner, data, work=True):
     """Feed per-tick data of :func:`simulate_tracking` to a ModelFreeLearner as the controller does."""
-    from controller.irl import GAUSS_NODES
+    from controller.learning.irl import GAUSS_NODES
 
     G = len(GAUSS_NODES)
     for k in range(len(data["t"])):

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.bases import P_to_critic_weights
 from controller.games import NominalModel
 from controller.gare import relative_error, solve_gare
-from controller.learner import LearnerConfig, LearnerStatus
+from controller.learning.bases import P_to_critic_weights
+from controller.learning.learner import LearnerConfig, LearnerStatus
 from controller.reference import FigureEight
 from controller.tracking import ControllerConfig, GameTheoreticController
 from sitl_sim.vehicle import load_vehicle

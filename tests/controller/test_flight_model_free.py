@@ -11,7 +11,7 @@ import pytest
 
 from controller.games import NominalModel
 from controller.gare import relative_error, solve_gare
-from controller.learner import LearnerConfig, LearnerStatus
+from controller.learning.learner import LearnerConfig, LearnerStatus
 from controller.reference import FigureEight
 from controller.tracking import ControllerConfig, GameTheoreticController
 from sitl_sim.vehicle import load_vehicle
@@ -127,7 +127,7 @@ def test_the_rigid_body_is_learned_to_its_linearisation(shape):
     ``attitude_terms = "euler-exact"``, learns every Euler-angle term's coefficient as a nuisance: both
     games within 0.1 % (measured 0.003-0.02 %; with the eight products of "euler-rigid" the attitude
     game was 0.4-1.6 % off, without terms 1.5-2.5 %)."""
-    from controller.learner import ModelFreeSettings
+    from controller.learning.learner import ModelFreeSettings
     from tests.oracles import gare, matrices
 
     if shape == "inertia":
@@ -161,7 +161,7 @@ def test_with_the_attitude_learner_disabled_the_position_game_is_still_learned()
 
 
 def test_iv_position_gives_the_position_game_instruments_and_the_attitude_game_least_squares():
-    from controller.learner import ModelFreeSettings
+    from controller.learning.learner import ModelFreeSettings
 
     cfg = ControllerConfig(learner=LearnerConfig(v_estimate="model-free",
                                                  model_free=ModelFreeSettings(estimator="iv-position")))

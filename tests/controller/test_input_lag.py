@@ -1,10 +1,10 @@
-"""The actuator lag found from data (controller/input_lag.py), against systems whose lag we set."""
+"""The actuator lag found from data (controller/learning/input_lag.py), against systems whose lag we set."""
 
 import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from controller.input_lag import InputLag, LagSettings, interval_integral
+from controller.learning.input_lag import InputLag, LagSettings, interval_integral
 
 
 def _fly(tau: float, seconds: float = 30.0, dt: float = 0.01, noise: float = 0.0, seed: int = 0):
@@ -71,7 +71,7 @@ def test_the_filters_follow_the_exact_first_order_response():
     # state s₀ = 0, command 1 held: s(θh) = 1 - e^(-θh/τ) at the nodes, s(h) after advance
     lag = InputLag(1, 1, LagSettings(max=0.04, step=0.02))
     lag.state = np.zeros((3, 1))
-    from controller.irl import GAUSS_NODES
+    from controller.learning.irl import GAUSS_NODES
 
     nodes = lag.nodes(0.01, np.array([1.0]))
     assert np.array_equal(nodes[0, :, 0], np.ones(3))

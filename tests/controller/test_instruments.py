@@ -1,4 +1,4 @@
-"""The instruments' moments (controller/instruments.py) against their definition, summed directly.
+"""The instruments' moments (controller/learning/instruments.py) against their definition, summed directly.
 
 Where the measured signals lie exactly in the first stage's span, the prediction is exact and the
 instruments' moments of a window are the weak-form integrals of the signals themselves: written out
@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.bases import quadratic_basis
-from controller.instruments import design, instrument_moments, project
-from controller.irl import GAUSS_NODES
-from controller.model_free import WeakWindow
+from controller.learning.bases import quadratic_basis
+from controller.learning.instruments import design, instrument_moments, project
+from controller.learning.irl import GAUSS_NODES
+from controller.learning.model_free import WeakWindow
 
 
 def test_the_instrument_moments_are_the_weak_form_integrals_of_an_exactly_predicted_signal():

@@ -1,16 +1,17 @@
-"""Known signals with unknown coefficients (controller/known_terms.py) in the model-free regression."""
+"""Known signals with unknown coefficients (controller/learning/known_terms.py) in the model-free regression."""
 
 import numpy as np
 import pytest
 
-from controller import frames, known_terms
+from controller import frames
 from controller.games import Costs
 from controller.gare import relative_error, solve_gare
-from controller.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
-from controller.model_free import AxesLayout, exact_theta
-from controller.model_free_learner import ModelFreeLearner
+from controller.learning import known_terms
+from controller.learning.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
+from controller.learning.model_free import AxesLayout, exact_theta
+from controller.learning.model_free_learner import ModelFreeLearner
 from tests.controller.linear_data import feed_model_free, simulate_tracking
-from tests.controller.test_model_free import A22, B, KB, TRUE, _Bases
+from tests.controller.test_model_free import A22, KB, TRUE, B, _Bases
 
 
 def test_the_euler_rigid_signals_are_the_products_they_name():

@@ -10,7 +10,7 @@ import pytest
 from controller.gain_monitor import GainMonitor, MonitorConfig
 from controller.games import NominalModel
 from controller.gare import relative_error, solve_gare
-from controller.learner import LearnerStatus
+from controller.learning.learner import LearnerStatus
 from controller.reference import FigureEight
 from controller.tracking import ControllerConfig, GameTheoreticController
 from sitl_sim.vehicle import load_vehicle
@@ -171,11 +171,15 @@ def test_the_injected_fault_is_parsed_with_errors_that_say_what_is_wanted():
 def test_validation_refuses_each_kind_of_bad_weights_with_its_reason():
     # the checks before a learned gain is flown, one at a time: exact GARE weights pass; each
     # corruption is refused for its own reason (the checks run in this order)
-    from controller.bases import P_to_critic_weights, linear_basis, quadratic_basis
     from controller.games import position_game
-    from controller.irl import Bases, pack_weights
-    from controller.learner import LearnerConfig, validate
-    from controller.policy_iteration import Iteration
+    from controller.learning.bases import (
+        P_to_critic_weights,
+        linear_basis,
+        quadratic_basis,
+    )
+    from controller.learning.irl import Bases, pack_weights
+    from controller.learning.learner import LearnerConfig, validate
+    from controller.learning.policy_iteration import Iteration
 
     game = position_game(NominalModel.from_vehicle(load_vehicle()))
     bases = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))

@@ -6,12 +6,42 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from controller.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, linear_basis, quadratic_basis
 from controller.games import Costs, NominalModel, attitude_game, position_game
-from controller.gare import GareError, closed_loop, gare_residual, policy_value, relative_error, solve_gare
-from controller.irl import Bases, bellman_rows, pack_weights, trajectory_moments, unpack_weights, window_moments
-from controller.policy_iteration import exact_weights, policy_iteration, relative_residual
-from controller.solvers import R3F2, BatchLS, NormalizedGD, make_solver, r3f2_batch
+from controller.gare import (
+    GareError,
+    closed_loop,
+    gare_residual,
+    policy_value,
+    relative_error,
+    solve_gare,
+)
+from controller.learning.bases import (
+    P_to_critic_weights,
+    PolynomialBasis,
+    critic_weights_to_P,
+    linear_basis,
+    quadratic_basis,
+)
+from controller.learning.irl import (
+    Bases,
+    bellman_rows,
+    pack_weights,
+    trajectory_moments,
+    unpack_weights,
+    window_moments,
+)
+from controller.learning.policy_iteration import (
+    exact_weights,
+    policy_iteration,
+    relative_residual,
+)
+from controller.learning.solvers import (
+    R3F2,
+    BatchLS,
+    NormalizedGD,
+    make_solver,
+    r3f2_batch,
+)
 from tests.controller.linear_data import simulate
 
 B = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
@@ -216,8 +246,8 @@ def test_make_solver_names_the_choices():
 
 def test_compiled_tick_by_tick_windows_equal_the_numpy_window_quadrature():
     """OnlineLearner.ingest_tick (compiled, per interval) == irl.subtick_moments (numpy, per window)."""
-    from controller.irl import GAUSS_NODES, subtick_moments
-    from controller.learner import LearnerConfig, OnlineLearner
+    from controller.learning.irl import GAUSS_NODES, subtick_moments
+    from controller.learning.learner import LearnerConfig, OnlineLearner
 
     game = GAMES["attitude"]
     rng = np.random.default_rng(9)
@@ -247,8 +277,8 @@ def test_compiled_tick_by_tick_windows_equal_the_numpy_window_quadrature():
 def test_a_window_whose_wrapped_angle_error_nears_pi_is_dropped():
     """An angle error beyond 3 rad (near ±π, where V is not periodic) at any tick of a window drops that
     window, counted; the windows before and after it are kept."""
-    from controller.irl import GAUSS_NODES
-    from controller.learner import LearnerConfig, OnlineLearner
+    from controller.learning.irl import GAUSS_NODES
+    from controller.learning.learner import LearnerConfig, OnlineLearner
 
     game = GAMES["attitude"]
     M, h = 10, 0.01
@@ -264,7 +294,7 @@ def test_a_window_whose_wrapped_angle_error_nears_pi_is_dropped():
 def test_sub_tick_quadrature_matches_the_exact_integrals_of_a_known_flight():
     """From 100-Hz samples and held inputs only, the window integrals ∫ξξᵀ, ∫uξᵀ, ∫vξᵀ, ∫ξᵀQξ match
     those of the true continuous trajectory (integrated at 10 kHz with the true v) to ~1e-5."""
-    from controller.learner import LearnerConfig, OnlineLearner
+    from controller.learning.learner import LearnerConfig, OnlineLearner
 
     game = GAMES["attitude"]
     h, sub = 0.01, 100

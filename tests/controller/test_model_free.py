@@ -12,14 +12,20 @@ import inspect
 import numpy as np
 import pytest
 
-from controller.calm_gate import CalmGate
 from controller.games import Costs, Game
 from controller.gare import relative_error, solve_gare
-from controller.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
-from controller.model_free import AxesLayout, Layout, WeakWindow, exact_theta, noise_bias
-from controller.model_free_learner import ModelFreeLearner
-from controller.bases import quadratic_basis
-from controller.sample_noise import SampleNoise
+from controller.learning.bases import quadratic_basis
+from controller.learning.calm_gate import CalmGate
+from controller.learning.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
+from controller.learning.model_free import (
+    AxesLayout,
+    Layout,
+    WeakWindow,
+    exact_theta,
+    noise_bias,
+)
+from controller.learning.model_free_learner import ModelFreeLearner
+from controller.learning.sample_noise import SampleNoise
 from controller.tracking import behaviour_gain
 from tests.controller.linear_data import feed_model_free, simulate_tracking
 
@@ -50,7 +56,7 @@ def clean():
 def test_the_learner_is_built_without_a_model():
     # nothing it is constructed from can carry F, G or a vehicle file: costs, a start gain, settings, the
     # frequencies of the tones the controller injects (signals it generates, not a model) and the *name* of
-    # a set of measured signals whose coefficients it learns (controller/known_terms.py: no number in it)
+    # a set of measured signals whose coefficients it learns (controller/learning/known_terms.py: no number in it)
     params = set(inspect.signature(ModelFreeLearner).parameters)
     assert params == {"name", "costs", "K0", "cfg", "dt", "wrap", "gate", "gate_index", "probe_freqs", "terms"}
     assert inspect.signature(ModelFreeLearner).parameters["terms"].annotation in (str, "str")
@@ -305,7 +311,7 @@ def test_a_critic_that_is_not_positive_definite_is_tried_again_on_more_data_from
     more). The model-free learner then collects half as much again and starts over from K₀, within
     ``max_retries``; without retries left, the weights are rejected with that reason. Forced here by
     failing the first validation only."""
-    import controller.model_free_learner as mfl
+    import controller.learning.model_free_learner as mfl
 
     real, calls = mfl.validate_model_free, []
 
@@ -335,8 +341,8 @@ def test_the_instruments_are_computed_off_the_control_thread_and_the_attempt_sta
     the same to the last bit as with instruments that took no time."""
     import threading
 
-    from controller.instruments import InstrumentRecord
-    from controller.irl import GAUSS_NODES
+    from controller.learning.instruments import InstrumentRecord
+    from controller.learning.irl import GAUSS_NODES
 
     real_job = InstrumentRecord.job
     held: list[tuple[int, threading.Event, threading.Event]] = []  # (sample asked at, release, finished)

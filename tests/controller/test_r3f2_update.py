@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.solvers import R3F2
+from controller.learning.solvers import R3F2
 
 
 @pytest.mark.parametrize("rho", [1.0, 0.995, 0.9])

@@ -1,4 +1,4 @@
-"""The sampling clock behind jittered stamps (controller/sample_clock.py): its oracle is the tick
+"""The sampling clock behind jittered stamps (controller/learning/sample_clock.py): its oracle is the tick
 index the test itself stamped each sample with."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.sample_clock import SampleClock
+from controller.learning.sample_clock import SampleClock
 
 
 def _stamps(n: int, jitter_ms: float, seed: int, lost: float = 0.0):

@@ -13,7 +13,7 @@ from controller.attitude_filter import CommandFilter
 from controller.disturbance_estimate import DisturbanceObserver
 from controller.frames import euler_to_rotation
 from controller.games import NominalModel, attitude_game
-from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS, retime_nodes
+from controller.learning.irl import GAUSS_NODES, GAUSS_WEIGHTS, retime_nodes
 from controller.reference import Circle, FigureEight, Hover
 from controller.tracking import ControllerConfig, GameTheoreticController
 from controller.virtual_control import solve_virtual_control
@@ -117,7 +117,7 @@ def test_a_figure_eights_nodes_are_its_samples_to_the_bit(traj):
 
 def test_a_basis_at_one_point_is_its_row_of_many_points_to_the_bit():
     """A basis evaluated at one point (in floats) equals its numpy evaluation of that point as a row."""
-    from controller.bases import PolynomialBasis
+    from controller.learning.bases import PolynomialBasis
 
     rng = np.random.default_rng(9)
     for basis in (PolynomialBasis(6, (2,)), PolynomialBasis(6, (1,)), PolynomialBasis(3, (1, 2, 3))):
@@ -220,7 +220,12 @@ def test_attitude_lumped_disturbance_from_telemetry_matches_the_physics():
 
 
 def test_waypoint_files_and_named_references(tmp_path):
-    from controller.reference import ReferenceFileError, Step, Waypoints, make_trajectory
+    from controller.reference import (
+        ReferenceFileError,
+        Step,
+        Waypoints,
+        make_trajectory,
+    )
 
     f = tmp_path / "w.csv"
     f.write_text("# a climb and a turn\nt,x,y,z,yaw\n0,0,0,0,0\n5,2,0,3,1.5\n10,2,4,3,3.0\n")
@@ -242,7 +247,7 @@ def test_waypoint_files_and_named_references(tmp_path):
 
 
 def test_exploration_boost_ramps_to_a_capped_multiple_and_the_fade_still_ends_it():
-    from controller.exploration import Exploration
+    from controller.learning.exploration import Exploration
 
     plain, boosted = Exploration(0.5, seed=3), Exploration(0.5, seed=3)
     ratio = {}

@@ -1,4 +1,4 @@
-"""An unknown input that comes, varies and goes (controller/unknown_input.py), and the model-free learner
+"""An unknown input that comes, varies and goes (controller/learning/unknown_input.py), and the model-free learner
 learning through it instead of waiting it out.
 
 Oracles: regression rows the test builds itself from a known θ and a known per-block input, and the GARE
@@ -10,15 +10,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller import unknown_input as ui
-from controller.calm_gate import CalmGate
 from controller.games import Costs
 from controller.gare import relative_error, solve_gare
-from controller.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
-from controller.model_free import AxesLayout
-from controller.model_free_learner import ModelFreeLearner
+from controller.learning import unknown_input as ui
+from controller.learning.calm_gate import CalmGate
+from controller.learning.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
+from controller.learning.model_free import AxesLayout
+from controller.learning.model_free_learner import ModelFreeLearner
 from tests.controller.linear_data import feed_model_free, simulate_tracking
-from tests.controller.test_model_free import A22, B, KB, TRUE, _Bases
+from tests.controller.test_model_free import A22, KB, TRUE, B, _Bases
 
 
 def _rows(rng, n_blocks=30, per_block=20, jump_block=None, own_blocks=()):

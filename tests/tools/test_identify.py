@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from controller.games import Costs, Game
-from controller.irl import GAUSS_NODES
+from controller.learning.irl import GAUSS_NODES
 from controller.tracking import behaviour_gain
 from tests.controller.linear_data import simulate_tracking
 from tools.ground_truth import identify_from_learner_inputs

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.learner import LearnerConfig, ModelFreeSettings
+from controller.learning.learner import LearnerConfig, ModelFreeSettings
 from tools.learner_file import PRESETS, LearnerFileError, learner_settings, load_learner
 
 BIN = Path(sys.executable).parent

@@ -1,10 +1,10 @@
 """Instrumental variables for the model-free regression: rows that the measurement noise cannot reach.
 
-Least squares on the weak-form Bellman rows (:mod:`controller.model_free`) is biased when the
+Least squares on the weak-form Bellman rows (:mod:`controller.learning.model_free`) is biased when the
 measured ξ carries *slow* noise (an estimator's Gauss-Markov velocity error of τ ≈ 1 s, and the
 position error that integrates it): the noise in a regressor is correlated with the noise in the
 same row's equation error within a window, which no window length averages out, and the
-second-difference estimate of :mod:`controller.sample_noise` cannot see it (it finds white noise
+second-difference estimate of :mod:`controller.learning.sample_noise` cannot see it (it finds white noise
 only). Measured: the error of P stays at 3-13 % however long the flight (docs/model-free.md).
 
 The instruments are the same rows built from a *noise-free* prediction ξ̂, û of the signals: a
@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.irl import GAUSS_NODES
-from controller.model_free import MFMoments, WeakWindow
+from controller.learning.irl import GAUSS_NODES
+from controller.learning.model_free import MFMoments, WeakWindow
 
 
 def design(t: np.ndarray, freqs: np.ndarray, ref: np.ndarray, amp: np.ndarray | None = None) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Compiled per-interval quadrature for the Bellman regression (the learner's hot path).
 
-The same mathematics as :func:`controller.irl.subtick_moments` for linear actor and disturbance
+The same mathematics as :func:`controller.learning.irl.subtick_moments` for linear actor and disturbance
 bases (φ_a = φ_d = ξ, the paper's 6-6-3 structure), one control interval at a time, so a window's
 integrals are accumulated tick by tick instead of in one burst at the window's end. Tested for
 agreement with the numpy version.

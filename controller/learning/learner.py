@@ -9,7 +9,7 @@ arrival order), so a log can say exactly which data each iteration saw.
 :class:`PolicyIterationLearner` holds what every learner shares (the solver in slices, convergence,
 validation, status); :class:`OnlineLearner` is the paper's learner with the lumped disturbance
 estimated through the nominal model (``v_estimate = "nominal"``); the model-free learner is
-:class:`controller.model_free_learner.ModelFreeLearner`.
+:class:`controller.learning.model_free_learner.ModelFreeLearner`.
 """
 
 from __future__ import annotations
@@ -20,17 +20,24 @@ from enum import Enum
 
 import numpy as np
 
-from controller.bases import critic_weights_to_P
-from controller.calm_gate import CalmGate
-from controller.games import Costs, Game
-from controller.finite import all_finite
 from controller.frames import wrap_pi
-from controller.irl import (GAUSS_NODES, GAUSS_WEIGHTS, REGULAR, Bases, WindowMoments, bellman_rows, retime_nodes,
-                            unpack_weights)
-from controller.irl_kernels import accumulate_interval
-from controller.policy_iteration import Iteration, relative_residual
-from controller.solvers import R3F2, Solver, make_solver
-
+from controller.games import Costs, Game
+from controller.learning.bases import critic_weights_to_P
+from controller.learning.calm_gate import CalmGate
+from controller.learning.finite import all_finite
+from controller.learning.irl import (
+    GAUSS_NODES,
+    GAUSS_WEIGHTS,
+    REGULAR,
+    Bases,
+    WindowMoments,
+    bellman_rows,
+    retime_nodes,
+    unpack_weights,
+)
+from controller.learning.irl_kernels import accumulate_interval
+from controller.learning.policy_iteration import Iteration, relative_residual
+from controller.learning.solvers import R3F2, Solver, make_solver
 
 V_ESTIMATES = ("nominal", "model-free")
 
@@ -49,7 +56,7 @@ class LearnerStatus(Enum):
 
 @dataclass(frozen=True)
 class ModelFreeSettings:
-    """What only the model-free learner uses (see :mod:`controller.model_free_learner`)."""
+    """What only the model-free learner uses (see :mod:`controller.learning.model_free_learner`)."""
 
     structure: str = "axes"  # "axes": one 2-state game per axis; "full": the paper's 21-term critic
     window_ticks: int = 100  # weak-form window T = window_ticks * dt (1 s)
@@ -60,7 +67,7 @@ class ModelFreeSettings:
     calm_z: float = 3.0  # a block whose mean error is beyond this many robust σ is not calm
     calm_margin_s: float = 6.0  # [s] windows this close to a block that is not calm are not used
     calm_min_blocks: int = 10  # blocks seen before the gate decides anything
-    #: what is done about an external disturbance that comes and goes (controller/unknown_input.py):
+    #: what is done about an external disturbance that comes and goes (controller/learning/unknown_input.py):
     #: "blocks": an unknown input of its own in every block of input_block_s, eliminated, and the windows
     #: it does not explain (a jump inside them) left out; "gate": only calm windows are used (calm_gate.py)
     disturbance: str = "blocks"
@@ -77,16 +84,16 @@ class ModelFreeSettings:
     #: thread meanwhile (seconds on a long flight), and the attempt starts on that tick whatever the machine,
     #: waiting there if they are not done yet (0: computed at once, on the control thread)
     instrument_lead_s: float = 5.0
-    #: find the actuator's first-order lag from the data (controller/input_lag.py) and feed the learner the
+    #: find the actuator's first-order lag from the data (controller/learning/input_lag.py) and feed the learner the
     #: command filtered by it; the data so far are dropped once a lag > 0 is found (False: the command as is)
     input_lag: bool = True
     #: known signals of the attitude game's nonlinearity whose coefficients are learned as nuisances
-    #: (controller/known_terms.py): "auto" (every term of a rigid body's Euler-angle dynamics, "euler-exact",
+    #: (controller/learning/known_terms.py): "auto" (every term of a rigid body's Euler-angle dynamics, "euler-exact",
     #: if the input-lag fit finds that they explain most of what a linear fit leaves; needs input_lag),
     #: "none", "euler-exact" (a rigid body flown in Euler angles) or "euler-rigid" (eight leading products)
     attitude_terms: str = "auto"
     estimator: str = "ls"  # "ls": least squares on the rows; "iv": instrumental variables from the probe
-    #   and the reference (removes the bias of slow sensor noise; see controller/instruments.py);
+    #   and the reference (removes the bias of slow sensor noise; see controller/learning/instruments.py);
     #   "iv-position": the controller's, IV for the position game and least squares for the attitude game
 
     def __post_init__(self) -> None:
@@ -539,7 +546,7 @@ class OnlineLearner(PolicyIterationLearner):
 
     def residual_at(self, Wc: np.ndarray, Wa: np.ndarray, Wd: np.ndarray) -> float:
         """Relative Bellman residual of given weights on all windows so far (e.g. the exact solution)."""
-        from controller.irl import pack_weights
+        from controller.learning.irl import pack_weights
 
         Xi, C = bellman_rows(self.moments(), Wa, Wd, self.game)
         return relative_residual(Xi, C, pack_weights(Wc, Wa, Wd))

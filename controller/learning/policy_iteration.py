@@ -2,7 +2,7 @@
 
 Each iteration j rebuilds the Bellman rows for the current target policies (W_aʲ, W_dʲ) from the
 windows' moments (the data are off-policy, so the same windows serve every iteration), solves them
-with a :class:`controller.solvers.Solver` (R3F2 warm-started at the previous iteration's weights by
+with a :class:`controller.learning.solvers.Solver` (R3F2 warm-started at the previous iteration's weights by
 default), and stops when the weights stop moving.
 """
 
@@ -14,10 +14,16 @@ from typing import Callable
 
 import numpy as np
 
-from controller.bases import critic_weights_to_P
 from controller.games import Game
-from controller.irl import Bases, WindowMoments, bellman_rows, pack_weights, unpack_weights
-from controller.solvers import Solver
+from controller.learning.bases import critic_weights_to_P
+from controller.learning.irl import (
+    Bases,
+    WindowMoments,
+    bellman_rows,
+    pack_weights,
+    unpack_weights,
+)
+from controller.learning.solvers import Solver
 
 
 @dataclass
@@ -128,6 +134,6 @@ def policy_iteration(
 
 def exact_weights(P: np.ndarray, K: np.ndarray, L: np.ndarray, bases: Bases) -> np.ndarray:
     """The weight vector of the exact solution (for residual checks against SPEC §5)."""
-    from controller.bases import P_to_critic_weights
+    from controller.learning.bases import P_to_critic_weights
 
     return pack_weights(P_to_critic_weights(bases.critic, P), -K.T, L.T)

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.bases import PolynomialBasis, critic_weights_to_P
 from controller.games import Costs
-from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS, Stacked
+from controller.learning.bases import PolynomialBasis, critic_weights_to_P
+from controller.learning.irl import GAUSS_NODES, GAUSS_WEIGHTS, Stacked
 
 
 @dataclass(frozen=True)
@@ -83,8 +83,8 @@ class MFMoments(Stacked):
 
     critic (N, nc): -∫k'φ_c(ξ); Sxx (N, n, n): ∫kξξᵀ; Sux (N, m, n): ∫kuξᵀ; Sx (N, n): ∫kξ;
     Sxa (N, n, d): ∫kξÿ_rᵀ; Sxv (N, n, d): ∫kξẏ_rᵀ; t0, t1 (N,) [s]; Sxs (N, n, q): ∫kξsᵀ of the
-    known signals s (controller/known_terms.py), or None without them; Sxt (N, n): ∫kξτ with τ [s] since
-    the window began (controller/unknown_input.py), or None.
+    known signals s (controller/learning/known_terms.py), or None without them; Sxt (N, n): ∫kξτ with τ [s] since
+    the window began (controller/learning/unknown_input.py), or None.
     """
 
     critic: np.ndarray
@@ -189,7 +189,7 @@ class NoiseBias:
 def noise_bias(sigma: np.ndarray, c_un: np.ndarray, window: WeakWindow) -> NoiseBias:
     """The first-order noise terms of a window for white sample noise of covariance ``sigma`` on
     [y; ẏ] (n x n) and input-noise covariance ``c_un`` = E[u_k n_kᵀ] (m x n), under the interpolation
-    of :func:`controller.irl_kernels.interpolate` (ẏ linear in the tick, y the trapezoid of ẏ)."""
+    of :func:`controller.learning.irl_kernels.interpolate` (ẏ linear in the tick, y the trapezoid of ẏ)."""
     n = sigma.shape[0]
     d = n // 2
     I, Z = np.eye(d), np.zeros((d, d))
@@ -232,7 +232,7 @@ class AxesLayout:
     unknowns per axis [W_c (3), M_i (2), N_i (2), b_i (2)]: three times the equations for 27 unknowns
     instead of one for 63, and no cross-axis weight for the data to be weak in.
 
-    ``q`` known signals (controller/known_terms.py) add 2q nuisance unknowns per axis, Λ_a = P_a,l Γ_a:
+    ``q`` known signals (controller/learning/known_terms.py) add 2q nuisance unknowns per axis, Λ_a = P_a,l Γ_a:
     their coefficients in the axis' acceleration, seen through its critic; with ``cols`` (the signal
     columns of each axis) axis a takes only its own, 2·len(cols[a]) nuisances.
     """
@@ -349,6 +349,6 @@ def exact_theta(P: np.ndarray, G: np.ndarray, F: np.ndarray, layout: "Layout | A
     N = Pl @ F[n - d:, n - d:]
     if isinstance(layout, AxesLayout):
         return layout.pack(P, G.T @ P, N, b)
-    from controller.bases import P_to_critic_weights
+    from controller.learning.bases import P_to_critic_weights
 
     return layout.pack(P_to_critic_weights(layout.critic, P), G.T @ P, N, b)

@@ -17,7 +17,7 @@ away; only τ is kept. The learner then sees the command filtered by τ. Pure co
 
 The unknown input c may vary (the paper's disturbance comes, varies and goes inside the fit's 15 s):
 each block of ``block`` seconds has a c and a trend of its own, eliminated from the block's runs
-(as the learner does, controller/unknown_input.py), and a block that even those do not explain (a
+(as the learner does, controller/learning/unknown_input.py), and a block that even those do not explain (a
 disturbance switching on inside it) is left out of the choice.
 
 Filtering: the command a is held over each interval of h [s]; the filter state s (the actuator's
@@ -30,8 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.irl import GAUSS_NODES, GAUSS_WEIGHTS
-
+from controller.learning.irl import GAUSS_NODES, GAUSS_WEIGHTS
 
 #: optional known signals are kept when the fit with them leaves at most this fraction of the linear fit's
 #: residual (measured: a rigid body flown in Euler angles, 0.006 in calm air and 0.023 in the paper scenario;
@@ -153,7 +152,7 @@ class InputLag:
                 extra: np.ndarray | None = None) -> bool:
         """One interval [t0, t0 + h] [s]: rates ẏ at its ends (d,), each candidate's ∫u (c, d) and, if
         the bank was built with ``extra`` > 0, each candidate's integrals of known signals with unknown
-        coefficients (c, extra) (controller/known_terms.py: a nonlinear plant's products, which would
+        coefficients (c, extra) (controller/learning/known_terms.py: a nonlinear plant's products, which would
         otherwise pull the fit's residual and so the choice). Returns True on the interval at which the
         choice is made (the learner then starts its data afresh if τ > 0)."""
         if self.decided:
@@ -231,7 +230,7 @@ class InputLag:
     def _explained(self, nb: int, p: int) -> np.ndarray:
         """The blocks the fit explains (bool, nb): a block that no candidate explains (an input that jumps
         inside it, a disturbance that is not an input) is left out. Judged robustly, as the learner's blocks
-        (controller/unknown_input.py): fits of overlapping stretches of blocks, the best by its better half of
+        (controller/learning/unknown_input.py): fits of overlapping stretches of blocks, the best by its better half of
         block residuals, refitted on that half until it stays; then a block is out if its residual (its best
         candidate's worst axis) is over 20 times the kept half's median."""
         def judge(use: np.ndarray) -> np.ndarray:

@@ -1,6 +1,6 @@
 """An unknown input that comes, varies and goes: learning *through* a disturbance, not waiting it out.
 
-The model-free Bellman identity (controller/model_free.py) carries a term 2ξᵀb for an unknown input
+The model-free Bellman identity (controller/learning/model_free.py) carries a term 2ξᵀb for an unknown input
 c entering the rates (b = P_l c: a hover-thrust error, a steady wind). One b for the whole flight
 holds while c is constant; the paper's disturbance a(t) switches on and off and varies inside its
 windows. The flight's windows are cut into blocks of ``block_s`` seconds and each block is judged
@@ -53,8 +53,8 @@ class InputGroups:
 
 
 def groups_of(layout, n_windows: int) -> InputGroups:  # noqa: ANN001 - model_free.Layout | AxesLayout
-    """The groups of a layout: per axis for :class:`~controller.model_free.AxesLayout` (rows w·m + a, b at
-    columns offset(a) + 7, + 8), one for :class:`~controller.model_free.Layout` (b: the last n columns)."""
+    """The groups of a layout: per axis for :class:`~controller.learning.model_free.AxesLayout` (rows w·m + a, b at
+    columns offset(a) + 7, + 8), one for :class:`~controller.learning.model_free.Layout` (b: the last n columns)."""
     w = np.arange(n_windows)
     if hasattr(layout, "offset"):
         m = layout.m
@@ -73,7 +73,7 @@ def block_index(t0: np.ndarray, t1: np.ndarray, block_s: float) -> np.ndarray:
 def trend_regressors(mom, blocks: np.ndarray, block_s: float, layout) -> np.ndarray:  # noqa: ANN001
     """The columns of a trend c₁(t - t_c) of the unknown input in each block (t_c: the block's middle):
     -2∫kξ(t - t_c)dτ = -2(∫kξτ + (t₀ - t_c)∫kξ), for each row in the layout's row order: (N·m, 2) per
-    axis (:class:`~controller.model_free.AxesLayout`), (N, n) for the full layout."""
+    axis (:class:`~controller.learning.model_free.AxesLayout`), (N, n) for the full layout."""
     tc = (blocks + 0.5) * block_s
     S = -2.0 * (mom.Sxt + (mom.t0 - tc)[:, None] * mom.Sx)  # (N, n)
     if hasattr(layout, "offset"):
@@ -204,7 +204,7 @@ def classify(Xi: np.ndarray, C: np.ndarray, blocks: np.ndarray, groups: InputGro
 
 def eliminate(Xi: np.ndarray, C: np.ndarray, Z: np.ndarray | None, mom, layout, block_s: float,  # noqa: ANN001
               trend: bool, code: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """The rows of windows ``mom`` (:class:`~controller.model_free.MFMoments`) as ``code`` (from
+    """The rows of windows ``mom`` (:class:`~controller.learning.model_free.MFMoments`) as ``code`` (from
     :func:`classify`) says: an own block's input eliminated (:func:`within_blocks`, blocks of ``block_s``
     [s], with a trend if ``trend`` and the windows carry ∫kξτ), a left-out block's rows zeroed (so the row
     layout stays that of the windows). ``Z``: instruments' rows of the same windows, transformed alike

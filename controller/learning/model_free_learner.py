@@ -3,9 +3,9 @@
 It sees, per control tick, only the measured plant signals y, ẏ (positions or Euler angles and
 their rates), the controller's own reference (y_r, ẏ_r, ÿ_r at the tick and inside it) and the
 input that was applied over the last tick (at its Gauss nodes). From them it builds weak-form
-windows (:mod:`controller.model_free`), keeps those the calm-phase gate accepts
-(:mod:`controller.calm_gate`), removes the first-order measurement-noise terms estimated from the
-samples (:mod:`controller.sample_noise`) and runs policy iteration in bounded slices like the
+windows (:mod:`controller.learning.model_free`), keeps those the calm-phase gate accepts
+(:mod:`controller.learning.calm_gate`), removes the first-order measurement-noise terms estimated from the
+samples (:mod:`controller.learning.sample_noise`) and runs policy iteration in bounded slices like the
 paper's learner. The answer is the game of the plant it flies; nothing here knows F, G, the
 vehicle file or the simulator.
 """
@@ -18,20 +18,38 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller import known_terms, unknown_input
-from controller.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, quadratic_basis
-from controller.calm_gate import CalmGate
-from controller.finite import all_finite
 from controller.frames import wrap_pi
 from controller.games import Costs
-from controller.irl import GAUSS_NODES, REGULAR, retime_nodes
-from controller.instruments import InstrumentRecord, project
-from controller.irl_kernels import accumulate_weak, interpolate
-from controller.learner import (LearnerConfig, ModelFreeSettings, PolicyIterationLearner, Validation, excitation)
-from controller.model_free import AxesLayout, Layout, MFMoments, NoiseBias, WeakWindow, noise_bias
-from controller.policy_iteration import Iteration, relative_residual
-from controller.sample_clock import SampleClock
-from controller.sample_noise import SampleNoise
+from controller.learning import known_terms, unknown_input
+from controller.learning.bases import (
+    P_to_critic_weights,
+    PolynomialBasis,
+    critic_weights_to_P,
+    quadratic_basis,
+)
+from controller.learning.calm_gate import CalmGate
+from controller.learning.finite import all_finite
+from controller.learning.instruments import InstrumentRecord, project
+from controller.learning.irl import GAUSS_NODES, REGULAR, retime_nodes
+from controller.learning.irl_kernels import accumulate_weak, interpolate
+from controller.learning.learner import (
+    LearnerConfig,
+    ModelFreeSettings,
+    PolicyIterationLearner,
+    Validation,
+    excitation,
+)
+from controller.learning.model_free import (
+    AxesLayout,
+    Layout,
+    MFMoments,
+    NoiseBias,
+    WeakWindow,
+    noise_bias,
+)
+from controller.learning.policy_iteration import Iteration, relative_residual
+from controller.learning.sample_clock import SampleClock
+from controller.learning.sample_noise import SampleNoise
 
 
 @dataclass
@@ -169,7 +187,7 @@ class ModelFreeLearner(PolicyIterationLearner):
     exploration the game is flown with, and of any other probe the controller injects (needed by ``estimator = "iv"``):
     an array, or a list of arrays, one per probe, whose amplitude multiples the controller then sets in
     ``probe_scale`` before each ``ingest``. ``terms``: known signals of the plant's nonlinearity whose
-    coefficients are learned as nuisances (controller/known_terms.py; "none" by default).
+    coefficients are learned as nuisances (controller/learning/known_terms.py; "none" by default).
     """
 
     retry_unsettled = True
@@ -188,7 +206,7 @@ class ModelFreeLearner(PolicyIterationLearner):
             raise ValueError(f"the model-free learner needs ξ = [y - y_r; ẏ - ẏ_r] (n = 2m), got n = {n}, m = {m}")
         self.basis = quadratic_basis(n)
         #: "auto": the learner starts without known terms and takes them if the data ask for them (the
-        #: controller's input-lag fit decides, controller/input_lag.py; then discard_data(..., terms=...))
+        #: controller's input-lag fit decides, controller/learning/input_lag.py; then discard_data(..., terms=...))
         self.terms = "none" if terms == known_terms.AUTO else terms
         q = known_terms.count(self.terms)
         if mf.structure == "full":
@@ -326,7 +344,7 @@ class ModelFreeLearner(PolicyIterationLearner):
 
     def _transform(self, Xi: np.ndarray, C: np.ndarray, Z: np.ndarray | None, mom: MFMoments,
                    code: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """The rows as the unknown input's blocks say (``disturbance = "blocks"``; controller/unknown_input.py):
+        """The rows as the unknown input's blocks say (``disturbance = "blocks"``; controller/learning/unknown_input.py):
         a block with an input of its own has it eliminated, a block that not even that explains is left
         out; the instruments' rows Z are transformed alike. As they are otherwise. ``code``: what each row's
         block is (None: as :meth:`blocks_of` finds in these windows)."""
@@ -339,7 +357,7 @@ class ModelFreeLearner(PolicyIterationLearner):
 
     def blocks_of(self, mom: MFMoments) -> np.ndarray:
         """What each block of windows ``mom`` is for the unknown input, per row (window-major; shared,
-        own input or left out: :func:`controller.unknown_input.classify`). Judged once per set of windows,
+        own input or left out: :func:`controller.learning.unknown_input.classify`). Judged once per set of windows,
         on the rows of the behaviour gain (a block's equations fail for every target gain alike), so every
         iteration and both halves of the check treat the same blocks the same way."""
         key = (len(mom), float(mom.t0[0]), float(mom.t1[-1]))
@@ -496,7 +514,7 @@ class ModelFreeLearner(PolicyIterationLearner):
         """Start the data afresh (e.g. its input is now seen through the actuator's lag): every window,
         open, pending or accepted, the noise statistics and the instruments' record are dropped, and policy
         iteration starts again from the behaviour gain; the calm gate and the sample clock go on. ``terms``:
-        the known signals the new data carry (controller/known_terms.py; None: as before)."""
+        the known signals the new data carry (controller/learning/known_terms.py; None: as before)."""
         self._restart()  # the open windows, as after a gap
         self.dropped_windows += len(self._pending) + len(self._parts)
         self._parts, self._pending, self._scales = [], [], []

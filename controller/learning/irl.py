@@ -19,8 +19,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from controller.bases import PolynomialBasis
 from controller.games import Game
+from controller.learning.bases import PolynomialBasis
 
 
 @dataclass(frozen=True)
