@@ -145,27 +145,46 @@ def test_the_default_learner_learns_arducopters_position_game_within_120_s(tmp_p
     _learned_in_flight(s)
 
 
-@requires_px4
-@pytest.mark.xfail(strict=True, reason="open (issue 31): PX4 SIH's estimator is off the truth by 0.07-0.09 m/s where the "
-                                       "figure eight moves the vehicle (0.18-0.21 m/s) and its tilt by 0.011 rad (35-40 % "
-                                       "of the tilt there); the learner does not converge, relearned on the truth it does "
-                                       "(uav-replay truth, docs/real-autopilots.md)")
-def test_the_default_learner_learns_px4s_position_game_within_120_s(tmp_path):
-    # SIH's ground truth in the log (for the judgement alone): the model identified from the learner's own data
-    # leaves 90 % of PX4's unexplained, the one identified from the truth 2.0-8.7 %
+@pytest.fixture(scope="module")
+def px4_learning_flight(tmp_path_factory) -> tuple[dict, dict]:
+    """One 150-s flight of the default learner on real PX4 SIH with SIH's ground truth in the log (for the
+    judgement alone): its summary and ``uav-replay truth``'s report. The model identified from the learner's
+    own data leaves 90 % of PX4's unexplained, the one identified from the truth 2.0-8.7 %."""
+    tmp_path = tmp_path_factory.mktemp("px4_learning")  # (the tests that use it are marked requires_px4)
     s = _fly(tmp_path, PX4_CMD.format(px4=shlex.quote(PX4), wd=shlex.quote(str(tmp_path / "px4")), etc=shlex.quote(PX4_ETC)),
              "udpin:0.0.0.0:14540", duration=150.0, controller="r3f2-irl",
              extra=f"--vehicle {VEHICLES / 'px4_sih_quadx.toml'} --log-stream HIL_STATE_QUATERNION:50")
     rep = tmp_path / "truth.json"
     res = subprocess.run([str(BIN / "uav-replay"), "truth", str(tmp_path / "flight.mcap"), "--json", str(rep)],
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     print(res.stdout)
     truth = json.loads(rep.read_text())
     assert max(truth["identified"]["fits"]) < 0.2, truth["identified"]  # the truth's model explains the flight
+    return s, truth
+
+
+@requires_px4
+@pytest.mark.xfail(strict=True, reason="open (issue 31): PX4 SIH's estimator is off the truth by 0.07-0.09 m/s where the "
+                                       "figure eight moves the vehicle (0.18-0.21 m/s) and its tilt by 0.011 rad (35-40 % "
+                                       "of the tilt there); the learner does not converge, relearned on the truth it does "
+                                       "(uav-replay truth, docs/real-autopilots.md)")
+def test_the_default_learner_learns_px4s_position_game_within_120_s(px4_learning_flight):
+    s, truth = px4_learning_flight
     p = s["position"]
     assert p["status"] == "learned" and s["switched_at_s"][0] is not None and s["switched_at_s"][0] <= 120.0, p["status_text"]
     assert truth["learner"]["P_vs_truth_identified"] <= 0.05, truth["learner"]
+
+
+@requires_px4
+def test_px4s_flight_relearned_on_the_truth_learns_within_120_s(px4_learning_flight):
+    """What stops the learner on PX4 SIH is the estimator: the same flight's position learner, fed SIH's truth
+    (position, velocity, thrust axis) in place of EKF2's, validates within 120 s and within 5 % of the truth's
+    GARE (three flights on 2026-12-25: at 43 s, 1.0-2.8 %)."""
+    _, truth = px4_learning_flight
+    r = truth["relearned_on_truth"]["position, velocity and thrust axis"]
+    assert r["status"] == "learned" and r["ended_at_s"] <= 120.0, r
+    assert r["P_vs_truth_identified"] <= 0.05, r
 
 
 def _kill_in_flight(kind: str, tmp_path: Path) -> dict:
