@@ -480,7 +480,7 @@ GUARDED_BY: dict[str, str] = {
     "kill-companion": "tests/tools/test_process_faults.py",
     "kill-sitl": "tests/tools/test_process_faults.py",
     "nan-telemetry": "tests/bridge/test_learner_faults_live.py",
-    "bad-gain": "tests/bridge/test_learner_faults_live.py, tests/controller/test_learner_faults.py",
+    "bad-gain": "tests/bridge/test_learner_faults_live.py, tests/controller/learning/test_learner_faults.py",
     "no-excitation": "tests/controller/test_flight_learning.py",
     "flood": "tests/tools/test_flood.py",
     "signed-intruder": "tests/bridge/test_signing_live.py",

@@ -10,7 +10,7 @@ import pytest
 from controller.games import Costs, Game
 from controller.learning.irl import GAUSS_NODES
 from controller.tracking import behaviour_gain
-from tests.controller.linear_data import simulate_tracking
+from tests.controller.learning.linear_data import simulate_tracking
 from tools.ground_truth import identify_from_learner_inputs
 
 Z, I = np.zeros((3, 3)), np.eye(3)

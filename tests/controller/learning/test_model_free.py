@@ -27,7 +27,7 @@ from controller.learning.model_free import (
 from controller.learning.model_free_learner import ModelFreeLearner
 from controller.learning.sample_noise import SampleNoise
 from controller.tracking import behaviour_gain
-from tests.controller.linear_data import feed_model_free, simulate_tracking
+from tests.controller.learning.linear_data import feed_model_free, simulate_tracking
 
 Z, I = np.zeros((3, 3)), np.eye(3)
 A22 = -np.diag([0.4, 0.3, 0.2])  # the plant: damping and input gain per axis, unknown to the learner

@@ -17,8 +17,8 @@ from controller.learning.calm_gate import CalmGate
 from controller.learning.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
 from controller.learning.model_free import AxesLayout
 from controller.learning.model_free_learner import ModelFreeLearner
-from tests.controller.linear_data import feed_model_free, simulate_tracking
-from tests.controller.test_model_free import A22, KB, TRUE, B, _Bases
+from tests.controller.learning.linear_data import feed_model_free, simulate_tracking
+from tests.controller.learning.test_model_free import A22, KB, TRUE, B, _Bases
 
 
 def _rows(rng, n_blocks=30, per_block=20, jump_block=None, own_blocks=()):

@@ -42,7 +42,7 @@ from controller.learning.solvers import (
     make_solver,
     r3f2_batch,
 )
-from tests.controller.linear_data import simulate
+from tests.controller.learning.linear_data import simulate
 
 B = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))
 GAMES = {"position": position_game(NominalModel()), "attitude": attitude_game(NominalModel())}

@@ -10,8 +10,8 @@ from controller.learning import known_terms
 from controller.learning.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
 from controller.learning.model_free import AxesLayout, exact_theta
 from controller.learning.model_free_learner import ModelFreeLearner
-from tests.controller.linear_data import feed_model_free, simulate_tracking
-from tests.controller.test_model_free import A22, KB, TRUE, B, _Bases
+from tests.controller.learning.linear_data import feed_model_free, simulate_tracking
+from tests.controller.learning.test_model_free import A22, KB, TRUE, B, _Bases
 
 
 def test_the_euler_rigid_signals_are_the_products_they_name():
