@@ -34,15 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.dialects import ArduPilot, Dialect, ParamChange, UavSim, detect
 from bridge.link import LinkError, MavLink
-from bridge.streams import (
-    NEEDED,
-    RESULTS,
-    RateMeter,
-    StreamState,
-    data_stream_requests,
-    interval_command,
-    log_stream_id,
-)
+from bridge.streams import NEEDED, RESULTS, RateMeter, StreamState, data_stream_requests, interval_command, log_stream_id
 from bridge.telemetry import telemetry_from_ned
 from controller import frames
 from controller.consistent_velocity import ConsistentVelocity

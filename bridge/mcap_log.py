@@ -678,3 +678,18 @@ def read_log(path: str | Path, ours: bool = True) -> Iterator:
         except errors as exc:
             raise LogReadError(f"log {path} is damaged ({type(exc).__name__}: {exc}); recover what is readable "
                                f"with: uav-replay --recover {path} OUT.mcap") from None
+
+
+def log_vehicle(reader, path: str | Path, required: bool = True):  # noqa: ANN001, ANN201 - an mcap reader; a Vehicle
+    """The vehicle file the flight's controller believed (uav-ctl's ``vehicle.toml`` attachment), from a
+    :func:`read_log` reader; None where there is none and it is not ``required``."""
+    import tomllib
+
+    from sitl_sim.vehicle import vehicle_from_dict
+
+    for att in reader.iter_attachments():
+        if att.name == "vehicle.toml":
+            return vehicle_from_dict(tomllib.loads(att.data.decode()), source=f"{path}:vehicle.toml")
+    if required:
+        raise LogReadError(f"log {path} carries no vehicle file attachment; it was not written by uav-ctl --log")
+    return None

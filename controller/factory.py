@@ -14,11 +14,7 @@ from controller.games import NominalModel
 from controller.gare import solve_gare
 from controller.learning.learner import LearnerConfig
 from controller.reference import FigureEight, Trajectory
-from controller.tracking import (
-    ControllerConfig,
-    GameTheoreticController,
-    exploration_settings,
-)
+from controller.tracking import ControllerConfig, GameTheoreticController, exploration_settings
 
 CONTROLLERS = ("r3f2-irl", "gd-rl", "ls-irl", "gare-hinf", "pid", "r3f2-irl-ff", "gare-hinf-ff")
 _SOLVER = {"r3f2-irl": "r3f2", "gd-rl": "gd", "ls-irl": "ls"}

@@ -404,6 +404,21 @@ def bench_telemetry(duration: float) -> dict:
             "machine": {"python": platform.python_version(), "cpus": os.cpu_count()}}
 
 
+def _alternating(items, here, there) -> list[float]:  # noqa: ANN001 - items: flights or sets of them
+    """there(x) / here(x) [wall time over wall time] for each item, the two flown one after the other in
+    alternating order (here first, then there first, ...): a trend over the items cancels."""
+    out = []
+    for k, x in enumerate(items):
+        if k % 2 == 0:
+            a = here(x)
+            b = there(x)
+        else:
+            b = there(x)
+            a = here(x)
+        out.append(b / a)
+    return out
+
+
 def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int, blocks: int = 0) -> dict:  # noqa: ANN001
     """One round of ``bench_campaign``: the flights direct in process, then on each cluster size, each
     into a campaign directory claimed with ``meta`` (a CampaignMeta), as ``uav-campaign run`` does; after
@@ -469,14 +484,7 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int, bloc
                     def there(f):  # noqa: ANN001, ANN202
                         return client.submit(fly_flight, f, metrics, pure=False).result()["wall_s"]
 
-                    for k, f in enumerate(todo[:pairs]):  # adjacent, in alternating order: a trend cancels
-                        if k % 2 == 0:
-                            a = here(f)
-                            b = there(f)
-                        else:
-                            b = there(f)
-                            a = here(f)
-                        paired.append(b / a)
+                    paired.extend(_alternating(todo[:pairs], here, there))
 
                     def block_here(fl):  # noqa: ANN001, ANN202
                         t0 = time.perf_counter()
@@ -498,15 +506,8 @@ def _campaign_round(todo, warm, meta, workers: tuple[int, ...], pairs: int, bloc
                         return wall
 
                     size = min(BLOCK_FLIGHTS, n)
-                    for k in range(blocks):  # adjacent, in alternating order: a trend cancels
-                        fl = tuple(todo[(k * size + j) % n] for j in range(size))
-                        if k % 2 == 0:
-                            a = block_here(fl)
-                            b = block_there(fl)
-                        else:
-                            b = block_there(fl)
-                            a = block_here(fl)
-                        interleaved.append(b / a)
+                    sets = [tuple(todo[(k * size + j) % n] for j in range(size)) for k in range(blocks)]
+                    interleaved.extend(_alternating(sets, block_here, block_there))
         run = {"workers": w, "cluster_start_s": start_s, "campaign_wall_s": wall, "wall_per_flight_s": wall / n,
                "flights_per_min": n / wall * 60.0, "flying_wall_s_in_workers": flying,
                "engine_overhead_vs_flying": wall * w / flying - 1.0,

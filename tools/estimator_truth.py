@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bridge.mcap_log import LogReadError, read_log
+from bridge.mcap_log import LogReadError, log_vehicle, read_log
 from controller import frames
 
 #: [Hz] the edges of the bands the errors are reported in (the figure eight lives below 0.3 Hz)
@@ -88,10 +88,10 @@ def _up_axis(q_ned_frd: np.ndarray) -> np.ndarray:
     return up.reshape(q_ned_frd.shape[:-1] + (3,))
 
 
-def truth_at(series: dict, boot_s: np.ndarray) -> Truth:
-    """The truth at vehicle-clock instants ``boot_s`` [s], interpolated (the attitude by its normalised
-    quaternion's components: samples 20 ms apart)."""
-    t, p, v, q = _truth_samples(series)
+def truth_at(samples: tuple, boot_s: np.ndarray) -> Truth:
+    """The truth at vehicle-clock instants ``boot_s`` [s] from :func:`_truth_samples`' ``samples``, interpolated
+    (the attitude by its normalised quaternion's components: samples 20 ms apart)."""
+    t, p, v, q = samples
     on = lambda x: np.stack([np.interp(boot_s, t, x[:, k]) for k in range(x.shape[1])], axis=-1)  # noqa: E731
     return Truth(on(p), on(v), _up_axis(on(q)))
 
@@ -131,14 +131,15 @@ def truth_report(path: str, after: float = 10.0, relearn_on_truth: bool = True) 
     tick_boot = np.array([d["time_boot_ms"] for d in ticks]) * 1e-3
     recs = s["/learner/position/input"]
     t_all = np.array([d["t"] for d in recs])
-    truth_all = truth_at(s, np.interp(t_all, tick_t, tick_boot))  # at each sample, on the vehicle's clock
+    samples = _truth_samples(s)
+    truth_all = truth_at(samples, np.interp(t_all, tick_t, tick_boot))  # at each sample, on the vehicle's clock
     has_u = np.array([bool(d["u"]) for d in recs])
     # the input's nodes lie inside the interval that ends at each sample: the truth's axis there
     from controller.learning.irl import GAUSS_NODES
 
     prev = np.concatenate([[t_all[0]], t_all[:-1]])
     node_t = prev[:, None] + GAUSS_NODES[None, :] * (t_all - prev)[:, None]
-    node_axis = truth_at(s, np.interp(node_t, tick_t, tick_boot)).axis  # (N, G, 3)
+    node_axis = truth_at(samples, np.interp(node_t, tick_t, tick_boot)).axis  # (N, G, 3)
     gravity = _believed_gravity(path)
     rows = np.flatnonzero(has_u)
     t = t_all[rows]
@@ -189,17 +190,10 @@ def truth_report(path: str, after: float = 10.0, relearn_on_truth: bool = True) 
 
 
 def _believed_gravity(path: str) -> float:
-    """g [m/s²] of the vehicle file the flight's controller believed (the log's attachment): the learner's input
-    is the commanded specific force minus it."""
-    import tomllib
-
-    from sitl_sim.vehicle import vehicle_from_dict
-
+    """g [m/s²] of the vehicle file the flight's controller believed: the learner's input is the commanded
+    specific force minus it."""
     with read_log(path) as reader:
-        for att in reader.iter_attachments():
-            if att.name == "vehicle.toml":
-                return float(vehicle_from_dict(tomllib.loads(att.data.decode()), source=path).body.gravity)
-    raise LogReadError(f"log {path} carries no vehicle file attachment; it was not written by uav-ctl --log")
+        return float(log_vehicle(reader, path).body.gravity)
 
 
 def describe(rep: dict) -> list[str]:

@@ -26,24 +26,19 @@ def _fly(name: str, duration: float, seed: int):  # noqa: ANN202
 def log_flight(path: str):  # noqa: ANN201 - (FlightLog-like, controller-like)
     """A flight log as the arrays the plots take, and its learners' histories."""
     import json
-    import tomllib
     from types import SimpleNamespace
 
     import numpy as np
 
-    from bridge.mcap_log import LogReadError, read_log
+    from bridge.mcap_log import LogReadError, log_vehicle, read_log
     from controller.games import NominalModel, attitude_game, position_game
     from controller.learning.bases import linear_basis, quadratic_basis
     from controller.learning.irl import Bases
     from controller.learning.policy_iteration import Iteration
-    from sitl_sim.vehicle import vehicle_from_dict
 
     ticks, iters = [], {"position": [], "attitude": []}
-    vehicle = None
     with read_log(path) as reader:
-        for att in reader.iter_attachments():
-            if att.name == "vehicle.toml":
-                vehicle = vehicle_from_dict(tomllib.loads(att.data.decode()), source=path)
+        vehicle = log_vehicle(reader, path, required=False)
         for _, channel, message in reader.iter_messages(topics=["/controller/tick", "/learner/position/iteration",
                                                                  "/learner/attitude/iteration"]):
             d = json.loads(message.data)

@@ -10,7 +10,7 @@ import json
 from collections import Counter
 from pathlib import Path
 
-from bridge.mcap_log import LogReadError, check_log_file, read_log
+from bridge.mcap_log import LogReadError, check_log_file, log_vehicle, read_log
 from tools.cli_errors import INPUT_ERRORS, check_writable, fail, positive
 
 
@@ -143,7 +143,6 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     the games named are re-run then (with the calm gate, ``disturbance = "gate"``, they are gated alone).
     """
     import dataclasses
-    import tomllib
     from types import SimpleNamespace
 
     import numpy as np
@@ -153,7 +152,6 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
     from controller.learning.irl import Bases
     from controller.learning.learner import LearnerConfig, LearnerStatus, OnlineLearner
     from controller.report import game_report
-    from sitl_sim.vehicle import vehicle_from_dict
 
     with read_log(path) as reader:
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
@@ -161,12 +159,7 @@ def relearn(path: str, solver: str | None = None, vehicle_file: str | None = Non
         if not flight.get("learner_config"):
             raise LogReadError(f"log {path} has no learner settings (flown with --no-learn, or a uav-sitl log?); "
                                "give a flight log of uav-ctl --log with learning on")
-        vehicle = None
-        for att in reader.iter_attachments():
-            if att.name == "vehicle.toml":
-                vehicle = vehicle_from_dict(tomllib.loads(att.data.decode()), source=f"{path}:vehicle.toml")
-        if vehicle is None:
-            raise LogReadError(f"log {path} carries no vehicle file attachment; it was not written by uav-ctl --log")
+        vehicle = log_vehicle(reader, path)
         records = []  # (game, kind, record) in the order they were written
         sample_times = meta.get("summary", {}).get("sample_times")  # a log cut short has no summary:
         for _, channel, message in reader.iter_messages(log_time_order=False):

@@ -25,16 +25,7 @@ from controller.games import Costs, Game
 from controller.learning.bases import critic_weights_to_P
 from controller.learning.calm_gate import CalmGate
 from controller.learning.finite import all_finite
-from controller.learning.irl import (
-    GAUSS_NODES,
-    GAUSS_WEIGHTS,
-    REGULAR,
-    Bases,
-    WindowMoments,
-    bellman_rows,
-    retime_nodes,
-    unpack_weights,
-)
+from controller.learning.irl import GAUSS_NODES, GAUSS_WEIGHTS, REGULAR, Bases, WindowMoments, bellman_rows, retime_nodes, unpack_weights
 from controller.learning.irl_kernels import accumulate_interval
 from controller.learning.policy_iteration import Iteration, relative_residual
 from controller.learning.solvers import R3F2, Solver, make_solver

@@ -21,32 +21,14 @@ import numpy as np
 from controller.frames import wrap_pi
 from controller.games import Costs
 from controller.learning import known_terms, unknown_input
-from controller.learning.bases import (
-    P_to_critic_weights,
-    PolynomialBasis,
-    critic_weights_to_P,
-    quadratic_basis,
-)
+from controller.learning.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, quadratic_basis
 from controller.learning.calm_gate import CalmGate
 from controller.learning.finite import all_finite
 from controller.learning.instruments import InstrumentRecord, project
 from controller.learning.irl import GAUSS_NODES, REGULAR, retime_nodes
 from controller.learning.irl_kernels import accumulate_weak, interpolate
-from controller.learning.learner import (
-    LearnerConfig,
-    ModelFreeSettings,
-    PolicyIterationLearner,
-    Validation,
-    excitation,
-)
-from controller.learning.model_free import (
-    AxesLayout,
-    Layout,
-    MFMoments,
-    NoiseBias,
-    WeakWindow,
-    noise_bias,
-)
+from controller.learning.learner import LearnerConfig, ModelFreeSettings, PolicyIterationLearner, Validation, excitation
+from controller.learning.model_free import AxesLayout, Layout, MFMoments, NoiseBias, WeakWindow, noise_bias
 from controller.learning.policy_iteration import Iteration, relative_residual
 from controller.learning.sample_clock import SampleClock
 from controller.learning.sample_noise import SampleNoise

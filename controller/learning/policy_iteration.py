@@ -16,13 +16,7 @@ import numpy as np
 
 from controller.games import Game
 from controller.learning.bases import critic_weights_to_P
-from controller.learning.irl import (
-    Bases,
-    WindowMoments,
-    bellman_rows,
-    pack_weights,
-    unpack_weights,
-)
+from controller.learning.irl import Bases, WindowMoments, bellman_rows, pack_weights, unpack_weights
 from controller.learning.solvers import Solver
 
 

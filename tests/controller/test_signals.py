@@ -220,12 +220,7 @@ def test_attitude_lumped_disturbance_from_telemetry_matches_the_physics():
 
 
 def test_waypoint_files_and_named_references(tmp_path):
-    from controller.reference import (
-        ReferenceFileError,
-        Step,
-        Waypoints,
-        make_trajectory,
-    )
+    from controller.reference import ReferenceFileError, Step, Waypoints, make_trajectory
 
     f = tmp_path / "w.csv"
     f.write_text("# a climb and a turn\nt,x,y,z,yaw\n0,0,0,0,0\n5,2,0,3,1.5\n10,2,4,3,3.0\n")

@@ -172,11 +172,7 @@ def test_validation_refuses_each_kind_of_bad_weights_with_its_reason():
     # the checks before a learned gain is flown, one at a time: exact GARE weights pass; each
     # corruption is refused for its own reason (the checks run in this order)
     from controller.games import position_game
-    from controller.learning.bases import (
-        P_to_critic_weights,
-        linear_basis,
-        quadratic_basis,
-    )
+    from controller.learning.bases import P_to_critic_weights, linear_basis, quadratic_basis
     from controller.learning.irl import Bases, pack_weights
     from controller.learning.learner import LearnerConfig, validate
     from controller.learning.policy_iteration import Iteration

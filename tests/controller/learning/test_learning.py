@@ -7,41 +7,11 @@ import pytest
 import scipy.linalg as sla
 
 from controller.games import Costs, NominalModel, attitude_game, position_game
-from controller.gare import (
-    GareError,
-    closed_loop,
-    gare_residual,
-    policy_value,
-    relative_error,
-    solve_gare,
-)
-from controller.learning.bases import (
-    P_to_critic_weights,
-    PolynomialBasis,
-    critic_weights_to_P,
-    linear_basis,
-    quadratic_basis,
-)
-from controller.learning.irl import (
-    Bases,
-    bellman_rows,
-    pack_weights,
-    trajectory_moments,
-    unpack_weights,
-    window_moments,
-)
-from controller.learning.policy_iteration import (
-    exact_weights,
-    policy_iteration,
-    relative_residual,
-)
-from controller.learning.solvers import (
-    R3F2,
-    BatchLS,
-    NormalizedGD,
-    make_solver,
-    r3f2_batch,
-)
+from controller.gare import GareError, closed_loop, gare_residual, policy_value, relative_error, solve_gare
+from controller.learning.bases import P_to_critic_weights, PolynomialBasis, critic_weights_to_P, linear_basis, quadratic_basis
+from controller.learning.irl import Bases, bellman_rows, pack_weights, trajectory_moments, unpack_weights, window_moments
+from controller.learning.policy_iteration import exact_weights, policy_iteration, relative_residual
+from controller.learning.solvers import R3F2, BatchLS, NormalizedGD, make_solver, r3f2_batch
 from tests.controller.learning.linear_data import simulate
 
 B = Bases(quadratic_basis(6), linear_basis(6), linear_basis(6))

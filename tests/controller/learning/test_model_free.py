@@ -17,13 +17,7 @@ from controller.gare import relative_error, solve_gare
 from controller.learning.bases import quadratic_basis
 from controller.learning.calm_gate import CalmGate
 from controller.learning.learner import LearnerConfig, LearnerStatus, ModelFreeSettings
-from controller.learning.model_free import (
-    AxesLayout,
-    Layout,
-    WeakWindow,
-    exact_theta,
-    noise_bias,
-)
+from controller.learning.model_free import AxesLayout, Layout, WeakWindow, exact_theta, noise_bias
 from controller.learning.model_free_learner import ModelFreeLearner
 from controller.learning.sample_noise import SampleNoise
 from controller.tracking import behaviour_gain
